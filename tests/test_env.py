@@ -1,0 +1,221 @@
+"""ForestTrailEnv / ForestSim behaviour, with numbers."""
+
+import numpy as np
+import psutil
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from tr_forest.envs import ForestTrailEnv, generate_world, get_map_spec
+
+torch.set_num_threads(1)
+
+EMPTY = dict(tree_density_per_m2=0.0, bush_density_per_m2=0.0, rocks_per_10m=0.0, low_branches_per_10m=0.0,
+             logs_per_10m=0.0, roots_per_10m=0.0)
+
+
+def empty_env(**kw):
+    """A flat Map-A world with no obstacles: a small, controlled world for sensor tests."""
+    return ForestTrailEnv(map="A", map_seeds=1, map_overrides=EMPTY, start_noise=False, **kw)
+
+
+def robot_frame(env, world_xy):
+    ground, rot, _, _ = env.sim.base_state()
+    yaw = np.arctan2(rot[1, 0], rot[0, 0])
+    d = np.asarray(world_xy) - ground[:2]
+    return np.array([np.cos(yaw) * d[0] + np.sin(yaw) * d[1], -np.sin(yaw) * d[0] + np.cos(yaw) * d[1]])
+
+
+@pytest.mark.parametrize("map_name", ["A", "B", "C"])
+def test_specs_pass_on_every_map(map_name):
+    env = ForestTrailEnv(map=map_name, map_seeds=5)
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert td["pixels"].shape == (120, 160, 3) and td["pixels"].dtype == torch.uint8
+    assert td["trail_mask_gt"].dtype == torch.bool
+    assert 0.05 < td["trail_mask_gt"].float().mean() < 0.9  # the robot starts on the trail and sees it
+    env.close()
+
+
+def rollout_actions(seed, actions):
+    env = ForestTrailEnv(map="B", map_seeds=[11, 12], seed_mode="random")
+    env.set_seed(seed)
+    td = env.reset()
+    frames, poses = [td["pixels"].clone()], []
+    for a in actions:
+        td["action"] = a
+        td = env.step(td)["next"]
+        frames.append(td["pixels"].clone())
+        poses.append(td["privileged", "pose"].clone())
+    env.close()
+    return torch.stack(frames), torch.stack(poses), td["lidar"], td["odom"]
+
+
+def test_same_seed_same_actions_same_episode():
+    g = torch.Generator().manual_seed(0)
+    actions = [torch.tensor([0.8, 0.0]) + torch.rand(2, generator=g) * torch.tensor([0.3, 1.0]) - 0.5 * torch.tensor([0.3, 1.0])
+               for _ in range(25)]
+    a = rollout_actions(3, actions)
+    b = rollout_actions(3, actions)
+    for x, y in zip(a, b):
+        assert torch.equal(x, y)
+    c = rollout_actions(4, actions)  # another seed: other lighting/odometry noise at least
+    assert not torch.equal(a[0], c[0])
+
+
+def test_different_map_seeds_give_different_maps():
+    spec = get_map_spec("C")
+    w1, w2 = generate_world(spec, 1), generate_world(spec, 2)
+    assert np.abs(w1.goal_xy - w2.goal_xy).max() > 0.5
+    assert len(w1.trees) != len(w2.trees) or np.abs(w1.trees[:5] - w2.trees[:5]).max() > 0.1
+    again = generate_world(spec, 1)
+    assert np.array_equal(w1.route.points, again.route.points) and np.array_equal(w1.trees, again.trees)
+
+
+def test_map_families_have_their_features():
+    a, b, c = (generate_world(get_map_spec(m), 7) for m in "ABC")
+    assert 0.6 <= a.route.widths.min() and a.route.widths.max() <= 1.2
+    assert a.terrain.amplitude == 0 and len(a.trees) > len(b.trees)
+    assert b.terrain.amplitude > 0 and len(b.roots) > 0
+    assert len(c.branches) >= 2 and len(a.branches) == 0
+    hb = b.terrain.height(b.route.points)
+    assert hb.max() - hb.min() > 0.3  # map B climbs and descends
+
+
+def test_ground_truth_mask_matches_trail_geometry():
+    env = empty_env()
+    td = env.reset()
+    world = env.world
+    # A route point 1.5 m ahead projects onto a trail pixel.
+    i = int(np.searchsorted(world.route.arc_length, world.start_s + 1.5))
+    p_robot = robot_frame(env, world.route.points[i])
+    uv, ok = env.camera.project(np.array([p_robot[0], p_robot[1], 0.0]))
+    assert ok
+    u, v = int(uv[0]), int(uv[1])
+    assert td["trail_mask_gt"][v, u]
+    # A trunk placed on the trail 3 m ahead: its pixels are not trail, the trail just in front still is.
+    j = int(np.searchsorted(world.route.arc_length, world.start_s + 3.0))
+    env.sim.add_test_obstacle(world.route.points[j], radius=0.2, height=2.0)
+    mask = env.sim.render()[1]
+    q = robot_frame(env, world.route.points[j])
+    uv_tree, ok = env.camera.project(np.array([q[0] - 0.2, q[1], 0.5]))  # front face of the trunk, 0.5 m up
+    assert ok and not mask[int(uv_tree[1]), int(uv_tree[0])]
+    assert mask[v, u]
+    env.close()
+
+
+def test_lidar_range_to_placed_obstacle_within_2cm():
+    env = empty_env()
+    env.reset()
+    ground, rot, _, _ = env.sim.base_state()
+    target = ground[:2] + rot[:2, 0] * 3.0  # 3 m straight ahead
+    env.sim.add_test_obstacle(target, radius=0.2, height=1.0)
+    ranges = env.sim.lidar(np.random.default_rng(0))
+    i_fwd = int(np.argmin(np.abs(env.lidar_angles_rad)))
+    assert env.lidar_angles_rad[i_fwd] == 0.0
+    assert abs(ranges[i_fwd] - 2.8) < 0.02
+    assert ranges[(i_fwd + 36) % 72] == pytest.approx(12.0)  # nothing behind in the empty world
+    env.close()
+
+
+def test_odometry_drift_within_bound():
+    env = ForestTrailEnv(map="A", map_seeds=2, map_overrides=EMPTY)
+    for seed in range(3):
+        env.set_seed(seed)
+        td = env.reset()
+        start_xy, start_yaw = env._start_xy, env._start_yaw
+        travelled, prev = 0.0, start_xy.copy()
+        for _ in range(200):
+            td["action"] = env.route_follow_action(speed_mps=0.9)
+            td = env.step(td)["next"]
+            xy = td["privileged", "pose"][:2].numpy().astype(float)
+            travelled += float(np.linalg.norm(xy - prev))
+            prev = xy
+            if td["done"].item():
+                break
+        c, s = np.cos(start_yaw), np.sin(start_yaw)
+        d = prev - start_xy
+        true_in_start = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+        err = float(np.linalg.norm(td["odom"][:2].numpy() - true_in_start))
+        assert travelled > 10.0
+        assert err < 0.05 * travelled + 0.2, (seed, err, travelled)
+    env.close()
+
+
+def test_driving_into_a_tree_counts_one_collision():
+    env = empty_env()
+    td = env.reset()
+    ground, rot, _, _ = env.sim.base_state()
+    env.sim.add_test_obstacle(ground[:2] + rot[:2, 0] * 1.5, radius=0.25, height=2.0)
+    counts = []
+    for _ in range(40):  # 4 s at 0.6 m/s: reaches the trunk after ~2 s, then keeps pushing
+        td["action"] = torch.tensor([0.6, 0.0])
+        td = env.step(td)["next"]
+        counts.append(int(td["privileged", "collision_count"].item()))
+    assert counts[-1] == 1
+    assert counts[5] == 0
+    assert sum(1 for a, b in zip(counts, counts[1:]) if b > a) == 1
+    env.close()
+
+
+def test_bad_actions_get_clear_errors_or_documented_clipping():
+    env = empty_env()
+    td = env.reset()
+    td["action"] = torch.tensor([float("nan"), 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        env.step(td)
+    td["action"] = torch.tensor([5.0, 0.0])
+    with pytest.raises(ValueError, match="outside action_spec"):
+        env.step(td)
+    env.close()
+    clip_env = empty_env(action_out_of_range="clip")
+    td = clip_env.reset()
+    td["action"] = torch.tensor([5.0, 0.0])
+    for _ in range(15):
+        td = clip_env.step(td)["next"]
+        td["action"] = torch.tensor([5.0, 0.0])
+    assert td["velocity"][0].item() == pytest.approx(1.2, abs=0.15)  # clipped to v_max = 1.2 m/s
+    clip_env.close()
+    with pytest.raises(ValueError, match="map must be one of"):
+        ForestTrailEnv(map="D")
+    with pytest.raises(ValueError, match="camera_period"):
+        ForestTrailEnv(camera_period=0)
+
+
+def test_camera_at_half_rate_repeats_frames():
+    env = ForestTrailEnv(map="A", map_seeds=3, camera_period=2)
+    td = env.reset()
+    fresh = []
+    for _ in range(4):
+        td["action"] = env.route_follow_action()
+        td = env.step(td)["next"]
+        fresh.append(bool(td["camera_fresh"].item()))
+    assert fresh == [False, True, False, True]
+    env.close()
+
+
+def test_goal_is_reached_by_following_the_trail():
+    env = ForestTrailEnv(map="A", map_seeds=3)
+    td = env.reset()
+    for _ in range(400):
+        td["action"] = env.route_follow_action()
+        td = env.step(td)["next"]
+        if td["done"].item():
+            break
+    assert td["privileged", "goal_reached"].item() and td["terminated"].item()
+    assert td["privileged", "goal_distance"].item() < env.goal_radius_m
+    assert np.linalg.norm(td["goal_rel"].numpy()) < 1.5  # odometry's view of the goal agrees within drift
+    env.close()
+
+
+def test_resets_keep_memory_flat():
+    proc = psutil.Process()
+    env = ForestTrailEnv(map="A", map_seeds=[1, 2], seed_mode="cycle")
+    for _ in range(10):
+        env.reset()
+    rss0 = proc.memory_info().rss
+    for _ in range(200):  # alternating seeds: 200 world rebuilds, the worst case
+        env.reset()
+    growth_mb = (proc.memory_info().rss - rss0) / 2**20
+    env.close()
+    assert growth_mb < 40.0, growth_mb

@@ -1,0 +1,74 @@
+"""``tr-forest`` console script.
+
+    tr-forest preview --map C --seed 3 [--out preview.png]
+    tr-forest drive --map A --seed 3 [--episodes 2]   # privileged route follower: checks the world, prints metrics
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _preview(args) -> int:
+    import torch
+
+    from tr_forest.envs import ForestTrailEnv
+    from tr_forest.viz import preview_figure
+
+    torch.set_num_threads(1)
+    env = ForestTrailEnv(map=args.map, map_seeds=args.seed, start_noise=False)
+    env.set_seed(args.seed)
+    td = env.reset()
+    out = args.out or f"preview_map{args.map.upper()}_seed{args.seed}.png"
+    preview_figure(env, td, out)
+    print(f"wrote {out}")
+    env.close()
+    return 0
+
+
+def _drive(args) -> int:
+    import torch
+
+    from tr_forest.envs import STATUS_NAMES, ForestTrailEnv
+
+    torch.set_num_threads(1)
+    env = ForestTrailEnv(map=args.map, map_seeds=list(range(args.seed, args.seed + args.episodes)), seed_mode="cycle")
+    env.set_seed(args.seed)
+    for _ in range(args.episodes):
+        td = env.reset()
+        steps = 0
+        while True:
+            td["action"] = env.route_follow_action()
+            td = env.step(td)["next"]
+            steps += 1
+            if td["done"].item():
+                break
+        priv = td["privileged"]
+        print(f"map {args.map} seed {int(priv['map_seed'])}: {STATUS_NAMES[int(priv['status'])]} after "
+              f"{steps * env.control_dt_s:.1f} s, goal distance {float(priv['goal_distance']):.2f} m, "
+              f"collisions {int(priv['collision_count'])}")
+    env.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="tr-forest", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    pv = sub.add_parser("preview", help="write a PNG of one map: top-down, camera, mask, LiDAR")
+    pv.add_argument("--map", default="A", choices=["A", "B", "C", "a", "b", "c"])
+    pv.add_argument("--seed", type=int, default=0)
+    pv.add_argument("--out", default=None)
+    dr = sub.add_parser("drive", help="drive the privileged route follower and print episode metrics")
+    dr.add_argument("--map", default="A", choices=["A", "B", "C", "a", "b", "c"])
+    dr.add_argument("--seed", type=int, default=0)
+    dr.add_argument("--episodes", type=int, default=1)
+    args = parser.parse_args(argv)
+    if getattr(args, "seed", 0) < 0:
+        parser.error("--seed must be >= 0")
+    return {"preview": _preview, "drive": _drive}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

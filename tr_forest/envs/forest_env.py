@@ -1,0 +1,380 @@
+"""`ForestTrailEnv`: one `ForestSim` behind TorchRL's `EnvBase` (batch size ``[]``; batch it with ParallelEnv).
+
+Keys are listed in ``docs/KEYS.md``. The robot senses ``pixels``, ``lidar``, ``odom``, ``velocity``, ``imu`` and
+``goal_rel``; the simulator's truth goes under ``privileged`` (metrics, rewards and labels only, never the policy).
+The env writes ``reward = 0``: rewards are a transform (`tr_forest.transforms.TrailReward`), so every reward
+ablation is a composition, not a fork.
+
+| parameter | default | unit | effect |
+|---|---|---|---|
+| ``map`` | "A" | – | map family "A", "B", "C" or a `MapSpec` |
+| ``map_seeds`` | None | – | None: a fresh map seed per episode from [0, 10000) (training pool); int: one fixed world; sequence: the seeds to use |
+| ``seed_mode`` | "random" | – | for a sequence of ``map_seeds``: "random" draws one per episode, "cycle" goes through them in order (evaluation) |
+| ``map_overrides`` | None | – | dict of `MapSpec` fields to replace, e.g. ``{"goal_distance_m": 30}`` |
+| ``camera`` | CameraModel() | – | 160x120, 70° vertical FOV, 0.45 m high, 20° down |
+| ``camera_period`` | 1 | ticks | render every n-th control tick; in between ``pixels`` repeats and ``camera_fresh`` is False |
+| ``control_hz`` / ``physics_hz`` | 10 / 240 | Hz | control tick rate / physics sub-step rate |
+| ``lidar_rays`` | 72 | – | 2D LiDAR rays over 360°, range 12 m |
+| ``v_limits_mps`` | (-0.3, 1.2) | m/s | linear speed command bounds (``action_spec``) |
+| ``omega_limit_rps`` | 2.0 | rad/s | angular speed command bound |
+| ``action_out_of_range`` | "raise" | – | "raise": an action outside ``action_spec`` (beyond 1e-4) is a ValueError; "clip": clipped to the bounds. NaN/inf always raise |
+| ``max_episode_s`` | 60 | s | truncation time limit |
+| ``goal_radius_m`` | 0.75 | m | the paper's epsilon: success when the robot centre is this close to the goal (about the robot's length plus margin) |
+| ``stuck_time_s`` / ``stuck_progress_m`` | 6 / 0.3 | s / m | terminate when progress along the route improved by less than this over that time (dead ends in map C end here) |
+| ``off_trail_limit_m`` | 1.0 | m | terminate when the robot centre is this far outside every trail edge |
+| ``odom_scale_std`` | 0.01 | – | per-episode wheel-encoder scale error (std; clipped at 3 std) |
+| ``gyro_bias_std_dps`` | 0.2 | deg/s | per-episode gyro yaw-rate bias (std; clipped at 3 std); yaw rate also gets 0.5 deg/s white noise |
+| ``start_noise`` | True | – | start pose jitter: ±0.1 m lateral, ±0.15 rad heading |
+| ``shadow_probability`` | 0.0 | – | chance that an episode renders with shadows (≈ +50 % render time) |
+
+Odometry drift bound (documented, tested): with the defaults the odometry position error after driving d metres
+stays below ``0.05 * d + 0.2`` m (encoder scale ≤ 3 %, heading drift ≤ 0.6°/s plus wheel slip).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from tr_forest.camera import CameraModel
+from tr_forest.envs.maps import MapSpec, get_map_spec
+from tr_forest.envs.sim import WHEEL_RADIUS_M, ForestSim
+from tr_forest.envs.world import TrailIndex, World, generate_world
+
+STATUS_RUNNING, STATUS_GOAL, STATUS_STUCK, STATUS_OFF_TRAIL, STATUS_TIME_LIMIT, STATUS_FLIPPED = range(6)
+STATUS_NAMES = {0: "running", 1: "goal", 2: "stuck", 3: "off_trail", 4: "time_limit", 5: "flipped"}
+TRAIN_SEED_POOL = 10_000  # map seeds below this are for training; evaluation uses seeds >= 100_000
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _bool_spec(shape):
+    return Categorical(2, shape=shape, dtype=torch.bool)
+
+
+class ForestTrailEnv(EnvBase):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        map: "str | MapSpec" = "A",
+        map_seeds: "int | Sequence[int] | None" = None,
+        seed_mode: str = "random",
+        map_overrides: dict | None = None,
+        camera: CameraModel | None = None,
+        camera_period: int = 1,
+        control_hz: float = 10.0,
+        physics_hz: float = 240.0,
+        lidar_rays: int = 72,
+        v_limits_mps: tuple[float, float] = (-0.3, 1.2),
+        omega_limit_rps: float = 2.0,
+        action_out_of_range: str = "raise",
+        max_episode_s: float = 60.0,
+        goal_radius_m: float = 0.75,
+        stuck_time_s: float = 6.0,
+        stuck_progress_m: float = 0.3,
+        off_trail_limit_m: float = 1.0,
+        odom_scale_std: float = 0.01,
+        gyro_bias_std_dps: float = 0.2,
+        start_noise: bool = True,
+        shadow_probability: float = 0.0,
+        device: str = "cpu",
+    ):
+        super().__init__(device=device, batch_size=torch.Size([]))
+        spec = get_map_spec(map)
+        self.map_spec = spec.with_overrides(**map_overrides) if map_overrides else spec
+        if seed_mode not in ("random", "cycle"):
+            raise ValueError(f"seed_mode must be 'random' or 'cycle', got {seed_mode!r}")
+        if isinstance(map_seeds, (int, np.integer)):
+            map_seeds = [int(map_seeds)]
+        if map_seeds is not None:
+            map_seeds = [int(s) for s in map_seeds]
+            if not map_seeds or min(map_seeds) < 0:
+                raise ValueError(f"map_seeds must be non-negative ints (at least one), got {map_seeds}")
+        self.map_seeds, self.seed_mode = map_seeds, seed_mode
+        if action_out_of_range not in ("raise", "clip"):
+            raise ValueError(f"action_out_of_range must be 'raise' or 'clip', got {action_out_of_range!r}")
+        self.action_out_of_range = action_out_of_range
+        if not (isinstance(camera_period, int) and camera_period >= 1):
+            raise ValueError(f"camera_period must be an int >= 1, got {camera_period!r}")
+        v_lo, v_hi = (float(v) for v in v_limits_mps)
+        if not (v_lo <= 0.0 < v_hi <= 3.0):
+            raise ValueError(f"v_limits_mps must satisfy low <= 0 < high <= 3 m/s, got {v_limits_mps}")
+        if not 0.0 < omega_limit_rps <= 6.0:
+            raise ValueError(f"omega_limit_rps must be within (0, 6] rad/s, got {omega_limit_rps}")
+        for name, val in (("max_episode_s", max_episode_s), ("goal_radius_m", goal_radius_m),
+                          ("stuck_time_s", stuck_time_s), ("off_trail_limit_m", off_trail_limit_m)):
+            if not val > 0:
+                raise ValueError(f"{name} must be > 0, got {val}")
+        self.camera_period = camera_period
+        self.goal_radius_m, self.max_episode_s = float(goal_radius_m), float(max_episode_s)
+        self.stuck_time_s, self.stuck_progress_m = float(stuck_time_s), float(stuck_progress_m)
+        self.off_trail_limit_m = float(off_trail_limit_m)
+        self.odom_scale_std, self.gyro_bias_std = float(odom_scale_std), np.deg2rad(gyro_bias_std_dps)
+        self.start_noise, self.shadow_probability = bool(start_noise), float(shadow_probability)
+
+        self.sim = ForestSim(camera=camera, physics_hz=physics_hz, control_hz=control_hz, lidar_rays=lidar_rays)
+        self.camera = self.sim.camera
+        self.lidar_angles_rad = self.sim.lidar_angles_rad
+        self.lidar_max_range_m = self.sim.lidar_max_range_m
+        self.control_dt_s = 1.0 / control_hz
+        self.max_steps = int(round(max_episode_s * control_hz))
+        self.action_low = np.array([v_lo, -omega_limit_rps], dtype=np.float32)
+        self.action_high = np.array([v_hi, omega_limit_rps], dtype=np.float32)
+        self._rng = np.random.default_rng(0)
+        self._cycle_pos = 0
+        self.world: World | None = None
+        self._make_specs()
+
+    # ------------------------------------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        h, w = self.camera.height_px, self.camera.width_px
+        f32 = torch.float32
+        self.observation_spec = Composite(
+            pixels=Bounded(0, 255, shape=(h, w, 3), dtype=torch.uint8),
+            trail_mask_gt=_bool_spec((h, w)),
+            camera_fresh=_bool_spec((1,)),
+            lidar=Bounded(0.0, self.lidar_max_range_m, shape=(len(self.lidar_angles_rad),), dtype=f32),
+            odom=Unbounded(shape=(3,), dtype=f32),
+            velocity=Unbounded(shape=(2,), dtype=f32),
+            imu=Unbounded(shape=(3,), dtype=f32),
+            goal_rel=Unbounded(shape=(2,), dtype=f32),
+            privileged=Composite(
+                pose=Unbounded(shape=(3,), dtype=f32),
+                lateral_offset=Unbounded(shape=(1,), dtype=f32),
+                heading_error=Unbounded(shape=(1,), dtype=f32),
+                on_trail=_bool_spec((1,)),
+                trail_half_width=Unbounded(shape=(1,), dtype=f32),
+                speed=Unbounded(shape=(1,), dtype=f32),
+                collision=_bool_spec((1,)),
+                collision_count=Unbounded(shape=(1,), dtype=torch.int64),
+                goal_distance=Unbounded(shape=(1,), dtype=f32),
+                goal_reached=_bool_spec((1,)),
+                route_progress=Unbounded(shape=(1,), dtype=f32),
+                status=Unbounded(shape=(1,), dtype=torch.int64),
+                map_seed=Unbounded(shape=(1,), dtype=torch.int64),
+            ),
+        )
+        self.action_spec = Bounded(low=torch.from_numpy(self.action_low), high=torch.from_numpy(self.action_high),
+                                   shape=(2,), dtype=f32)
+        self.reward_spec = Unbounded(shape=(1,), dtype=f32)
+        self.done_spec = Composite(done=_bool_spec((1,)), terminated=_bool_spec((1,)), truncated=_bool_spec((1,)))
+
+    # ------------------------------------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._cycle_pos = 0
+
+    def _next_map_seed(self) -> int:
+        if self.map_seeds is None:
+            return int(self._rng.integers(TRAIN_SEED_POOL))
+        if self.seed_mode == "cycle":
+            s = self.map_seeds[self._cycle_pos % len(self.map_seeds)]
+            self._cycle_pos += 1
+            return s
+        return int(self._rng.choice(self.map_seeds))
+
+    def load_world(self, map_seed: int) -> World:
+        """Build the world of ``map_seed`` unless it is the one already loaded (rebuilds are the costly part)."""
+        if self.world is None or self.world.seed != map_seed:
+            self.world = generate_world(self.map_spec, map_seed)
+            self.sim.build(self.world)
+            self._trail_index = TrailIndex(self.world.trails)
+            self._route_s = self.world.route.arc_length
+            self._route_psi = self.world.route.tangents
+        return self.world
+
+    # ------------------------------------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
+        world = self.load_world(self._next_map_seed())
+        rng = self._rng
+        self.sim.set_lighting(rng, self.shadow_probability)
+        x0, y0, yaw0 = world.start_pose
+        if self.start_noise:
+            lat, dyaw = rng.uniform(-0.1, 0.1), rng.uniform(-0.15, 0.15)
+            x0, y0, yaw0 = x0 - np.sin(yaw0) * lat, y0 + np.cos(yaw0) * lat, yaw0 + dyaw
+        self.sim.reset_robot((x0, y0, yaw0))
+        ground, rot, _, _ = self.sim.base_state()
+        yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+        self._start_xy, self._start_yaw = ground[:2].copy(), yaw
+        c, s = np.cos(yaw), np.sin(yaw)
+        d = world.goal_xy - self._start_xy
+        self._goal_in_start = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+        self._odom = np.zeros(3)
+        self._odom_scale = 1.0 + np.clip(rng.normal(0, self.odom_scale_std), -3 * self.odom_scale_std,
+                                         3 * self.odom_scale_std)
+        self._gyro_bias = np.clip(rng.normal(0, self.gyro_bias_std), -3 * self.gyro_bias_std, 3 * self.gyro_bias_std)
+        self._step_count = 0
+        self._route_i = int(np.searchsorted(self._route_s, world.start_s))
+        self._contacts: set[int] = set()
+        self._collision_count = 0
+        self._best_progress = float(self._route_s[self._route_i])
+        self._best_progress_step = 0
+        self._pixels, self._mask = self.sim.render()
+        td = self._observe(new_contacts=0, measured=(0.0, 0.0), fresh=True)
+        del td["reward"]  # TorchRL: no reward at reset
+        td.update(self._done_keys(STATUS_RUNNING))
+        return td
+
+    # ------------------------------------------------------------------------------------------------ step
+    def _check_action(self, action: torch.Tensor) -> np.ndarray:
+        a = action.detach().to("cpu", torch.float64).numpy().reshape(-1)
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,) = (v m/s, omega rad/s), got {tuple(action.shape)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        out = (a < self.action_low - 1e-4) | (a > self.action_high + 1e-4)
+        if out.any() and self.action_out_of_range == "raise":
+            raise ValueError(
+                f"action {a.tolist()} outside action_spec: v in [{self.action_low[0]}, {self.action_high[0]}] m/s, "
+                f"omega in [{self.action_low[1]}, {self.action_high[1]}] rad/s "
+                "(pass action_out_of_range='clip' to clip instead)"
+            )
+        return np.clip(a, self.action_low, self.action_high)
+
+    def _step(self, tensordict: TensorDict) -> TensorDict:
+        v_cmd, w_cmd = self._check_action(tensordict["action"])
+        self.sim.step(v_cmd, w_cmd)
+        self._step_count += 1
+        measured = self._update_odometry()
+        contacts = self.sim.obstacle_contacts()
+        new_contacts = len(contacts - self._contacts)
+        self._contacts = contacts
+        self._collision_count += new_contacts
+        fresh = self._step_count % self.camera_period == 0
+        if fresh:
+            self._pixels, self._mask = self.sim.render()
+        td = self._observe(new_contacts=new_contacts, measured=measured, fresh=fresh)
+        td.update(self._done_keys(self._status(td)))
+        td.set(("privileged", "status"), torch.tensor([self._last_status], dtype=torch.int64))
+        return td
+
+    def _update_odometry(self) -> tuple[float, float]:
+        """Integrate wheel encoders (translation) and the gyro (yaw), the usual skid-steer odometry."""
+        dt = self.control_dt_s
+        _, rot, _, ang = self.sim.base_state()
+        v_enc = WHEEL_RADIUS_M * float(np.mean(self.sim.wheel_speeds())) * self._odom_scale
+        yaw_rate = float(ang @ rot[:, 2]) + self._gyro_bias + self._rng.normal(0.0, np.deg2rad(0.5))
+        x, y, th = self._odom
+        th_mid = th + 0.5 * yaw_rate * dt
+        self._odom = np.array([x + v_enc * np.cos(th_mid) * dt, y + v_enc * np.sin(th_mid) * dt,
+                               _wrap(th + yaw_rate * dt)])
+        self._yaw_rate = yaw_rate
+        return v_enc, yaw_rate
+
+    # ------------------------------------------------------------------------------------------------ observe
+    def _nearest_route_point(self, xy: np.ndarray) -> int:
+        """Nearest route point within ±4 m of arc length of the last one, so a winding route that passes near
+        itself cannot make the progress jump."""
+        lo = max(0, self._route_i - 40)
+        hi = min(len(self._route_s), self._route_i + 41)
+        d = np.linalg.norm(self.world.route.points[lo:hi] - xy, axis=1)
+        self._route_i = lo + int(np.argmin(d))
+        return self._route_i
+
+    def _observe(self, new_contacts: int, measured: tuple[float, float], fresh: bool) -> TensorDict:
+        world = self.world
+        ground, rot, lin, _ = self.sim.base_state()
+        xy = ground[:2]
+        yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+        i = self._nearest_route_point(xy)
+        psi = self._route_psi[i]
+        rel = xy - world.route.points[i]
+        lateral = float(np.cos(psi) * rel[1] - np.sin(psi) * rel[0])
+        edge = float(self._trail_index.edge_distance(xy))
+        goal_dist = float(np.linalg.norm(world.goal_xy - xy))
+        progress = float(self._route_s[i])
+        if progress > self._best_progress + self.stuck_progress_m:
+            self._best_progress, self._best_progress_step = progress, self._step_count
+        ox, oy, oth = self._odom
+        c, s = np.cos(oth), np.sin(oth)
+        dg = self._goal_in_start - np.array([ox, oy])
+        goal_rel = np.array([c * dg[0] + s * dg[1], -s * dg[0] + c * dg[1]])
+        roll = float(np.arctan2(rot[2, 1], rot[2, 2]))
+        pitch = float(-np.arcsin(np.clip(rot[2, 0], -1, 1)))
+        self._upright = float(rot[2, 2])
+        self._edge, self._goal_dist = edge, goal_dist
+        f = lambda *v: torch.tensor(v, dtype=torch.float32)  # noqa: E731
+        b = lambda v: torch.tensor([bool(v)])  # noqa: E731
+        return TensorDict(
+            {
+                "pixels": torch.from_numpy(self._pixels.copy()),
+                "trail_mask_gt": torch.from_numpy(self._mask.copy()),
+                "camera_fresh": b(fresh),
+                "lidar": torch.from_numpy(self.sim.lidar(self._rng).astype(np.float32)),
+                "odom": f(*self._odom),
+                "velocity": f(*measured),
+                "imu": f(roll, pitch, measured[1]),
+                "goal_rel": f(*goal_rel),
+                "reward": f(0.0),
+                "privileged": {
+                    "pose": f(xy[0], xy[1], yaw),
+                    "lateral_offset": f(lateral),
+                    "heading_error": f(_wrap(yaw - psi)),
+                    "on_trail": b(edge <= 0.0),
+                    "trail_half_width": f(world.route.widths[i] / 2),
+                    "speed": f(float(lin @ rot[:, 0])),
+                    "collision": b(new_contacts > 0),
+                    "collision_count": torch.tensor([self._collision_count], dtype=torch.int64),
+                    "goal_distance": f(goal_dist),
+                    "goal_reached": b(goal_dist < self.goal_radius_m),
+                    "route_progress": f(progress),
+                    "status": torch.tensor([STATUS_RUNNING], dtype=torch.int64),
+                    "map_seed": torch.tensor([world.seed], dtype=torch.int64),
+                },
+            },
+            batch_size=self.batch_size,
+        )
+
+    def _status(self, td: TensorDict) -> int:
+        if self._goal_dist < self.goal_radius_m:
+            status = STATUS_GOAL
+        elif self._upright < np.cos(np.deg2rad(60)):
+            status = STATUS_FLIPPED
+        elif self._edge > self.off_trail_limit_m:
+            status = STATUS_OFF_TRAIL
+        elif (self._step_count - self._best_progress_step) * self.control_dt_s > self.stuck_time_s:
+            status = STATUS_STUCK
+        elif self._step_count >= self.max_steps:
+            status = STATUS_TIME_LIMIT
+        else:
+            status = STATUS_RUNNING
+        self._last_status = status
+        return status
+
+    @staticmethod
+    def _done_keys(status: int) -> dict:
+        terminated = status in (STATUS_GOAL, STATUS_STUCK, STATUS_OFF_TRAIL, STATUS_FLIPPED)
+        truncated = status == STATUS_TIME_LIMIT
+        return {"done": torch.tensor([terminated or truncated]), "terminated": torch.tensor([terminated]),
+                "truncated": torch.tensor([truncated])}
+
+    # ------------------------------------------------------------------------------------------------ extras
+    def render_rgb(self) -> np.ndarray:
+        """The last camera frame (H, W, 3) uint8, for PixelRenderTransform / VideoRecorder."""
+        return self._pixels.copy()
+
+    def route_follow_action(self, lookahead_m: float = 1.2, speed_mps: float = 0.8) -> torch.Tensor:
+        """A privileged pure-pursuit action along the true route: for datasets, demos and tests, never for the
+        policy (it reads the simulator's truth)."""
+        ground, rot, _, _ = self.sim.base_state()
+        yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+        s_target = self._route_s[self._route_i] + lookahead_m
+        j = min(int(np.searchsorted(self._route_s, s_target)), len(self._route_s) - 1)
+        d = self.world.route.points[j] - ground[:2]
+        y_local = -np.sin(yaw) * d[0] + np.cos(yaw) * d[1]
+        dist2 = max(float(d @ d), 1e-6)
+        omega = float(np.clip(speed_mps * 2.0 * y_local / dist2, self.action_low[1], self.action_high[1]))
+        return torch.tensor([speed_mps, omega], dtype=torch.float32)
+
+    def close(self, *, raise_if_closed: bool = True):
+        if getattr(self, "sim", None) is not None:
+            self.sim.close()
+        return super().close(raise_if_closed=raise_if_closed)
