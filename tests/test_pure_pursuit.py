@@ -1,0 +1,234 @@
+"""PurePursuit: geometry of the goal point, the control law, the RPP options and a closed-loop check."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from tr_forest.modules import PurePursuit, lookahead_point
+
+torch.set_num_threads(1)
+
+LIDAR_ANGLES = torch.linspace(-math.pi, math.pi, 73)[:-1]  # 72 rays, 0 = forward, like the env's default
+
+
+def arc(radius_m: float, length_m: float = 4.0, num_points: int = 41) -> torch.Tensor:
+    """Points on a circle of signed radius (left turn > 0) starting at the robot, tangent to its heading."""
+    s = torch.linspace(0.0, length_m, num_points, dtype=torch.float64)
+    r = abs(radius_m)
+    sign = math.copysign(1.0, radius_m)
+    return torch.stack([r * torch.sin(s / r), sign * r * (1 - torch.cos(s / r))], -1).float()
+
+
+def straight(offset_m: float, length_m: float = 5.0, num_points: int = 21) -> torch.Tensor:
+    x = torch.linspace(0.0, length_m, num_points)
+    return torch.stack([x, torch.full_like(x, offset_m)], -1)
+
+
+def run(pp: PurePursuit, centerline: torch.Tensor, valid: bool = True, **keys: torch.Tensor) -> TensorDict:
+    keys.setdefault("goal_rel", torch.tensor([10.0, 0.0]))  # the default invalid behaviour reads it
+    td = TensorDict({"centerline": centerline, "centerline_valid": torch.tensor([valid]), **keys}, [])
+    return pp(td)
+
+
+@pytest.mark.parametrize("radius_m", [2.0, 5.0, 10.0, -3.0])
+def test_arc_curvature_within_2_percent(radius_m):
+    out = run(PurePursuit(), arc(radius_m))
+    kappa = out["pp_curvature"].item()
+    assert kappa == pytest.approx(1.0 / radius_m, rel=0.02)
+    v, omega = out["pp_action"].tolist()
+    assert v == pytest.approx(0.8)
+    assert omega == pytest.approx(v * kappa, rel=1e-5)
+
+
+@pytest.mark.parametrize("offset_m", [0.3, -0.3, 0.05])
+def test_straight_line_offset_sign_and_value(offset_m):
+    out = run(PurePursuit(lookahead_m=1.0), straight(offset_m))
+    assert out["pp_curvature"].item() == pytest.approx(2 * offset_m / 1.0**2, rel=1e-4)
+    # trail to the left (y > 0) -> turn left (omega > 0, CCW)
+    assert math.copysign(1.0, out["pp_action"][1].item()) == math.copysign(1.0, offset_m)
+
+
+def test_lookahead_interpolates_between_vertices():
+    # |p1| = 0.71 < L = 1 < |p2| = 1.58: the circle crosses segment p1 -> p2 at (sqrt(0.75), 0.5).
+    line = torch.tensor([[0.0, 0.0], [0.5, 0.5], [1.5, 0.5]])
+    goal = lookahead_point(line, torch.tensor([1.0]))
+    torch.testing.assert_close(goal, torch.tensor([math.sqrt(0.75), 0.5]), atol=1e-6, rtol=0)
+    # kappa = 2 y / L^2 = 1.0 exactly; snapping to the vertex (1.5, 0.5) would give 0.4
+    assert run(PurePursuit(lookahead_m=1.0), line)["pp_curvature"].item() == pytest.approx(1.0, abs=1e-5)
+
+
+def test_short_centerline_extrapolates_last_segment():
+    line = torch.tensor([[0.0, 0.0], [0.2, 0.1], [0.4, 0.2]])  # slope 1/2, ends 0.45 m away
+    goal = lookahead_point(line, torch.tensor([1.0]))
+    torch.testing.assert_close(goal, torch.tensor([2 / math.sqrt(5), 1 / math.sqrt(5)]), atol=1e-6, rtol=0)
+
+
+def test_trail_starting_beyond_lookahead_targets_first_point_at_its_distance():
+    out = run(PurePursuit(lookahead_m=1.0), torch.tensor([[3.0, 1.0], [4.0, 1.0]]))
+    assert out["pp_curvature"].item() == pytest.approx(2 * 1.0 / 10.0, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("speed_mps", "expected_m"), [(0.0, 0.6), (0.4, 0.6), (0.8, 1.0), (-0.8, 1.0), (1.0, 1.25), (5.0, 1.5)]
+)
+def test_velocity_scaled_lookahead_clamps(speed_mps, expected_m):
+    pp = PurePursuit(use_velocity_scaled_lookahead=True)
+    assert "velocity" in pp.in_keys
+    out = run(pp, straight(0.2), velocity=torch.tensor([speed_mps, 0.0]))
+    assert out["pp_lookahead_m"].item() == pytest.approx(expected_m)
+    assert out["pp_curvature"].item() == pytest.approx(2 * 0.2 / expected_m**2, rel=1e-4)
+
+
+def test_curvature_regulation_scales_speed_by_radius_ratio():
+    # offset 0.8 at L = 1: g = (0.6, 0.8), kappa = 1.6, r = 0.625 < r_min = 1 -> v = 0.8 * 0.625 = 0.5
+    off = run(PurePursuit(), straight(0.8))
+    on = run(PurePursuit(use_curvature_regulation=True), straight(0.8))
+    assert off["pp_action"][0].item() == pytest.approx(0.8)
+    assert on["pp_action"][0].item() == pytest.approx(0.5, rel=1e-4)
+    assert on["pp_action"][1].item() == pytest.approx(0.5 * 1.6, rel=1e-4)
+    # bends wider than r_min are not slowed
+    assert run(PurePursuit(use_curvature_regulation=True), arc(5.0))["pp_action"][0].item() == pytest.approx(
+        0.8
+    )
+
+
+def test_curvature_regulation_floor_and_omega_saturation_keep_the_arc():
+    # L = 0.5, offset 0.45: kappa = 3.6; regulated 0.8 / 3.6 = 0.22 is floored to 0.25, omega = 0.9
+    reg = run(PurePursuit(lookahead_m=0.5, use_curvature_regulation=True), straight(0.45))
+    assert reg["pp_action"].tolist() == pytest.approx([0.25, 0.9], rel=1e-4)
+    # unregulated omega would be 0.8 * 3.6 = 2.88 > 2: v drops to 2 / 3.6 so omega / v stays kappa
+    sat = run(PurePursuit(lookahead_m=0.5), straight(0.45))
+    v, omega = sat["pp_action"].tolist()
+    assert omega == pytest.approx(2.0)
+    assert v == pytest.approx(2.0 / 3.6, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("angle_rad", "range_m", "expected_v"),
+    [(0.0, 0.65, 0.4), (0.0, 0.2, 0.0), (0.0, 12.0, 0.8), (math.pi / 2, 0.2, 0.8), (0.0, float("nan"), 0.8)],
+)
+def test_proximity_regulation(angle_rad, range_m, expected_v):
+    # v *= clamp((d - 0.3) / (1.0 - 0.3), 0, 1) for the nearest return within +-0.35 rad of forward
+    pp = PurePursuit(use_proximity_regulation=True, lidar_angles_rad=LIDAR_ANGLES)
+    lidar = torch.full((72,), 12.0)
+    lidar[(LIDAR_ANGLES - angle_rad).abs().argmin()] = range_m
+    out = run(pp, straight(0.0), lidar=lidar)
+    assert out["pp_action"][0].item() == pytest.approx(expected_v, abs=1e-5)
+
+
+def test_proximity_lidar_angle_mismatch_is_a_clear_error():
+    pp = PurePursuit(use_proximity_regulation=True, lidar_angles_rad=LIDAR_ANGLES)
+    with pytest.raises(ValueError, match="lidar_angles_rad"):
+        run(pp, straight(0.0), lidar=torch.full((10,), 12.0))
+
+
+@pytest.mark.parametrize(
+    ("behavior", "expected"),
+    [
+        ("stop", [0.0, 0.0]),
+        ("creep", [0.2, 0.0]),
+        ("creep_to_goal", [0.2, math.pi / 4]),
+        ("rotate_to_goal", [0.0, math.pi / 4]),
+    ],
+)
+def test_invalid_centerline_behaviors(behavior, expected):
+    pp = PurePursuit(invalid_behavior=behavior)
+    assert ("goal_rel" in pp.in_keys) == behavior.endswith("_to_goal")
+    out = run(pp, straight(0.5), valid=False, goal_rel=torch.tensor([3.0, 3.0]))
+    assert out["pp_action"].tolist() == pytest.approx(expected, abs=1e-6)
+    assert out["pp_curvature"].item() == 0.0
+
+
+def test_creep_slows_near_obstacles_and_nan_centerline_counts_as_invalid():
+    pp = PurePursuit(use_proximity_regulation=True, lidar_angles_rad=LIDAR_ANGLES, invalid_behavior="creep")
+    lidar = torch.full((72,), 12.0)
+    lidar[36] = 0.65  # straight ahead: half speed
+    line = straight(0.3)
+    line[5] = float("nan")
+    out = run(pp, line, valid=True, lidar=lidar)
+    assert out["pp_action"].tolist() == pytest.approx([0.1, 0.0], abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "centerline",
+    [
+        torch.zeros(20, 2),
+        torch.full((20, 2), float("nan")),
+        torch.tensor([[0.5, 0.2]]).repeat(20, 1),
+        torch.tensor([[0.0, 1e-7], [0.0, 2e-7]]),
+        torch.tensor([[0.4, 0.0]]),
+        torch.tensor([[1e30, -1e30], [float("inf"), 0.0]]),
+        torch.zeros(0, 2),
+    ],
+)
+@pytest.mark.parametrize("valid", [True, False])
+def test_degenerate_inputs_give_finite_bounded_commands(centerline, valid):
+    pp = PurePursuit(use_velocity_scaled_lookahead=True, use_curvature_regulation=True)
+    out = run(
+        pp, centerline, valid=valid, velocity=torch.tensor([float("nan"), 0.0]), goal_rel=torch.zeros(2)
+    )
+    action = out["pp_action"]
+    assert torch.isfinite(action).all() and torch.isfinite(out["pp_curvature"]).all()
+    assert 0.0 <= action[0].item() <= 1.2
+    assert abs(action[1].item()) <= 2.0
+
+
+def test_batched_matches_per_element():
+    lines = torch.stack([arc(2.0), arc(-4.0), straight(0.3, num_points=41), arc(8.0)]).reshape(2, 2, 41, 2)
+    valid = torch.tensor([True, True, False, True]).reshape(2, 2, 1)
+    goal = torch.tensor([[1.0, 1.0], [1.0, -1.0], [0.0, 2.0], [5.0, 0.0]]).reshape(2, 2, 2)
+    pp = PurePursuit()
+    batched = pp(TensorDict({"centerline": lines, "centerline_valid": valid, "goal_rel": goal}, [2, 2]))
+    assert batched["pp_action"].shape == (2, 2, 2)
+    for i in range(2):
+        for j in range(2):
+            single = run(pp, lines[i, j], valid=bool(valid[i, j]), goal_rel=goal[i, j])
+            torch.testing.assert_close(batched["pp_action"][i, j], single["pp_action"])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"lookahead_m": 0.0}, "lookahead_m"),
+        ({"min_lookahead_m": 2.0}, "min_lookahead_m"),
+        ({"desired_speed_mps": 2.0}, "desired_speed_mps"),
+        ({"invalid_behavior": "fly"}, "invalid_behavior"),
+        ({"proximity_stop_m": 1.5}, "proximity_stop_m"),
+        ({"max_angular_speed_radps": float("nan")}, "max_angular_speed_radps"),
+    ],
+)
+def test_bad_config_names_the_parameter(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        PurePursuit(**kwargs)
+
+
+def test_closed_loop_unicycle_tracks_a_5m_circle():
+    """Exact unicycle integration at 10 Hz; the centerline is the circle ahead, sampled like TrailCenterline
+    (20 points over 6 m of arc from the robot's foot on it). Start 0.3 m inside the circle."""
+    radius, dt, steps = 5.0, 0.1, 600
+    center = torch.tensor([0.0, radius], dtype=torch.float64)
+    x, y, theta = 0.0, 0.3, 0.0
+    pp = PurePursuit()
+    valid, goal = torch.tensor([True]), torch.zeros(2)
+    errors = []
+    for step in range(steps):
+        phi = math.atan2(y - center[1].item(), x - center[0].item())
+        angles = phi + torch.linspace(0.0, 6.0, 20, dtype=torch.float64) / radius  # CCW, the robot's way
+        world = center + radius * torch.stack([torch.cos(angles), torch.sin(angles)], -1)
+        rel = world - torch.tensor([x, y], dtype=torch.float64)
+        c, s = math.cos(theta), math.sin(theta)
+        local = torch.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1).float()
+        v, omega = pp.command(local, valid, goal_rel=goal)[0].tolist()
+        if abs(omega) > 1e-9:
+            x += v / omega * (math.sin(theta + omega * dt) - math.sin(theta))
+            y -= v / omega * (math.cos(theta + omega * dt) - math.cos(theta))
+        else:
+            x += v * dt * math.cos(theta)
+            y += v * dt * math.sin(theta)
+        theta += omega * dt
+        if step * dt >= 10.0:  # settled
+            errors.append(abs(math.hypot(x - center[0].item(), y - center[1].item()) - radius))
+    mean_error = sum(errors) / len(errors)
+    assert mean_error < 0.05, mean_error  # measured: 1.4 mm

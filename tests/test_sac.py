@@ -1,0 +1,136 @@
+"""SAC factories: bounds of the actor, the loss on sac_action, learning on a fixed batch, the replay buffer."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from tr_forest.modules import (
+    make_qvalue,
+    make_replay_buffer,
+    make_sac_actor,
+    make_sac_loss,
+    make_sac_optimizer,
+    sac_update,
+)
+
+torch.set_num_threads(1)
+
+OBS_DIM = 30
+ACTION_SPEC = Bounded(low=torch.tensor([-0.3, -2.0]), high=torch.tensor([1.2, 2.0]), shape=(2,))
+
+
+def transitions(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.randn(n, OBS_DIM, generator=g),
+            "sac_action": ACTION_SPEC.low
+            + (ACTION_SPEC.high - ACTION_SPEC.low) * torch.rand(n, 2, generator=g),
+            "next": {
+                "observation": torch.randn(n, OBS_DIM, generator=g),
+                "reward": torch.randn(n, 1, generator=g),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
+
+
+def test_actor_samples_respect_action_bounds():
+    torch.manual_seed(0)
+    actor = make_sac_actor(OBS_DIM, ACTION_SPEC)
+    td = TensorDict({"observation": 50 * torch.randn(2000, OBS_DIM)}, [2000])  # far outside training range
+    for mode in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+        with set_exploration_type(mode), torch.no_grad():
+            a = actor(td.clone())["sac_action"]
+        assert a.shape == (2000, 2)
+        assert torch.isfinite(a).all()
+        assert ((a >= ACTION_SPEC.space.low) & (a <= ACTION_SPEC.space.high)).all()
+
+
+def test_factories_accept_specs_and_build_the_paper_network():
+    obs_spec = Composite(observation=Unbounded(shape=(OBS_DIM,)), lidar=Unbounded(shape=(72,)))
+    actor = make_sac_actor(obs_spec, Composite(action=ACTION_SPEC))
+    linears = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linears] == [256, 256, 256, 4]
+    assert linears[0].in_features == OBS_DIM
+    qnet = make_qvalue(obs_spec, ACTION_SPEC)
+    assert qnet.in_keys == ["observation", "sac_action"]
+    assert qnet.out_keys == ["state_action_value"]
+    assert qnet(transitions(5))["state_action_value"].shape == (5, 1)
+
+
+def test_loss_reads_sac_action_and_has_two_critics():
+    actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC), make_qvalue(OBS_DIM, ACTION_SPEC)
+    loss, _ = make_sac_loss(actor, qnet, ACTION_SPEC)
+    assert "sac_action" in loss.in_keys and "action" not in loss.in_keys
+    assert loss.tensor_keys.action == "sac_action"
+    assert loss.target_entropy.item() == -2.0
+    first_q_weight = next(iter(loss.qvalue_network_params.flatten_keys().values()))
+    assert first_q_weight.shape[0] == 2
+
+
+def test_200_updates_on_a_fixed_batch_halve_the_critic_loss():
+    torch.manual_seed(0)
+    actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC), make_qvalue(OBS_DIM, ACTION_SPEC)
+    loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+    optimizer = make_sac_optimizer(loss)
+    assert len(optimizer.param_groups) == 3
+    batch = transitions(128)
+    target_before = loss.target_qvalue_network_params.clone()
+    first = sac_update(loss, optimizer, updater, batch.clone())
+    history = [sac_update(loss, optimizer, updater, batch.clone())["loss_qvalue"].item() for _ in range(199)]
+    start, end = first["loss_qvalue"].item(), sum(history[-10:]) / 10
+    assert end < 0.1 * start, (start, end)  # measured: 6.9 -> 0.07
+    assert not first["loss_qvalue"].requires_grad
+    for key in ("loss_actor", "loss_alpha", "alpha", "entropy"):
+        assert torch.isfinite(first[key])
+    moved = loss.target_qvalue_network_params - target_before
+    assert sum(v.abs().sum().item() for v in moved.values(True, True)) > 0  # SoftUpdate ran
+
+
+@pytest.mark.parametrize("memmap", [False, True])
+def test_replay_buffer_extend_and_sample_shapes(memmap, tmp_path):
+    rb = make_replay_buffer(size=1000, batch_size=128, scratch_dir=str(tmp_path / "rb") if memmap else None)
+    rb.extend(transitions(300))
+    assert len(rb) == 300
+    batch = rb.sample()
+    assert batch.batch_size == (128,)
+    assert batch["observation"].shape == (128, OBS_DIM)
+    assert batch["sac_action"].shape == (128, 2)
+    assert batch["next", "reward"].shape == (128, 1)
+    assert "index" in batch
+    if memmap:
+        assert any((tmp_path / "rb").rglob("*.memmap"))
+
+
+@pytest.mark.parametrize(
+    ("build", "name"),
+    [
+        (lambda: make_sac_actor(OBS_DIM, Unbounded(shape=(2,))), "action_spec"),
+        (lambda: make_sac_actor(0, ACTION_SPEC), "observation"),
+        (lambda: make_sac_actor(Composite(lidar=Unbounded(shape=(3,))), ACTION_SPEC), "observation"),
+        (lambda: make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=()), "hidden"),
+        (lambda: make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(256, -1)), "hidden"),
+        (lambda: make_replay_buffer(size=0), "size"),
+    ],
+)
+def test_bad_factory_arguments_name_the_parameter(build, name):
+    with pytest.raises(ValueError, match=name):
+        build()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [({"gamma": 1.5}, "gamma"), ({"tau": 0.0}, "tau"), ({"loss_function": "huber"}, "loss_function")],
+)
+def test_bad_loss_arguments_name_the_parameter(kwargs, name):
+    actor, qnet = (
+        make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(8,)),
+        make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(8,)),
+    )
+    with pytest.raises(ValueError, match=name):
+        make_sac_loss(actor, qnet, ACTION_SPEC, **kwargs)

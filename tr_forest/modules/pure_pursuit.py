@@ -1,0 +1,389 @@
+"""Pure Pursuit on the perceived trail centerline (paper eqs. 8-13), with Nav2 RPP-style options.
+
+The whole controller is in this file: ``PurePursuit.command`` is the control law on plain tensors,
+``PurePursuit.forward`` reads and writes the tensordict keys, ``lookahead_point`` finds the goal point on the
+polyline, and ``fallback_command`` says what to do when no trail is seen (shared with the naive baseline so
+the "without Pure Pursuit" ablation differs only in the tracking law).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+INVALID_BEHAVIORS = ("stop", "creep", "creep_to_goal", "rotate_to_goal")
+_EPS = 1e-6
+
+
+def clean_centerline(
+    centerline: torch.Tensor, centerline_valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """NaN-free float points [..., K, 2] and a validity flag [..., 1], False for empty or non-finite lines.
+
+    Perception may fill an unseen trail with NaN; treating it as "no trail" keeps NaN out of every command.
+    """
+    if centerline.ndim < 2 or centerline.shape[-1] != 2:
+        raise ValueError(f"centerline must be [..., K, 2], got shape {tuple(centerline.shape)}")
+    if not centerline.is_floating_point():
+        centerline = centerline.float()
+    flag_shape = (*centerline.shape[:-2], 1)
+    finite = torch.isfinite(centerline).all(dim=-1).all(dim=-1, keepdim=True)
+    valid = centerline_valid.to(torch.bool).reshape(flag_shape) & finite & (centerline.shape[-2] > 0)
+    return torch.nan_to_num(centerline, nan=0.0, posinf=0.0, neginf=0.0), valid
+
+
+def gather_point(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """points [..., K, 2] at integer index [..., 1] -> [..., 2]."""
+    return points.gather(-2, index.unsqueeze(-1).expand(*index.shape, 2)).squeeze(-2)
+
+
+def lookahead_point(centerline: torch.Tensor, lookahead_m: torch.Tensor) -> torch.Tensor:
+    """The goal point g on the polyline ``centerline`` [..., K, 2] at Euclidean distance ``lookahead_m``.
+
+    The paper (eq. 11) asks for ``||g - robot|| = L_d`` on the curve. Vertices are ordered from the robot
+    outward, so:
+
+    * Interpolated, not snapped: g is the exact intersection of the circle of radius L_d with the first
+      segment that leaves it (first vertex ``j`` with ``|p_j| >= L_d``, segment ``p_{j-1} -> p_j``).
+    * Centerline shorter than L_d (every vertex inside the circle): extrapolate along the last segment's
+      direction until the circle. A forward camera sees a short trail in tight curves and occlusions;
+      extrapolating keeps the distance at L_d (so eq. 8's kappa stays consistent) rather than steering at a
+      point that gets ever closer. A degenerate last segment (zero length, or K = 1) gives the last vertex.
+    * Trail starting beyond L_d (first vertex already outside: the robot is more than L_d off the trail, or
+      a centerline that starts ahead of the robot): g is the first vertex itself, the nearest trail point;
+      the caller uses its real distance.
+
+    Args:
+        centerline: [..., K, 2] points (x forward, y left) in the robot frame, metres, K >= 1.
+        lookahead_m: [..., 1] lookahead distance per batch element, > 0.
+
+    Returns:
+        [..., 2] goal point in the robot frame.
+    """
+    num_points = centerline.shape[-2]
+    dist = centerline.norm(dim=-1)
+    outside = dist >= lookahead_m
+    any_outside = outside.any(dim=-1, keepdim=True)
+    # argmax returns the first maximum, i.e. the first vertex outside the circle.
+    first_out = outside.to(torch.uint8).argmax(dim=-1, keepdim=True)
+    end = torch.where(any_outside, first_out, torch.full_like(first_out, num_points - 1))
+    start = (end - 1).clamp_min(0)
+    a = gather_point(centerline, start)
+    b = gather_point(centerline, end)
+    direction = b - a
+    # Segment case: ray from a (inside the circle) towards b; extrapolation case: ray from b onwards.
+    origin = torch.where(any_outside, a, b)
+    # Solve |origin + t * direction| = L for the root t >= 0. |origin| < L, so the discriminant is positive.
+    dd = (direction * direction).sum(-1, keepdim=True)
+    od = (origin * direction).sum(-1, keepdim=True)
+    oo = (origin * origin).sum(-1, keepdim=True)
+    disc = (od * od - dd * (oo - lookahead_m * lookahead_m)).clamp_min(0.0)
+    t = (disc.sqrt() - od) / dd.clamp_min(_EPS)
+    on_circle = origin + t * direction
+    degenerate = dd < _EPS
+    goal = torch.where(degenerate, b, on_circle)
+    starts_outside = any_outside & (first_out == 0)
+    return torch.where(starts_outside, centerline[..., 0, :], goal)
+
+
+def fallback_command(
+    behavior: str,
+    speed_mps: torch.Tensor,
+    goal_rel: torch.Tensor | None,
+    goal_heading_gain: float,
+    max_angular_speed_radps: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(v, omega), each [..., 1], when ``centerline_valid`` is False. ``behavior`` is one of:
+
+    * ``"stop"``: (0, 0). Safest, but a robot that stops whenever the trail is occluded never finishes.
+    * ``"creep"``: (speed, 0), straight ahead.
+    * ``"creep_to_goal"``: (speed, clip(goal_heading_gain * bearing)): creep forward while turning toward the
+      odometry goal, so a trail lost in a bend is found again on the goal's side.
+    * ``"rotate_to_goal"``: (0, clip(goal_heading_gain * bearing)): turn in place to face the goal.
+
+    ``speed_mps`` [..., 1] already includes any proximity scaling, so a creep still slows near obstacles.
+    ``goal_rel`` [..., 2] is the goal in the robot frame (needed by the ``*_to_goal`` behaviours).
+    """
+    zero = torch.zeros_like(speed_mps)
+    if behavior == "stop":
+        return zero, zero
+    if behavior == "creep":
+        return speed_mps, zero
+    if behavior not in INVALID_BEHAVIORS:
+        raise ValueError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {behavior!r}")
+    if goal_rel is None:
+        raise ValueError(f"invalid_behavior={behavior!r} needs goal_rel")
+    bearing = torch.atan2(goal_rel[..., 1:2], goal_rel[..., 0:1])
+    omega = (goal_heading_gain * bearing).clamp(-max_angular_speed_radps, max_angular_speed_radps)
+    return (speed_mps if behavior == "creep_to_goal" else zero), omega
+
+
+def check_positive(**values: float) -> None:
+    """Raise ValueError naming the first keyword that is not a finite number > 0."""
+    for name, value in values.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+class PurePursuit(TensorDictModuleBase):
+    """Pure Pursuit on the perceived trail centerline, writing ``pp_action`` = (v m/s, omega rad/s).
+
+    Control law (paper eqs. 8-12): pick the goal point g on ``centerline`` at distance L_d (interpolated along
+    the polyline, see ``lookahead_point``), curvature kappa = 2 y_g / d^2 with d = |g| the actual distance
+    (= L_d except when the trail starts beyond L_d), commanded speed v (constant, optionally regulated), and
+    omega = v * kappa. If |omega| would exceed ``max_angular_speed_radps``, v is lowered to
+    ``max_angular_speed_radps / |kappa|`` so the robot still drives the arc through g (clipping omega alone
+    would widen the turn and cut the trail). Finally v is clipped to [0, ``max_linear_speed_mps``] and omega
+    to +-``max_angular_speed_radps``. v is never negative: reversing on a trail is left to SAC.
+
+    Defaults reproduce the paper's controller: fixed L_d, constant speed. The Nav2 Regulated Pure Pursuit
+    features are opt-in by name, so "full model vs ablation" compares against the paper's Pure Pursuit and each
+    feature is one config switch.
+
+    ==================================  ===============  =======  ==========================================
+    parameter                           default          unit     effect
+    ==================================  ===============  =======  ==========================================
+    ``lookahead_m``                     1.0              m        L_d when velocity scaling is off. Trails
+                                                                  are 0.6-1.2 m wide with bends of a few m
+                                                                  radius: 1 m reaches past the ~0.5 m ahead
+                                                                  of the robot the camera never sees (that
+                                                                  part is extrapolated by TrailCenterline),
+                                                                  damps the heading oscillation
+                                                                  of shorter L_d, and entering a 2 m radius
+                                                                  bend cuts the corner by about the chord's
+                                                                  sagitta, L_d^2 / (8 R) ~ 6 cm.
+    ``desired_speed_mps``               0.8              m/s      cruise v before regulation: 2/3 of the
+                                                                  robot's 1.2 m/s, leaving SAC room above;
+                                                                  at 5 Hz perception the robot moves 16 cm per
+                                                                  frame, under the 0.1-0.4 m lateral margin
+                                                                  of a 0.4 m wide robot on the trail.
+    ``max_linear_speed_mps``            1.2              m/s      v clipped to [0, this] (robot v_max).
+    ``max_angular_speed_radps``         2.0              rad/s    |omega| limit (robot omega_max); v is
+                                                                  reduced to keep kappa when it binds.
+    ``use_velocity_scaled_lookahead``   False            -        L_d = clamp(|v_measured| *
+                                                                  ``lookahead_time_s``, min, max): look
+                                                                  further when faster (reads ``velocity``).
+    ``lookahead_time_s``                1.25             s        at cruise speed gives 1.0 m, the fixed L_d.
+    ``min_lookahead_m``                 0.6              m        floor of the scaled L_d (at standstill).
+    ``max_lookahead_m``                 1.5              m        cap of the scaled L_d (at 1.2 m/s).
+    ``use_curvature_regulation``        False            -        if the arc radius r = 1/|kappa| is below
+                                                                  ``curvature_min_radius_m``, v is scaled
+                                                                  by r / r_min (slower in tight bends).
+    ``curvature_min_radius_m``          1.0              m        r_min: bends tighter than this slow down.
+    ``regulated_min_speed_mps``         0.25             m/s      floor of the curvature-regulated v (so a
+                                                                  hairpin is not crawled at ~0 m/s).
+    ``use_proximity_regulation``        False            -        v (trail and creep) is scaled by
+                                                                  clamp((d - stop) / (slow - stop), 0, 1),
+                                                                  d = min LiDAR range in the forward sector
+                                                                  (reads ``lidar``).
+    ``proximity_slow_m``                1.0              m        obstacles nearer than this start slowing.
+    ``proximity_stop_m``                0.3              m        v = 0 at this range: 0.25 m half-length of
+                                                                  the chassis plus 5 cm.
+    ``proximity_sector_rad``            0.35             rad      half-width of the forward sector (+-20 deg:
+                                                                  ~0.7 m wide at 1 m, the trail itself), so
+                                                                  trees beside the trail do not slow it.
+    ``lidar_angles_rad``                None             rad      ray angles (``env.lidar_angles_rad``, 0 =
+                                                                  forward, CCW+); None: all rays count.
+    ``invalid_behavior``                "creep_to_goal"  -        when ``centerline_valid`` is False: one of
+                                                                  "stop", "creep", "creep_to_goal",
+                                                                  "rotate_to_goal" (see
+                                                                  ``fallback_command``). Default: occlusions
+                                                                  (logs, branches) are short, so keep moving
+                                                                  slowly toward the odometry goal; stopping
+                                                                  would stall episodes.
+    ``creep_speed_mps``                 0.2              m/s      v of the creep behaviours.
+    ``goal_heading_gain``               1.0              1/s      omega = gain * goal bearing (rad) in the
+                                                                  "*_to_goal" behaviours, clipped.
+    ``out_key``                         "pp_action"      -        where (v, omega) is written.
+    ==================================  ===============  =======  ==========================================
+
+    Keys read (only those the configuration needs): ``centerline`` [..., K, 2] float (robot frame, metres,
+    ordered from the robot outward), ``centerline_valid`` [..., 1] bool, ``velocity`` [..., 2] (with
+    velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation), ``goal_rel`` [..., 2] (with
+    the "*_to_goal" behaviours). Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of
+    the trail, 1/m, left positive, 0 when the centerline is invalid; read by ``ActionBlend(mode="curvature")``)
+    and ``pp_lookahead_m`` [..., 1] (for logging). Any leading batch dims; non-finite centerline points mark the centerline
+    invalid, non-finite LiDAR ranges count as "no return", so the output never holds NaN.
+    """
+
+    def __init__(
+        self,
+        lookahead_m: float = 1.0,
+        desired_speed_mps: float = 0.8,
+        max_linear_speed_mps: float = 1.2,
+        max_angular_speed_radps: float = 2.0,
+        use_velocity_scaled_lookahead: bool = False,
+        lookahead_time_s: float = 1.25,
+        min_lookahead_m: float = 0.6,
+        max_lookahead_m: float = 1.5,
+        use_curvature_regulation: bool = False,
+        curvature_min_radius_m: float = 1.0,
+        regulated_min_speed_mps: float = 0.25,
+        use_proximity_regulation: bool = False,
+        proximity_slow_m: float = 1.0,
+        proximity_stop_m: float = 0.3,
+        proximity_sector_rad: float = 0.35,
+        lidar_angles_rad: Sequence[float] | torch.Tensor | None = None,
+        invalid_behavior: str = "creep_to_goal",
+        creep_speed_mps: float = 0.2,
+        goal_heading_gain: float = 1.0,
+        out_key: str = "pp_action",
+    ) -> None:
+        super().__init__()
+        check_positive(
+            lookahead_m=lookahead_m,
+            max_linear_speed_mps=max_linear_speed_mps,
+            max_angular_speed_radps=max_angular_speed_radps,
+            lookahead_time_s=lookahead_time_s,
+            min_lookahead_m=min_lookahead_m,
+            max_lookahead_m=max_lookahead_m,
+            curvature_min_radius_m=curvature_min_radius_m,
+            proximity_slow_m=proximity_slow_m,
+            proximity_sector_rad=proximity_sector_rad,
+            goal_heading_gain=goal_heading_gain,
+        )
+        if not 0.0 <= desired_speed_mps <= max_linear_speed_mps:
+            raise ValueError(
+                f"desired_speed_mps must be in [0, max_linear_speed_mps={max_linear_speed_mps}], "
+                f"got {desired_speed_mps}"
+            )
+        if min_lookahead_m > max_lookahead_m:
+            raise ValueError(
+                f"min_lookahead_m ({min_lookahead_m}) must be <= max_lookahead_m ({max_lookahead_m})"
+            )
+        if not 0.0 <= regulated_min_speed_mps <= max_linear_speed_mps:
+            raise ValueError(
+                f"regulated_min_speed_mps must be in [0, max_linear_speed_mps], got {regulated_min_speed_mps}"
+            )
+        if not 0.0 <= proximity_stop_m < proximity_slow_m:
+            raise ValueError(
+                f"proximity_stop_m must be in [0, proximity_slow_m={proximity_slow_m}), got {proximity_stop_m}"
+            )
+        if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
+            raise ValueError(f"creep_speed_mps must be in [0, max_linear_speed_mps], got {creep_speed_mps}")
+        if invalid_behavior not in INVALID_BEHAVIORS:
+            raise ValueError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {invalid_behavior!r}")
+
+        self.lookahead_m = float(lookahead_m)
+        self.desired_speed_mps = float(desired_speed_mps)
+        self.max_linear_speed_mps = float(max_linear_speed_mps)
+        self.max_angular_speed_radps = float(max_angular_speed_radps)
+        self.use_velocity_scaled_lookahead = bool(use_velocity_scaled_lookahead)
+        self.lookahead_time_s = float(lookahead_time_s)
+        self.min_lookahead_m = float(min_lookahead_m)
+        self.max_lookahead_m = float(max_lookahead_m)
+        self.use_curvature_regulation = bool(use_curvature_regulation)
+        self.curvature_min_radius_m = float(curvature_min_radius_m)
+        self.regulated_min_speed_mps = float(regulated_min_speed_mps)
+        self.use_proximity_regulation = bool(use_proximity_regulation)
+        self.proximity_slow_m = float(proximity_slow_m)
+        self.proximity_stop_m = float(proximity_stop_m)
+        self.proximity_sector_rad = float(proximity_sector_rad)
+        self.invalid_behavior = invalid_behavior
+        self.creep_speed_mps = float(creep_speed_mps)
+        self.goal_heading_gain = float(goal_heading_gain)
+        if lidar_angles_rad is None:
+            self.lidar_angles_rad = None
+        else:
+            self.register_buffer(
+                "lidar_angles_rad", torch.as_tensor(lidar_angles_rad, dtype=torch.float32).flatten()
+            )
+
+        self.in_keys = ["centerline", "centerline_valid"]
+        if self.use_velocity_scaled_lookahead:
+            self.in_keys.append("velocity")
+        if self.use_proximity_regulation:
+            self.in_keys.append("lidar")
+        if self.invalid_behavior.endswith("_to_goal"):
+            self.in_keys.append("goal_rel")
+        self.out_keys = [out_key, "pp_curvature", "pp_lookahead_m"]
+
+    def _lookahead(self, velocity: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
+        if not self.use_velocity_scaled_lookahead:
+            return torch.full_like(like, self.lookahead_m)
+        if velocity is None:
+            raise ValueError("use_velocity_scaled_lookahead=True needs velocity")
+        speed = torch.nan_to_num(velocity[..., 0:1], nan=0.0, posinf=0.0, neginf=0.0).abs()
+        return (speed * self.lookahead_time_s).clamp(self.min_lookahead_m, self.max_lookahead_m).to(like)
+
+    def _proximity_scale(self, lidar: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
+        if not self.use_proximity_regulation:
+            return torch.ones_like(like)
+        if lidar is None:
+            raise ValueError("use_proximity_regulation=True needs lidar")
+        ranges = torch.nan_to_num(lidar.to(like), nan=math.inf, neginf=math.inf)
+        if self.lidar_angles_rad is not None:
+            if self.lidar_angles_rad.numel() != ranges.shape[-1]:
+                raise ValueError(
+                    f"lidar_angles_rad has {self.lidar_angles_rad.numel()} angles but lidar has "
+                    f"{ranges.shape[-1]} rays"
+                )
+            in_sector = self.lidar_angles_rad.abs() <= self.proximity_sector_rad
+            ranges = torch.where(in_sector, ranges, torch.full_like(ranges, math.inf))
+        nearest = ranges.amin(dim=-1, keepdim=True)
+        scale = (nearest - self.proximity_stop_m) / (self.proximity_slow_m - self.proximity_stop_m)
+        return scale.clamp(0.0, 1.0)
+
+    def command(
+        self,
+        centerline: torch.Tensor,
+        centerline_valid: torch.Tensor,
+        velocity: torch.Tensor | None = None,
+        lidar: torch.Tensor | None = None,
+        goal_rel: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1])."""
+        points, valid = clean_centerline(centerline, centerline_valid)
+        like = valid.to(points.dtype)
+
+        lookahead = self._lookahead(velocity, like)
+        proximity = self._proximity_scale(lidar, like)
+
+        if points.shape[-2] == 0:
+            kappa = torch.zeros_like(like)
+        else:
+            goal = lookahead_point(points, lookahead)
+            dist_sq = (goal * goal).sum(-1, keepdim=True)
+            kappa = 2.0 * goal[..., 1:2] / dist_sq.clamp_min(_EPS)
+
+        speed = torch.full_like(like, self.desired_speed_mps)
+        if self.use_curvature_regulation:
+            radius_ratio = 1.0 / (kappa.abs() * self.curvature_min_radius_m).clamp_min(_EPS)
+            floor = min(self.regulated_min_speed_mps, self.desired_speed_mps)
+            speed = (speed * radius_ratio.clamp(max=1.0)).clamp_min(floor)
+        speed = speed * proximity
+        # Keep the arc through g when omega saturates: slow down instead of widening the turn.
+        speed = torch.minimum(speed, self.max_angular_speed_radps / kappa.abs().clamp_min(_EPS))
+        speed = speed.clamp(0.0, self.max_linear_speed_mps)
+        omega = speed * kappa
+
+        v_fb, omega_fb = fallback_command(
+            self.invalid_behavior,
+            self.creep_speed_mps * proximity,
+            None if goal_rel is None else torch.nan_to_num(goal_rel.to(like)),
+            self.goal_heading_gain,
+            self.max_angular_speed_radps,
+        )
+        v = torch.where(valid, speed, v_fb).clamp(0.0, self.max_linear_speed_mps)
+        omega = torch.where(valid, omega, omega_fb)
+        omega = omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
+        kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
+        return torch.cat([v, omega], dim=-1), kappa, lookahead
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action, kappa, lookahead = self.command(
+            tensordict.get("centerline"),
+            tensordict.get("centerline_valid"),
+            velocity=tensordict.get("velocity", None),
+            lidar=tensordict.get("lidar", None),
+            goal_rel=tensordict.get("goal_rel", None),
+        )
+        out_key, curvature_key, lookahead_key = self.out_keys
+        tensordict.set(out_key, action)
+        tensordict.set(curvature_key, kappa)
+        tensordict.set(lookahead_key, lookahead)
+        return tensordict

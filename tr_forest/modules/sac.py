@@ -1,0 +1,287 @@
+"""Soft Actor-Critic for tr-forest: actor, critics, loss, optimiser, replay buffer and one update step.
+
+The paper's SAC (Section "Network architectures and parameters"): one stochastic actor and two Q-networks,
+each three fully connected layers of 256 ReLU units; automatic entropy tuning; gamma 0.99; a replay buffer of
+1M transitions; mini-batches of 128; Adam with lr 3e-4. Every default below is one of those numbers, or
+TorchRL's ``sota-implementations/sac`` choice where the paper says nothing (tau 0.005, scale_lb 0.1).
+
+Key contract (docs/KEYS.md, DESIGN.md): the actor reads ``observation`` and writes ``sac_action`` (not
+``action``), the critics read ``observation`` + ``sac_action``, and the loss is told so with
+``SACLoss.set_keys(action="sac_action")``. The env executes the *blended* ``action``; SAC learns Q(s, a_SAC)
+of the MDP whose dynamics include the deterministic Pure Pursuit blend (a residual policy), so the actor's
+log-probabilities refer to the action it actually sampled.
+
+Typical use (one factory call per part, as in the recipe)::
+
+    actor = make_sac_actor(env.observation_spec, env.action_spec)
+    qnet = make_qvalue(env.observation_spec, env.action_spec)
+    loss, updater = make_sac_loss(actor, qnet, env.action_spec)
+    optimizer = make_sac_optimizer(loss)
+    rb = make_replay_buffer(scratch_dir="runs/rb")
+    rb.extend(data.reshape(-1).select(*loss.in_keys))
+    metrics = sac_update(loss, optimizer, updater, rb.sample())
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import (
+    Bounded,
+    Composite,
+    LazyMemmapStorage,
+    LazyTensorStorage,
+    TensorDictReplayBuffer,
+    TensorSpec,
+)
+from torchrl.data.replay_buffers import RandomSampler
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
+
+OBSERVATION_KEY = "observation"
+SAC_ACTION_KEY = "sac_action"
+LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+
+
+# Bad config, wrong spec types included, raises ValueError naming the parameter (project convention), hence
+# the TRY004 waivers below.
+def _feature_dim(spec_or_dim: int | TensorSpec, name: str, key: str) -> int:
+    """Last-dim size of a flat input, from an int, a spec, or a Composite holding ``key``."""
+    if isinstance(spec_or_dim, bool):
+        raise ValueError(f"{name} must be an int or a TensorSpec, got a bool")  # noqa: TRY004
+    if isinstance(spec_or_dim, int):
+        dim = spec_or_dim
+    elif isinstance(spec_or_dim, Composite):
+        if key not in spec_or_dim.keys(True):
+            raise ValueError(
+                f"{name} is a Composite without a {key!r} entry (has {list(spec_or_dim.keys())})"
+            )
+        dim = spec_or_dim[key].shape[-1]
+    elif isinstance(spec_or_dim, TensorSpec):
+        if len(spec_or_dim.shape) == 0:
+            raise ValueError(f"{name} must have at least one dimension, got shape {tuple(spec_or_dim.shape)}")
+        dim = spec_or_dim.shape[-1]
+    else:
+        raise ValueError(f"{name} must be an int or a TensorSpec, got {type(spec_or_dim).__name__}")  # noqa: TRY004
+    if dim <= 0:
+        raise ValueError(f"{name} must give a positive feature size, got {dim}")
+    return int(dim)
+
+
+def _bounded_action_spec(action_spec: TensorSpec) -> Bounded:
+    """The Bounded (v, omega) spec; TanhNormal needs finite bounds, so anything else is a config error."""
+    if isinstance(action_spec, Composite):
+        if "action" not in action_spec.keys(True):
+            raise ValueError("action_spec is a Composite without an 'action' entry")
+        action_spec = action_spec["action"]
+    if not isinstance(action_spec, Bounded):
+        raise ValueError(  # noqa: TRY004
+            f"action_spec must be a torchrl.data.Bounded spec (TanhNormal needs finite bounds), "
+            f"got {type(action_spec).__name__}"
+        )
+    return action_spec
+
+
+def _check_hidden(hidden: Sequence[int]) -> list[int]:
+    hidden = list(hidden)
+    if not hidden or any(not isinstance(h, int) or isinstance(h, bool) or h <= 0 for h in hidden):
+        raise ValueError(f"hidden must be a non-empty sequence of positive ints, got {hidden}")
+    return hidden
+
+
+def make_sac_actor(
+    observation: int | TensorSpec,
+    action_spec: TensorSpec,
+    hidden: Sequence[int] = (256, 256, 256),
+    scale_lb: float = 0.1,
+) -> ProbabilisticActor:
+    """Build the SAC actor: ``observation`` -> TanhNormal over the action box -> ``sac_action``.
+
+    Args:
+        observation: the observation size, or a spec whose last dim is it (a Composite such as
+            ``env.observation_spec`` is searched for its ``"observation"`` entry).
+        action_spec: a ``Bounded`` spec for (v m/s, omega rad/s) (or a Composite holding ``"action"``); the
+            TanhNormal is squashed to exactly these bounds, so samples always respect them.
+        hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
+        scale_lb: lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing.
+
+    Returns:
+        A ``ProbabilisticActor`` reading ``observation`` and writing ``loc``, ``scale`` and ``sac_action``;
+        it samples under ``ExplorationType.RANDOM`` (training) and returns ``tanh(loc)`` scaled to the bounds
+        under ``DETERMINISTIC`` (evaluation).
+    """
+    obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
+    action_spec = _bounded_action_spec(action_spec)
+    hidden = _check_hidden(hidden)
+    if scale_lb <= 0:
+        raise ValueError(f"scale_lb must be > 0, got {scale_lb}")
+    action_dim = action_spec.shape[-1]
+    net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=nn.ReLU),
+        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
+    )
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        out_keys=[SAC_ACTION_KEY],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={
+            "low": action_spec.space.low,
+            "high": action_spec.space.high,
+            "tanh_loc": False,
+        },
+        default_interaction_type=ExplorationType.RANDOM,
+        return_log_prob=False,
+    )
+
+
+def make_qvalue(
+    observation: int | TensorSpec,
+    action: int | TensorSpec,
+    hidden: Sequence[int] = (256, 256, 256),
+) -> ValueOperator:
+    """Build one soft Q-network Q(observation, sac_action) -> ``state_action_value`` [..., 1].
+
+    ``SACLoss`` copies it into ``num_qvalue_nets`` (two, as in the paper) independently initialised,
+    vmapped critics and keeps their target copies.
+
+    Args:
+        observation: the observation size or a spec (see ``make_sac_actor``).
+        action: the action size or the action spec (its last dim is used).
+        hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
+    """
+    obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
+    action_dim = _feature_dim(action, "action", "action")
+    hidden = _check_hidden(hidden)
+    return ValueOperator(
+        MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=hidden, activation_class=nn.ReLU),
+        in_keys=[OBSERVATION_KEY, SAC_ACTION_KEY],
+        # ValueOperator names its output "state_value" unless an in_key is literally "action"; SACLoss reads
+        # "state_action_value", so without this the critic output is silently missing from the loss.
+        out_keys=["state_action_value"],
+    )
+
+
+def make_sac_loss(
+    actor: ProbabilisticActor,
+    qnet: TensorDictModule,
+    action_spec: TensorSpec,
+    gamma: float = 0.99,
+    alpha_init: float = 1.0,
+    target_entropy: str | float = "auto",
+    loss_function: str = "l2",
+    tau: float = 0.005,
+) -> tuple[SACLoss, SoftUpdate]:
+    """Build the SAC v2 loss (no V-network) trained on ``sac_action``, and its Polyak target updater.
+
+    Args:
+        actor: from ``make_sac_actor``.
+        qnet: from ``make_qvalue``; the loss holds two copies (the paper's twin critics, min of both in eq. 7).
+        action_spec: the action spec; used by ``target_entropy="auto"`` (= -action_dim).
+        gamma: discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)``
+            raises in TorchRL 0.14.
+        alpha_init: initial entropy temperature; alpha is learned (the paper's automatic tuning).
+        target_entropy: ``"auto"`` or a float.
+        loss_function: critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6).
+        tau: Polyak rate of the target critics (target <- (1 - tau) target + tau online).
+
+    Returns:
+        ``(loss, updater)``; call ``updater.step()`` after every optimiser step (``sac_update`` does).
+    """
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau must be in (0, 1], got {tau}")
+    if alpha_init <= 0:
+        raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
+    if loss_function not in LOSS_FUNCTIONS:
+        raise ValueError(f"loss_function must be one of {LOSS_FUNCTIONS}, got {loss_function!r}")
+    if not (target_entropy == "auto" or isinstance(target_entropy, (int, float))):
+        raise ValueError(f"target_entropy must be 'auto' or a number, got {target_entropy!r}")
+    loss = SACLoss(
+        actor_network=actor,
+        qvalue_network=qnet,
+        num_qvalue_nets=2,
+        loss_function=loss_function,
+        alpha_init=alpha_init,
+        fixed_alpha=False,
+        target_entropy=target_entropy,
+        action_spec=_bounded_action_spec(action_spec),
+    )
+    loss.set_keys(action=SAC_ACTION_KEY)
+    loss.make_value_estimator(gamma=gamma)
+    return loss, SoftUpdate(loss, tau=tau)
+
+
+def make_sac_optimizer(loss: SACLoss, lr: float = 3e-4) -> torch.optim.Optimizer:
+    """Three Adams (actor, critics, log-alpha) grouped so one ``step()``/``zero_grad()`` drives them all.
+
+    Separate optimisers keep the per-group Adam statistics apart, as in TorchRL's SAC recipe; the paper uses
+    the same lr (3e-4) for all three.
+    """
+    if lr <= 0:
+        raise ValueError(f"lr must be > 0, got {lr}")
+    optimizers = [
+        torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), lr=lr),
+        torch.optim.Adam(list(loss.qvalue_network_params.flatten_keys().values()), lr=lr),
+    ]
+    if loss.log_alpha.requires_grad:
+        optimizers.append(torch.optim.Adam([loss.log_alpha], lr=lr))
+    return group_optimizers(*optimizers)
+
+
+def make_replay_buffer(
+    size: int = 1_000_000,
+    batch_size: int = 128,
+    scratch_dir: str | None = None,
+) -> TensorDictReplayBuffer:
+    """Uniform replay buffer of transitions (paper: 1M capacity, batches of 128).
+
+    Args:
+        size: capacity in transitions.
+        batch_size: transitions per ``sample()``.
+        scratch_dir: if given, a ``LazyMemmapStorage`` backed by files there (1M transitions need not fit in
+            RAM; files are sparse until written). ``existsok=True`` so a re-run with the same directory does
+            not fail. ``None`` keeps everything in memory (``LazyTensorStorage``, fastest to sample).
+
+    Extend it with ``data.reshape(-1).select(*loss.in_keys)``: only the keys the loss reads are worth 1M
+    copies. ``sample()`` returns a TensorDict of ``[batch_size]`` with an extra ``index`` entry.
+    """
+    if size <= 0:
+        raise ValueError(f"size must be > 0, got {size}")
+    if batch_size <= 0:
+        raise ValueError(f"batch_size must be > 0, got {batch_size}")
+    if scratch_dir is None:
+        storage = LazyTensorStorage(size)
+    else:
+        storage = LazyMemmapStorage(size, scratch_dir=scratch_dir, existsok=True)
+    return TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
+
+
+def sac_update(
+    loss: SACLoss,
+    optimizer: torch.optim.Optimizer,
+    updater: SoftUpdate,
+    batch: TensorDictBase,
+) -> TensorDictBase:
+    """One SAC gradient step on ``batch``: losses -> backward -> Adam steps -> Polyak target update.
+
+    The three losses touch disjoint parameters (SACLoss detaches the critics inside the actor loss and the
+    entropy inside the alpha loss), so one backward of their sum equals three separate backwards.
+
+    Returns:
+        The detached loss TensorDict: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``, ``entropy``.
+    """
+    loss_td = loss(batch)
+    total = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
+    total.backward()
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    updater.step()
+    return loss_td.detach()
