@@ -1,0 +1,63 @@
+"""Training curves: moving average of episode rewards and the paper's convergence criterion.
+
+The paper calls the policy converged at step t_c when, over a window of K moving-average values, the mean
+first difference is below epsilon in magnitude and the variance is below sigma^2. Its epsilon, sigma^2 and K
+are "empirically selected"; ours are config values (defaults: window 20 episodes for the moving average,
+K = 20, epsilon = 0.05 reward per episode, sigma^2 = 4.0 reward^2) and are stored with every curve.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def moving_average(values, window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` values (shorter at the start), same length as ``values``."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    v = np.asarray(values, dtype=np.float64)
+    c = np.cumsum(np.r_[0.0, v])
+    idx = np.arange(1, len(v) + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def convergence_index(avg, k: int, epsilon: float, sigma2: float) -> int | None:
+    """First index t with |mean(diff(avg[t-k..t]))| < epsilon and var(avg[t-k..t]) < sigma2, else None."""
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    avg = np.asarray(avg, dtype=np.float64)
+    for t in range(k + 1, len(avg)):
+        window = avg[t - k: t + 1]
+        if abs(np.mean(np.diff(window))) < epsilon and np.var(window) < sigma2:
+            return t
+    return None
+
+
+def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int = 20, epsilon: float = 0.05,
+                        sigma2: float = 4.0, title: str = "") -> int | None:
+    """Episode rewards against env frames, their moving average, and t_c marked. Returns the frame of t_c."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames, rewards = np.asarray(frames), np.asarray(rewards)
+    avg = moving_average(rewards, ma_window)
+    tc = convergence_index(avg, k, epsilon, sigma2)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.plot(frames, rewards, ".", alpha=0.35, ms=3, label="episode reward")
+    ax.plot(frames, avg, "-", lw=2, label=f"moving average ({ma_window} episodes)")
+    tc_frame = None
+    if tc is not None:
+        tc_frame = int(frames[tc])
+        ax.axvline(tc_frame, color="k", ls="--", lw=1,
+                   label=f"converged at {tc_frame} frames (K={k}, eps={epsilon}, sigma2={sigma2})")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode reward")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return tc_frame
