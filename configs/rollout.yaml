@@ -1,0 +1,22 @@
+# python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt [env.map=B ...]
+# Everything of train_sac.yaml applies (env, perception, controller, blend, policy); this file adds what to run.
+#   Pure Pursuit alone: python recipes/rollout.py blend.lambda_static=0.0   (no checkpoint needed)
+defaults:
+  - train_sac
+  - _self_
+
+rollout:
+  checkpoint: null          # actor.pt or last.pt from recipes/train_sac.py; null only when SAC has no say (lambda 0, rule_based)
+  episodes: 30
+  map_seeds_first: 100000   # held-out worlds: seeds first .. first + episodes - 1, in order
+  deterministic: true       # tanh(loc) of the actor (evaluation), not a sample
+  out_dir: runs/rollout/${logger.exp_name}
+  video_episodes: 1         # record the camera of the first n episodes to mp4 (0: none)
+  trajectory_plots: 3       # top-down plots of the first n episodes
+
+logger:
+  backend: ""               # rollouts print and write JSON; set wandb to log there too
+
+hydra:
+  run:
+    dir: outputs/rollout/${now:%Y-%m-%d_%H-%M-%S}

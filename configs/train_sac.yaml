@@ -1,0 +1,167 @@
+# python recipes/train_sac.py [group.key=value ...]
+# One group per factory; every key under a named sub-block (controller.pure_pursuit, blend, ...) is a keyword
+# argument of that class or function, so the recipe passes the block as **kwargs. Paper numbers are marked.
+#
+# The paper's ablations (Table 2) are overrides of this one file, never copied scripts:
+#   full model               (defaults)
+#   without SAC              policy.name=rule_based
+#   without Mask R-CNN       perception.segmenter=hsv
+#   without Pure Pursuit     controller.name=naive_waypoint
+#   SAC alone / PP alone     blend.lambda_static=1.0 / blend.lambda_static=0.0
+defaults:
+  - _self_
+
+seed: 0
+threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy)
+device: cpu
+
+env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
+  map: A                # A narrow winding | B rugged | C forks and dead ends
+  map_seeds: null       # null: a fresh map per episode from the training pool; int or list: fixed worlds
+  seed_mode: random     # random | cycle (for a list of map_seeds)
+  max_episode_s: 60.0   # truncation; = 600 control steps at control_hz
+  control_hz: 10.0
+  camera_period: 1      # render every n-th control tick (2 = 5 Hz camera, the paper's policy rate)
+  v_limits_mps: [-0.3, 1.2]
+  omega_limit_rps: 2.0
+  action_out_of_range: raise
+  start_noise: true
+  shadow_probability: 0.0
+
+eval_env:               # overrides of env for evaluation: held-out worlds (seeds >= 100000), in order
+  map_seeds: [100000, 100001, 100002, 100003, 100004]
+  seed_mode: cycle
+
+perception:
+  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
+  maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter
+    model: runs/segmenter/realtime/best.pt   # written by recipes/train_segmenter.py
+    score_threshold: 0.5
+    mask_threshold: 0.5
+    morph_kernel_px: 3
+  hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
+  centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
+    num_points: 20
+    max_range_m: 5.0
+    reuse_stale: true   # carry the last centerline over frames the camera did not refresh
+  carry_over: true      # CenterlineCarryOver: odometry carries the centerline over camera gaps / short losses
+  carry_over_kwargs: {} # e.g. {max_age_steps: 10}
+  features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
+
+reward:                 # tr_forest.transforms.TrailReward keyword arguments (paper weights w1..w5)
+  w_trail: 1.0
+  w_progress: 0.5
+  w_goal: 5.0
+  w_collision: 1.0
+  w_deviation: 0.75
+  source: privileged    # privileged (simulator truth) | perception (from the segmented trail, as the paper)
+  d_min_m: 0.45         # LiDAR collision threshold (rays start 0.34 m from the chassis centre)
+  d_max_m: 1.0          # maximum allowed deviation
+  goal_absorbing_gamma: ${optim.gamma}   # null = paper-literal; see TrailReward: without it SAC learns to dawdle
+
+policy:
+  name: sac             # sac | rule_based (the "without SAC" ablation: nothing is trained)
+  rule_based:           # tr_forest.modules.RuleBasedPolicy (lidar_angles_rad comes from the env)
+    cruise_speed_mps: 0.6
+    slow_speed_mps: 0.3
+    heading_gain: 1.5
+    offset_gain: 2.0
+    front_sector_rad: 0.35
+    side_sector_rad: 1.57
+    front_slow_m: 1.2
+    front_stop_m: 0.5
+    side_clearance_m: 0.35
+    avoid_turn_radps: 1.0
+    max_linear_speed_mps: 1.2
+    max_angular_speed_radps: 2.0
+
+network:                # tr_forest.modules.make_sac_actor / make_qvalue
+  hidden: [256, 256, 256]   # paper: 3 fully connected layers of 256 ReLU (actor and both critics)
+  scale_lb: 0.1
+
+controller:
+  name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
+  pure_pursuit:         # tr_forest.modules.PurePursuit (defaults = the paper's eqs. 8-13; RPP options opt-in)
+    lookahead_m: 1.0
+    desired_speed_mps: 0.8
+    max_linear_speed_mps: 1.2
+    max_angular_speed_radps: 2.0
+    use_velocity_scaled_lookahead: false
+    lookahead_time_s: 1.25
+    min_lookahead_m: 0.6
+    max_lookahead_m: 1.5
+    use_curvature_regulation: false
+    curvature_min_radius_m: 1.0
+    regulated_min_speed_mps: 0.25
+    use_proximity_regulation: false   # needs lidar_angles_rad from the env
+    proximity_slow_m: 1.0
+    proximity_stop_m: 0.3
+    proximity_sector_rad: 0.35
+    invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
+    creep_speed_mps: 0.2
+    goal_heading_gain: 1.0
+  naive_waypoint:       # tr_forest.modules.NaiveWaypointController
+    speed_mps: 0.8
+    heading_gain: 1.5
+    waypoint_reach_m: 0.3
+    max_linear_speed_mps: 1.2
+    max_angular_speed_radps: 2.0
+    invalid_behavior: creep_to_goal
+    creep_speed_mps: 0.2
+    goal_heading_gain: 1.0
+
+blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1 - lambda) * a_PP, eq. 13)
+  mode: static          # static | confidence | curvature
+  lambda_static: 0.5    # the paper gives no value
+  lambda_min: 0.2
+  lambda_max: 1.0
+  curvature_ref_inv_m: 1.0
+  clip_to_action_spec: false   # recipe passes action_spec=env.action_spec when true
+
+optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer and the update loop
+  lr: 3.0e-4            # paper (Adam, actor, critics and alpha)
+  gamma: 0.99           # paper
+  batch_size: 128       # paper
+  utd_ratio: 1.0        # gradient updates per collected frame
+  tau: 0.005            # Polyak rate of the target critics
+  alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
+  target_entropy: auto  # -action_dim
+  loss_function: l2     # paper's squared soft Bellman residual
+
+replay_buffer:          # tr_forest.modules.make_replay_buffer
+  size: 1000000         # paper
+  scratch_dir: null     # a path: memory-mapped storage on disk (sparse files); null: in RAM
+
+collector:
+  total_frames: 50000
+  frames_per_batch: 1000
+  # Random warm-up frames bypass the policy chain: the collector's RandomPolicy writes `action` only, so
+  # `sac_action` is missing/zero and the buffer would teach SAC the wrong action. Keep 0: the blended policy
+  # (SAC's own exploration plus Pure Pursuit) collects from the first frame.
+  init_random_frames: 0
+  num_workers: 1        # >1: MultiSyncCollector over spawned workers (each builds its own pybullet client)
+  envs_per_worker: 1
+  device: cpu
+
+logger:
+  backend: wandb        # wandb | csv | "" (none)
+  mode: offline         # wandb mode; sync later with `wandb sync logs/wandb/offline-run-*`
+  project: tr-forest
+  group: sac
+  exp_name: sac_map${env.map}_${controller.name}_${policy.name}_${blend.mode}
+  log_dir: logs
+  eval_every_frames: 10000
+  eval_episodes: 5
+  video: false
+
+checkpoint:
+  dir: runs/sac/${logger.exp_name}
+  every_frames: 10000
+  resume: false         # true: continue from ${checkpoint.dir}/last.pt
+
+compile:
+  compile: false        # torch.compile the update; on 1 CPU thread it is not faster (benchmarks/sac_speed.py)
+
+hydra:
+  run:
+    dir: outputs/train_sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}

@@ -1,0 +1,81 @@
+"""Run a trained policy (or Pure Pursuit alone, or the rule-based stand-in) for N episodes on held-out worlds.
+
+    python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt
+    python recipes/rollout.py blend.lambda_static=0.0 env.map=C          # Pure Pursuit alone
+    python recipes/rollout.py policy.name=rule_based                      # the "without SAC" stand-in
+
+Prints success rate, time to goal, lateral deviation, collisions and reward per episode (the paper's Table 1
+metrics, see ``tr_forest.evaluation``); writes ``metrics.json``, trajectory plots and an episode video.
+"""
+
+import json
+from pathlib import Path
+
+import cv2
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from tr_forest import factories as F
+from tr_forest.evaluation import evaluate, records_to_json
+from tr_forest.viz import trajectory_figure
+
+
+def sac_has_no_say(cfg) -> bool:
+    return cfg.policy.name != "sac" or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
+
+
+def write_video(frames, path: Path, fps: int) -> None:
+    h, w = frames[0].shape[:2]
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * 2, h * 2))
+    for f in frames:
+        out.write(cv2.cvtColor(cv2.resize(f, (w * 2, h * 2), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2BGR))
+    out.release()
+
+
+@hydra.main(config_path="../configs", config_name="rollout", version_base=None)
+def main(cfg: DictConfig) -> None:
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    r = cfg.rollout
+    seeds = list(range(r.map_seeds_first, r.map_seeds_first + r.episodes))
+    env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map_seeds": seeds, "seed_mode": "cycle"}
+    env = F.make_env(env_cfg, cfg.perception, cfg.get("reward"))
+    env.set_seed(cfg.seed)
+    actor = F.make_actor(cfg, env)
+    policy = F.make_policy_chain(actor, F.make_controller(cfg.controller, env), F.make_blend(cfg.blend, env))
+    policy(env.fake_tensordict())
+    if r.checkpoint:
+        state = F.load_checkpoint(hydra.utils.to_absolute_path(r.checkpoint))
+        actor.load_state_dict(state.get("actor", state) if isinstance(state, dict) else state)
+    elif not sac_has_no_say(cfg):
+        raise ValueError("rollout.checkpoint is required when SAC drives (policy.name=sac and blend lambda > 0); "
+                         "for Pure Pursuit alone pass blend.lambda_static=0.0")
+
+    summary, records = evaluate(env, policy, r.episodes, deterministic=r.deterministic)
+    out = Path(hydra.utils.to_absolute_path(r.out_dir))
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"summary": summary, "episodes": records_to_json(records), "map": cfg.env.map,
+              "map_seeds": seeds, "checkpoint": r.checkpoint, "config": OmegaConf.to_container(cfg, resolve=True)}
+    (out / "metrics.json").write_text(json.dumps(result, indent=1))
+    for i, rec in enumerate(records[: r.trajectory_plots]):
+        env.base_env.load_world(rec.map_seed)
+        trajectory_figure(env.base_env.world, [rec.trajectory], str(out / f"trajectory_{i}_seed{rec.map_seed}.png"),
+                          title=f"Map {cfg.env.map} seed {rec.map_seed}: {rec.status}, {rec.collisions} collisions")
+    if r.video_episodes:
+        # Re-run the first episodes with frames kept (the metrics run does not hold images in memory).
+        from tr_forest.evaluation import run_episode
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        env.base_env.map_seeds, env.base_env._cycle_pos = seeds[: r.video_episodes], 0
+        for i in range(r.video_episodes):
+            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+                _, td = run_episode(env, policy)
+            write_video(list(td["next", "pixels"].numpy()), out / f"episode_{i}.mp4", int(env.base_env.control_dt_s ** -1))
+    print(json.dumps({"map": cfg.env.map, **summary}))
+    print(f"wrote {out}")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""Train the Mask R-CNN trail segmenter from scratch on a dataset written by ``recipes/make_dataset.py``.
+
+    python recipes/train_segmenter.py                     # realtime, data/trailseg
+    python recipes/train_segmenter.py segmenter=paper device=cuda
+    python recipes/train_segmenter.py resume=true         # continue runs/segmenter/<config>/last.pt
+
+Writes ``<checkpoint_dir>/last.pt`` (training state), ``best.pt`` (best validation IoU, deployable with
+``MaskRCNNSegmenter.from_checkpoint``) and ``history.json``; scalars go to wandb (offline) or CSV.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import generate_exp_name, get_logger
+
+from tr_forest.segmenters.dataset import TrailSegDataset
+from tr_forest.segmenters.maskrcnn import build_maskrcnn, count_parameters
+from tr_forest.segmenters.train import train_segmenter
+
+
+@hydra.main(config_path="../configs", config_name="train_segmenter", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)  # the random initial weights
+
+    maps = list(cfg.data.maps) if cfg.data.maps is not None else None
+    train_ds = TrailSegDataset(cfg.data.root, cfg.data.train_split, maps)
+    val_ds = TrailSegDataset(cfg.data.root, cfg.data.val_split, maps) if cfg.data.val_split else None
+    model = build_maskrcnn(cfg.segmenter.config, **cfg.segmenter.overrides).to(cfg.device)
+    print(
+        f"{cfg.segmenter.config}: {count_parameters(model) / 1e6:.2f} M parameters; "
+        f"{len(train_ds)} train / {len(val_ds) if val_ds else 0} val frames"
+    )
+
+    logger = None
+    if cfg.logger.backend:
+        logger = get_logger(
+            cfg.logger.backend,
+            logger_name=cfg.logger.log_dir,
+            experiment_name=generate_exp_name("MaskRCNN", cfg.logger.exp_name),
+            wandb_kwargs={
+                "mode": cfg.logger.mode,
+                "project": cfg.logger.project,
+                "group": cfg.logger.group,
+                "config": OmegaConf.to_container(cfg, resolve=True),
+            },
+        )
+
+    history = train_segmenter(
+        model,
+        train_ds,
+        val_ds,
+        seed=cfg.seed,
+        segmenter_kwargs={
+            "score_threshold": cfg.segmenter.score_threshold,
+            "mask_threshold": cfg.segmenter.mask_threshold,
+            "morph_kernel_px": cfg.segmenter.morph_kernel_px,
+        },
+        logger=logger,
+        log_every=cfg.logger.log_every,
+        checkpoint_dir=cfg.checkpoint_dir,
+        resume=cfg.resume,
+        max_steps=cfg.max_steps,
+        **cfg.segmenter.train,
+    )
+    out = Path(cfg.checkpoint_dir) / "history.json"
+    out.write_text(json.dumps(history, indent=1))
+    print(
+        f"best epoch {history['best_epoch']} val IoU {history['best_val_iou']}: {history['best_checkpoint']}"
+    )
+    if logger is not None and cfg.logger.backend == "wandb":
+        logger.experiment.finish()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""TorchRL transforms of the paper's perception pipeline, one step each, each replaceable:
+
+``TrailSegmentation`` (pixels → ``trail_mask``) → ``TrailCenterline`` (mask → ``centerline`` + fork branches, robot
+frame) → ``CenterlineCarryOver`` (bridges camera gaps and short trail losses with odometry) → ``TrailFeatures``
+(→ ``observation``, paper eq. 3 plus goal, speed, visibility) → ``TrailReward`` (the paper's five terms → ``reward``).
+
+:func:`make_perception_chain` builds them in that order from plain config values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from torchrl.envs import Compose
+
+from tr_forest.camera import CameraModel
+from tr_forest.segmenters.base import Segmenter
+from tr_forest.transforms.carry_over import CenterlineCarryOver
+from tr_forest.transforms.centerline import TrailCenterline
+from tr_forest.transforms.features import TrailFeatures
+from tr_forest.transforms.reward import TrailReward
+from tr_forest.transforms.segmentation import TrailSegmentation
+
+__all__ = [
+    "CenterlineCarryOver",
+    "TrailCenterline",
+    "TrailFeatures",
+    "TrailReward",
+    "TrailSegmentation",
+    "make_perception_chain",
+]
+
+
+def make_perception_chain(
+    segmenter: Segmenter,
+    *,
+    camera: CameraModel | None = None,
+    reuse_stale_masks: bool = True,
+    centerline_kwargs: Mapping | None = None,
+    carry_over: bool = True,
+    carry_over_kwargs: Mapping | None = None,
+    features_kwargs: Mapping | None = None,
+    reward: bool = True,
+    reward_kwargs: Mapping | None = None,
+) -> Compose:
+    """The perception chain in pipeline order, as a ``Compose`` (iterable: ``Compose(InitTracker(), *chain)``).
+
+    Args:
+        segmenter: any :class:`~tr_forest.segmenters.Segmenter` (``tr_forest.factories.make_segmenter`` builds
+            one from the ``perception`` config: "gt", "hsv", "maskrcnn").
+        camera: the env's :class:`CameraModel`; None lets ``TrailCenterline`` read ``base_env.camera``.
+        reuse_stale_masks: ``TrailSegmentation(reuse_stale=...)``.
+        centerline_kwargs: ``TrailCenterline`` keyword arguments (``num_points``, ``max_range_m``, ...).
+        carry_over: False leaves ``CenterlineCarryOver`` out (the "no memory" ablation).
+        carry_over_kwargs: ``CenterlineCarryOver`` keyword arguments (``max_age_steps``).
+        features_kwargs: ``TrailFeatures`` keyword arguments. Its ``max_age_steps`` defaults to the carry-over's.
+        reward: False leaves ``TrailReward`` out (the env's reward stays 0).
+        reward_kwargs: ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ``d_min_m``, ...).
+    """
+    carry_kw = dict(carry_over_kwargs or {})
+    features_kw = dict(features_kwargs or {})
+    if carry_over and "max_age_steps" in carry_kw:
+        features_kw.setdefault("max_age_steps", carry_kw["max_age_steps"])
+    transforms = [
+        TrailSegmentation(segmenter, reuse_stale=reuse_stale_masks),
+        TrailCenterline(camera, **dict(centerline_kwargs or {})),
+    ]
+    if carry_over:
+        transforms.append(CenterlineCarryOver(**carry_kw))
+    transforms.append(TrailFeatures(**features_kw))
+    if reward:
+        transforms.append(TrailReward(**dict(reward_kwargs or {})))
+    return Compose(*transforms)

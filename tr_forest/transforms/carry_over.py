@@ -1,0 +1,212 @@
+"""Temporal carry-over of the centerline: :class:`CenterlineCarryOver`, and the per-env reset helper shared by the
+stateful perception transforms.
+
+The camera may run slower than the control loop (``camera_fresh`` False between frames) and the trail may vanish
+for a few frames (occluders, a sharp turn leaving the view). Between measurements the last measured centerline is
+still the best estimate of where the trail is, provided it is moved with the robot: a robot-frame centerline
+measured at odometry pose ``P0`` is expressed at the current pose ``P1`` through the odometry delta
+``P1⁻¹ ∘ P0``. Odometry drifts, but over the ~1 s this bridges its error is centimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Transform
+from torchrl.envs.batched_envs import BatchedEnvBase
+
+__all__ = ["CenterlineCarryOver", "base_env_attribute", "batch_reset_mask", "move_points"]
+
+
+def batch_reset_mask(tensordict: TensorDictBase | None, batch_shape: torch.Size) -> np.ndarray:
+    """Flat bool mask (prod(batch_shape),) of the envs being reset.
+
+    TorchRL passes a ``"_reset"`` entry (``[*B, 1]``) for a partial reset of a batched env and nothing for a full
+    reset. For the envs *not* being reset, TorchRL keeps their current values after the reset, so a stateful
+    transform must leave their state alone."""
+    n = int(np.prod(tuple(batch_shape))) if len(batch_shape) else 1
+    flag = None if tensordict is None else tensordict.get("_reset", None)
+    if flag is None:
+        return np.ones(n, bool)
+    return flag.reshape(n, -1).any(-1).cpu().numpy()
+
+
+def base_env_attribute(transform: Transform, name: str):
+    """``name`` of the env under a transform (``parent.base_env``), or None.
+
+    Batched envs (SerialEnv, ParallelEnv) answer with one value per sub-env; they must agree, and the common value
+    is returned."""
+    parent = transform.parent
+    base = getattr(parent, "base_env", None) if parent is not None else None
+    if base is None:
+        return None
+    try:
+        value = getattr(base, name)
+    except (AttributeError, RecursionError):  # a batched env not started yet cannot answer
+        return None
+    if isinstance(base, BatchedEnvBase) and isinstance(value, list):
+        if not value:
+            return None
+        first = value[0]
+        if any(not np.array_equal(np.asarray(v), np.asarray(first)) for v in value[1:]):
+            raise ValueError(f"{name} differs between the sub-envs of {type(base).__name__}; pass it explicitly")
+        return first
+    return value
+
+
+def move_points(points: np.ndarray, pose_then: np.ndarray, pose_now: np.ndarray) -> np.ndarray:
+    """Points (..., 2) in the robot frame at odometry pose ``pose_then`` (x, y, theta in the start frame), expressed
+    in the robot frame at ``pose_now``."""
+    x0, y0, t0 = (float(v) for v in pose_then)
+    x1, y1, t1 = (float(v) for v in pose_now)
+    c0, s0 = np.cos(t0), np.sin(t0)
+    world = np.stack(
+        [x0 + c0 * points[..., 0] - s0 * points[..., 1], y0 + s0 * points[..., 0] + c0 * points[..., 1]], axis=-1
+    )
+    c1, s1 = np.cos(t1), np.sin(t1)
+    dx, dy = world[..., 0] - x1, world[..., 1] - y1
+    return np.stack([c1 * dx + s1 * dy, -s1 * dx + c1 * dy], axis=-1)
+
+
+@dataclass
+class _Memory:
+    branches: np.ndarray  # (N, K, 2) at the pose of measurement, branches[0] is the centerline
+    branches_valid: np.ndarray  # (N,)
+    half_width: float
+    pose: np.ndarray  # odometry pose of the measurement
+    age: int = 0  # control steps since the measurement
+
+
+class CenterlineCarryOver(Transform):
+    """Bridge camera gaps and short trail losses with the last measured centerline, moved by odometry.
+
+    Placed right after :class:`~tr_forest.transforms.TrailCenterline`. On each step, per env:
+
+    * a **fresh measurement** (``centerline_valid`` and ``centerline_age == 0``) is stored with the current
+      ``odom`` pose and passed through unchanged;
+    * otherwise (a stale camera frame, or a fresh frame where no trail was found) the stored centerline and
+      branches are moved into the current robot frame by the odometry delta, cut at the robot's foot and resampled
+      (so point 0 stays the foot), and written with ``centerline_valid`` True and ``centerline_age`` = steps since the
+      measurement, as long as that age is at most ``max_age_steps``;
+    * past ``max_age_steps`` (or with nothing stored) the centerline is invalid: zeros, ``centerline_valid``
+      False, and ``centerline_age`` keeps counting the steps since the last valid measurement.
+
+    Parameters (default, unit: effect):
+
+    * ``max_age_steps`` (10 control steps, 1 s at 10 Hz): oldest centerline still trusted. Longer bridges longer
+      occlusions but lets odometry drift and trail changes (a fork appearing) go unseen longer.
+    * ``enabled`` (True): False passes everything through (the "no memory" ablation), leaving the age written by
+      ``TrailCenterline`` (steps since its camera frame).
+    * ``odom_key`` ("odom"): odometry pose (x, y, theta) in the start frame.
+
+    Keys read and overwritten: ``centerline``, ``centerline_valid``, ``centerline_branches``,
+    ``centerline_branches_valid``, ``centerline_half_width``, ``centerline_age`` (no new keys, so no spec change).
+    State is per env and cleared on reset for the envs being reset.
+    """
+
+    KEYS = (
+        "centerline",
+        "centerline_valid",
+        "centerline_branches",
+        "centerline_branches_valid",
+        "centerline_half_width",
+        "centerline_age",
+    )
+
+    def __init__(self, max_age_steps: int = 10, *, enabled: bool = True, odom_key: str = "odom"):
+        if isinstance(max_age_steps, bool) or not isinstance(max_age_steps, (int, np.integer)) or max_age_steps < 0:
+            raise ValueError(f"max_age_steps must be an integer >= 0, got {max_age_steps!r}")
+        if not isinstance(enabled, bool):
+            raise ValueError(f"enabled must be a bool, got {enabled!r}")  # noqa: TRY004 - config errors are ValueErrors
+        super().__init__(in_keys=[*self.KEYS, odom_key], out_keys=list(self.KEYS))
+        self.max_age_steps = int(max_age_steps)
+        self.enabled = enabled
+        self.odom_key = odom_key
+        self._memory: list[_Memory | None] = []
+        self._since_valid: np.ndarray = np.zeros(0)
+
+    def _process(self, td: TensorDictBase, reset: np.ndarray | None) -> TensorDictBase:
+        if not self.enabled:
+            return td
+        from tr_forest.transforms.centerline import (  # circular import otherwise
+            resample_polyline,
+            trim_to_foot,
+        )
+
+        branches_t = td.get("centerline_branches")
+        batch_shape = branches_t.shape[:-3]
+        num_branches, num_points = branches_t.shape[-3], branches_t.shape[-2]
+        n = int(np.prod(tuple(batch_shape))) if len(batch_shape) else 1
+        if len(self._memory) != n:
+            self._memory, self._since_valid = [None] * n, np.zeros(n)
+        branches = branches_t.reshape(n, num_branches, num_points, 2).cpu().numpy().copy()
+        branches_valid = td.get("centerline_branches_valid").reshape(n, num_branches).cpu().numpy().copy()
+        valid = td.get("centerline_valid").reshape(n).cpu().numpy().copy()
+        half_width = td.get("centerline_half_width").reshape(n).cpu().numpy().copy()
+        age = td.get("centerline_age").reshape(n).cpu().numpy().copy()
+        odom = td.get(self.odom_key).reshape(n, -1).cpu().numpy().astype(np.float64)
+
+        for k in range(n):
+            if reset is not None:
+                if not reset[k]:
+                    continue  # TorchRL keeps this env's current values
+                self._memory[k], self._since_valid[k] = None, 0.0
+            if valid[k] and age[k] == 0:
+                self._memory[k] = _Memory(branches[k].copy(), branches_valid[k].copy(), float(half_width[k]), odom[k])
+                self._since_valid[k] = 0.0
+                continue
+            self._since_valid[k] += 1.0
+            memory = self._memory[k]
+            if memory is not None:
+                memory.age += 1
+                if memory.age > self.max_age_steps:
+                    self._memory[k] = memory = None
+            if memory is None:
+                branches[k], branches_valid[k], valid[k], half_width[k] = 0.0, False, False, 0.0
+                age[k] = self._since_valid[k]
+                continue
+            moved = np.zeros_like(memory.branches)
+            moved_valid = memory.branches_valid.copy()
+            for b in np.nonzero(memory.branches_valid)[0]:
+                line = trim_to_foot(move_points(memory.branches[b].astype(np.float64), memory.pose, odom[k]))
+                moved[b] = resample_polyline(line, num_points)
+                # driven past its far end: nothing of this branch is ahead any more
+                moved_valid[b] = np.linalg.norm(moved[b][-1] - moved[b][0]) > 1e-3
+            if not moved_valid[0]:
+                branches[k], branches_valid[k], valid[k], half_width[k] = 0.0, False, False, 0.0
+                age[k] = self._since_valid[k]
+                continue
+            branches[k], branches_valid[k] = np.where(moved_valid[:, None, None], moved, 0.0), moved_valid
+            valid[k], half_width[k], age[k] = True, memory.half_width, memory.age
+
+        device = branches_t.device
+        branches_out = torch.as_tensor(branches, dtype=torch.float32, device=device)
+        td.set("centerline_branches", branches_out.reshape(*batch_shape, num_branches, num_points, 2))
+        td.set("centerline", branches_out[:, 0].reshape(*batch_shape, num_points, 2).clone())
+        td.set(
+            "centerline_branches_valid",
+            torch.as_tensor(branches_valid, dtype=torch.bool, device=device).reshape(*batch_shape, num_branches),
+        )
+        td.set("centerline_valid", torch.as_tensor(valid, dtype=torch.bool, device=device).reshape(*batch_shape, 1))
+        td.set(
+            "centerline_half_width",
+            torch.as_tensor(half_width, dtype=torch.float32, device=device).reshape(*batch_shape, 1),
+        )
+        td.set("centerline_age", torch.as_tensor(age, dtype=torch.float32, device=device).reshape(*batch_shape, 1))
+        return td
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._process(next_tensordict, reset=None)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch_shape = tensordict_reset.get("centerline_branches").shape[:-3]
+        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, batch_shape))
+
+    def transform_observation_spec(self, observation_spec):
+        missing = [k for k in (*self.KEYS, self.odom_key) if k not in observation_spec.keys(True)]
+        if self.enabled and missing:
+            raise KeyError(f"CenterlineCarryOver needs {missing} in the observation spec (put it after TrailCenterline)")
+        return observation_spec
