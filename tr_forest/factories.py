@@ -34,6 +34,28 @@ def _plain(cfg) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------- perception
+def make_segmenter(perception_cfg: Mapping):
+    """``perception.segmenter``: "gt" (simulator oracle), "hsv" (colour thresholds), "maskrcnn" (trained model);
+    the options of each sit under the block of the same name (``perception.hsv``, ``perception.maskrcnn``)."""
+    from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
+
+    cfg = _plain(perception_cfg)
+    name = cfg.get("segmenter", "gt")
+    if name == "gt":
+        return GroundTruthSegmenter()
+    if name == "hsv":
+        return HSVSegmenter(**cfg.get("hsv", {}))
+    if name == "maskrcnn":
+        from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter
+
+        kw = dict(cfg.get("maskrcnn", {}))
+        if "model" not in kw:
+            raise ValueError("perception.maskrcnn.model must name a checkpoint (recipes/train_segmenter.py best.pt)")
+        path = kw.pop("model")
+        return MaskRCNNSegmenter.from_checkpoint(path, **kw)
+    raise ValueError(f"perception.segmenter must be 'gt', 'hsv' or 'maskrcnn', got {name!r}")
+
+
 def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
     """ForestTrailEnv + the perception chain (segmentation → centerline → carry-over → features → reward) +
     episode bookkeeping (InitTracker, RewardSum → ``episode_reward``).
@@ -46,10 +68,8 @@ def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | No
     torch.set_num_threads(1)
     base = ForestTrailEnv(**_plain(env_cfg))
     pcfg = _plain(perception_cfg)
-    name = pcfg.get("segmenter", "gt")
     chain = make_perception_chain(
-        segmenter=name,
-        segmenter_kwargs=pcfg.get(name, {}) if name != "gt" else None,
+        make_segmenter(pcfg),
         camera=base.camera,
         centerline_kwargs=pcfg.get("centerline", {}),
         carry_over=pcfg.get("carry_over", True),

@@ -1,0 +1,47 @@
+"""The recipe factories build working parts from configs/train_sac.yaml (composed by Hydra, as the recipes do)."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from torchrl.envs.utils import check_env_specs
+
+from tr_forest import factories as F
+
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+
+
+def config(*overrides):
+    with initialize_config_dir(config_dir=CONFIGS, version_base=None):
+        return compose(config_name="train_sac", overrides=["env.map_seeds=3", *overrides])
+
+
+@pytest.mark.parametrize("segmenter", ["gt", "hsv"])
+def test_env_and_policy_from_config(segmenter):
+    cfg = config(f"perception.segmenter={segmenter}")
+    env = F.make_env(cfg.env, cfg.perception, cfg.reward)
+    check_env_specs(env, seed=0)
+    actor = F.make_actor(cfg, env)
+    policy = F.make_policy_chain(actor, F.make_controller(cfg.controller, env), F.make_blend(cfg.blend, env))
+    td = env.rollout(4, policy)
+    assert td["next", "observation"].shape == (4, 33)
+    lam = td["blend_lambda"]
+    expected = lam * td["sac_action"] + (1 - lam) * td["pp_action"]
+    assert torch.allclose(td["action"], expected, atol=1e-6)
+    assert torch.isfinite(td["next", "reward"]).all()
+    env.close()
+
+
+def test_ablations_are_config_overrides():
+    cfg = config("policy.name=rule_based", "controller.name=naive_waypoint")
+    env = F.make_env(cfg.env, cfg.perception, cfg.reward)
+    policy = F.make_policy_chain(F.make_actor(cfg, env), F.make_controller(cfg.controller, env),
+                                 F.make_blend(cfg.blend, env))
+    td = env.rollout(3, policy)
+    assert td["action"].abs().max() <= 2.0
+    env.close()
+    with pytest.raises(ValueError, match="perception.segmenter"):
+        F.make_segmenter({"segmenter": "sobel"})
+    with pytest.raises(FileNotFoundError):
+        F.load_checkpoint("/nonexistent/last.pt")
