@@ -14,6 +14,7 @@ Every field has a unit; ranges are ``(low, high)`` sampled uniformly per world (
 | ``rocks_per_10m`` | 1.0 | 3.0 | 1.0 | 1/10 m | rocks beside (and in B on) the trail |
 | ``logs_per_10m`` | 0.0 | 1.2 | 0.0 | 1/10 m | fallen logs reaching into the trail from one edge (obstacles to steer around) |
 | ``roots_per_10m`` | 0.0 | 4.0 | 0.0 | 1/10 m | low roots across the trail, 3–5 cm high, driven over |
+| ``dirt_patches_per_m2`` | 0.08 | 0.06 | 0.08 | 1/m² | bare-earth patches off the trail with the trail's texture and colour (look-alike distractors; not trail in the mask) |
 | ``terrain_amplitude_m`` | 0.0 | 1.6 | 0.0 | m | height of the rolling heightfield (B: slopes up to ~15°) |
 | ``num_false_branches`` | 0 | 0 | 3 | – | side trails off the route: false paths and dead ends, same look as the route |
 | ``false_branch_length_m`` | – | – | 5–14 | m | length of each side trail |
@@ -44,6 +45,7 @@ class MapSpec:
     terrain_amplitude_m: float
     num_false_branches: int
     false_branch_length_m: tuple[float, float] = (5.0, 14.0)
+    dirt_patches_per_m2: float = 0.08
     corridor_half_width_m: float = 7.0
     goal_distance_m: float = 20.0
     trail_before_start_m: float = 3.0
@@ -56,7 +58,8 @@ class MapSpec:
         if not 5.0 <= self.goal_distance_m <= 200.0:
             raise ValueError(f"goal_distance_m must be within [5, 200] m, got {self.goal_distance_m}")
         for name in ("tree_density_per_m2", "bush_density_per_m2", "low_branches_per_10m", "rocks_per_10m",
-                     "logs_per_10m", "roots_per_10m", "terrain_amplitude_m", "max_curvature_per_m"):
+                     "logs_per_10m", "roots_per_10m", "terrain_amplitude_m", "max_curvature_per_m",
+                     "dirt_patches_per_m2"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -78,7 +81,7 @@ MAP_B = MapSpec(
     name="B", trail_width_m=(1.4, 2.2), max_curvature_per_m=0.15, curvature_knot_spacing_m=7.0,
     tree_density_per_m2=0.12, bush_density_per_m2=0.08, trail_clearance_m=0.4, low_branches_per_10m=0.5,
     rocks_per_10m=3.0, logs_per_10m=1.2, roots_per_10m=4.0, terrain_amplitude_m=1.6, num_false_branches=0,
-    corridor_half_width_m=8.0,
+    corridor_half_width_m=8.0, dirt_patches_per_m2=0.06,
 )
 MAP_C = MapSpec(
     name="C", trail_width_m=(1.0, 1.5), max_curvature_per_m=0.22, curvature_knot_spacing_m=5.0,

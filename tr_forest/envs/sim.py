@@ -124,6 +124,10 @@ class TextureLibrary:
             base = 0.75 + 0.25 * n2 + 0.2 * pebbles
             rgb = np.stack([base, base * (0.95 + 0.05 * n1), base * (0.9 + 0.1 * n1)], -1)
             rgb *= (0.8 + 0.2 * n1)[..., None]
+            # Fallen leaves and moss on the trail: greener, darker blotches that colour thresholds miss.
+            leaves = (_noise(rng, size, scales=(12, 24, 48), weights=(0.3, 0.4, 0.3)) > 0.64).astype(float)
+            leaves = cv2.GaussianBlur(leaves, (0, 0), 1.0)[..., None]
+            rgb = rgb * (1 - leaves) + leaves * np.array([0.45, 0.6, 0.3]) * (0.7 + 0.3 * n1[..., None])
         elif material == "bark":
             streaks = cv2.resize(rng.random((size, 8)), (size, size), interpolation=cv2.INTER_CUBIC)
             base = 0.6 + 0.4 * (0.6 * streaks + 0.4 * n2)
@@ -285,6 +289,7 @@ class ForestSim:
         rng = np.random.default_rng([world.seed, 7])
         pal = world.palette
         self._build_ground(world, rng)
+        self.trail_texture = self.textures.pick("trail", rng)
         trail_ids: list[int] = []
         for trail in world.trails:
             trail_ids += self._build_trail(world, trail, rng)
@@ -295,6 +300,7 @@ class ForestSim:
         self._build_cylinders(world.logs, pal["log"], rng, obstacle=True, lift=1.0, material="bark")
         self._build_cylinders(world.roots, pal["log"] * 0.8, rng, obstacle=False, lift=0.35, material="bark")
         self._build_low_branches(world, pal["bark"], rng)
+        self._build_dirt_patches(world, rng)
 
     def _tint(self, body: int, rgb, texture: int | None, rng, jitter: float = 0.08) -> None:
         h, s, v = colorsys.rgb_to_hsv(*np.clip(rgb, 0, 1))
@@ -345,16 +351,19 @@ class ForestSim:
         n = np.stack([-dx, -dy, np.ones_like(dx)], 1)
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
-    def _trail_piece_visual(self, width: float, length: float) -> int:
+    TRAIL_UV_VARIANTS = 8  # pieces of one size share a mesh: random texture offsets hide the repeat
+
+    def _trail_piece_visual(self, width: float, length: float, variant: int) -> int:
         def make():
             xs, ys = np.array([-0.5, 0.5]) * length, np.linspace(-0.5, 0.5, 3) * width
             verts = [[x, y, 0.0] for x in xs for y in ys]
-            uvs = [[(y / width) + 0.5, x / 1.5] for x in xs for y in ys]
+            du, dv = (variant * 0.618) % 1.0, (variant * 0.377) % 1.0
+            uvs = [[y / 1.5 + du, x / 1.5 + dv] for x in xs for y in ys]
             idx = [0, 3, 1, 1, 3, 4, 1, 4, 2, 2, 4, 5]
             return p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=[[0, 0, 1]] * 6,
                                        **self._p)
 
-        return self._cached(("trail_vis", width, length), make)
+        return self._cached(("trail_vis", width, length, variant), make)
 
     def _build_trail(self, world: World, trail: Trail, rng) -> list[int]:
         """The trail surface as overlapping flat pieces (visual only), the source of ``trail_mask_gt``. Each piece
@@ -363,7 +372,7 @@ class ForestSim:
         stride = max(1, int(round(PIECE_LENGTH_M / TRAIL_STEP_M)))
         pts, widths = trail.points, trail.widths
         lift = 0.02 if world.terrain.amplitude == 0 else 0.05
-        tex = self.textures.pick("trail", rng)
+        tex = self.trail_texture
         colour = world.palette["trail"]
         bodies = []
         for i in range(0, len(pts) - 1, stride):
@@ -378,7 +387,9 @@ class ForestSim:
             z = world.terrain.height(centre) + lift
             roll, pitch = self._terrain_tilt(world, centre, yaw)
             orn = p.getQuaternionFromEuler([roll, pitch, yaw])
-            body = self._acquire(("trail", width, length), self._body(-1, self._trail_piece_visual(width, length)),
+            variant = int(rng.integers(self.TRAIL_UV_VARIANTS))
+            body = self._acquire(("trail", width, length, variant),
+                                 self._body(-1, self._trail_piece_visual(width, length, variant)),
                                  (centre[0], centre[1], z), orn)
             self._tint(body, colour, tex, rng, jitter=0.0)
             bodies.append(body)
@@ -395,6 +406,33 @@ class ForestSim:
         slope_f = (h(xy + e * fwd) - h(xy - e * fwd)) / (2 * e)
         slope_l = (h(xy + e * left) - h(xy - e * left)) / (2 * e)
         return float(np.arctan(slope_l)), float(-np.arctan(slope_f))
+
+    def _disc_visual(self, rx: float, ry: float) -> int:
+        def make():
+            ang = np.linspace(0, 2 * np.pi, 10, endpoint=False)
+            wobble = 1.0 + 0.15 * np.sin(3 * ang + 0.7)  # irregular outline, not a perfect ellipse
+            verts = [[0.0, 0.0, 0.0]] + [[rx * c * k, ry * s * k, 0.0] for c, s, k in zip(np.cos(ang), np.sin(ang), wobble)]
+            uvs = [[v[0] / 1.5, v[1] / 1.5] for v in verts]
+            idx = []
+            for i in range(10):
+                idx += [0, 1 + i, 1 + (i + 1) % 10]
+            return p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs,
+                                       normals=[[0, 0, 1]] * len(verts), **self._p)
+
+        return self._cached(("disc_vis", rx, ry), make)
+
+    def _build_dirt_patches(self, world: World, rng) -> None:
+        """Bare earth that looks like the trail (same texture and tint) but is not trail: 1.5 cm above the ground,
+        below the trail surface (2 cm), so where a patch touches the trail the trail is drawn."""
+        tex = self.trail_texture
+        lift = 0.015 if world.terrain.amplitude == 0 else 0.035
+        for cx, cy, yaw, r in world.dirt_patches:
+            rx, ry = _q(r, 0.1), _q(r * rng.uniform(0.5, 1.0), 0.1)
+            roll, pitch = self._terrain_tilt(world, np.array([cx, cy]), yaw)
+            body = self._acquire(("dirt", rx, ry), self._body(-1, self._disc_visual(rx, ry)),
+                                 (cx, cy, world.terrain.height(np.array([cx, cy])) + lift),
+                                 p.getQuaternionFromEuler([roll, pitch, yaw]))
+            self._tint(body, world.palette["trail"], tex, rng, jitter=0.1)
 
     def _ground_z(self, world: World, xy) -> float:
         return float(world.terrain.height(np.asarray(xy, dtype=np.float64)))
@@ -454,11 +492,11 @@ class ForestSim:
     def set_lighting(self, rng, shadow_probability: float = 0.0) -> None:
         elev = rng.uniform(np.deg2rad(25), np.deg2rad(75))
         azim = rng.uniform(0, 2 * np.pi)
-        warm = rng.uniform(-0.12, 0.12)
+        warm = rng.uniform(-0.2, 0.2)  # colour cast: morning warm to overcast cool
         self.light = dict(
             lightDirection=[np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)],
             lightColor=[1.0, 1.0 - abs(warm) * 0.5, 1.0 - warm],
-            lightAmbientCoeff=rng.uniform(0.3, 0.65), lightDiffuseCoeff=rng.uniform(0.3, 0.7),
+            lightAmbientCoeff=rng.uniform(0.25, 0.75), lightDiffuseCoeff=rng.uniform(0.2, 0.8),
             lightSpecularCoeff=rng.uniform(0.0, 0.08), shadow=int(rng.random() < shadow_probability),
         )
 

@@ -75,6 +75,7 @@ class World:
     logs: np.ndarray  # (n, 5) cx, cy, yaw, length, radius
     roots: np.ndarray  # (n, 5) cx, cy, yaw, length, radius
     low_branches: np.ndarray  # (n, 6) cx, cy, yaw, length, radius, height above ground
+    dirt_patches: np.ndarray  # (n, 4) cx, cy, yaw, radius: bare-earth patches off the trail that look like it
     palette: dict[str, np.ndarray]
 
     @property
@@ -277,6 +278,12 @@ def generate_world(spec: MapSpec, seed: int) -> World:
                       spec.corridor_half_width_m * 0.6, placed)
     placed += bushes
 
+    # Look-alike distractors: bare earth off the trail, drawn with the trail's own texture and colour, so that
+    # colour alone cannot tell trail from not-trail (the paper's colour thresholding scores IoU 0.48).
+    dirt = _scatter(rng, index, lo, hi, spec.dirt_patches_per_m2, (0.3, 1.2), 0.25,
+                    spec.corridor_half_width_m * 0.8, [])
+    dirt_patches = np.array([(x, y, rng.uniform(0, np.pi), r) for x, y, r in dirt]).reshape(-1, 4)
+
     rocks = []
     for i in _along_route(rng, route, 0.0, s[-1], spec.rocks_per_10m):
         normal = np.array([-np.sin(route.tangents[i]), np.cos(route.tangents[i])])
@@ -320,5 +327,5 @@ def generate_world(spec: MapSpec, seed: int) -> World:
         start_pose=np.array([0.0, 0.0, 0.0]), goal_xy=goal_xy.copy(), start_s=start_s, goal_s=float(s[i_goal]),
         terrain=terrain, trees=trees_arr, bushes=np.array(bushes).reshape(-1, 3), rocks=np.array(rocks).reshape(-1, 3),
         logs=np.array(logs).reshape(-1, 5), roots=np.array(roots).reshape(-1, 5),
-        low_branches=np.array(low_branches).reshape(-1, 6), palette=_palette(rng),
+        low_branches=np.array(low_branches).reshape(-1, 6), dirt_patches=dirt_patches, palette=_palette(rng),
     )
