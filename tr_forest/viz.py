@@ -21,6 +21,8 @@ def draw_map(ax, world, trajectories=None) -> None:
         poly = np.concatenate([left, right[::-1]])
         ax.fill(poly[:, 0], poly[:, 1], color="#c8a173" if trail.is_route else "#d9b98f", zorder=1)
         ax.plot(pts[:, 0], pts[:, 1], "--", color="#7a5a32" if trail.is_route else "#b08a5a", lw=0.8, zorder=2)
+    for x, y, _, r in world.dirt_patches:
+        ax.add_patch(Circle((x, y), r, color="#d9b98f", alpha=0.45, zorder=1))
     for x, y, r, _ in world.trees:
         ax.add_patch(Circle((x, y), r, color="#3b2a1a", zorder=3))
     for x, y, r in world.bushes:
