@@ -12,10 +12,10 @@ __all__ = ["DEFAULT_RANGES", "HSVSegmenter", "tune_hsv_range"]
 
 HSVRange = tuple[tuple[int, int, int], tuple[int, int, int]]
 
-# Tuned with `tune_hsv_range` on frames of the training map seeds 0-29 of maps A, B and C (150 frames per map,
-# route-following drives, random lighting, no shadows); H in OpenCV units (0-179). Mean IoU on held-out seeds
-# 100-109 (other lighting draws): A 0.974, B 0.968, C 0.986.
-DEFAULT_RANGES: tuple[HSVRange, ...] = (((0, 59, 53), (22, 151, 180)),)
+# Tuned by `python recipes/tune_hsv.py data/trailseg --frames 300` (`tune_hsv_range` on 300 frames of the
+# training split, map seeds 0-39 of A, B and C, rendered by `recipes/make_dataset.py`); H in OpenCV units
+# (0-179). IoU on the held-out test split (seeds 100000-100009): A 0.893, B 0.870, C 0.936, pooled 0.901.
+DEFAULT_RANGES: tuple[HSVRange, ...] = (((0, 59, 46), (26, 155, 228)),)
 
 
 class HSVSegmenter:
