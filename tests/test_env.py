@@ -236,3 +236,35 @@ def test_gymnasium_make_gives_a_working_env():
         total += float(np.asarray(reward).reshape(-1)[0])
     assert np.isfinite(total) and total > 0  # on the trail, moving forward: positive paper reward
     env.close()
+
+
+def test_two_envs_in_one_process_stay_independent():
+    """One pybullet client per env: interleaving two envs gives what each gives alone."""
+    actions = [torch.tensor([0.7, 0.3 * np.sin(k / 3)]) for k in range(12)]
+
+    def alone(map_name, seed):
+        env = ForestTrailEnv(map=map_name, map_seeds=seed)
+        env.set_seed(0)
+        td = env.reset()
+        out = []
+        for a in actions:
+            td["action"] = a
+            td = env.step(td)["next"]
+            out.append(td["privileged", "pose"].clone())
+        env.close()
+        return torch.stack(out)
+
+    ref_a, ref_c = alone("A", 5), alone("C", 6)
+    env_a, env_c = ForestTrailEnv(map="A", map_seeds=5), ForestTrailEnv(map="C", map_seeds=6)
+    env_a.set_seed(0)
+    env_c.set_seed(0)
+    ta, tc = env_a.reset(), env_c.reset()
+    got_a, got_c = [], []
+    for a in actions:
+        ta["action"], tc["action"] = a, a
+        ta, tc = env_a.step(ta)["next"], env_c.step(tc)["next"]
+        got_a.append(ta["privileged", "pose"].clone())
+        got_c.append(tc["privileged", "pose"].clone())
+    assert torch.equal(torch.stack(got_a), ref_a) and torch.equal(torch.stack(got_c), ref_c)
+    env_a.close()
+    env_c.close()
