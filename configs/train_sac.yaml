@@ -35,7 +35,7 @@ eval_env:               # overrides of env for evaluation: held-out worlds (seed
 perception:
   segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter
-    model: runs/segmenter/realtime/best.pt   # written by recipes/train_segmenter.py
+    model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
     score_threshold: 0.5
     mask_threshold: 0.5
     morph_kernel_px: 3
