@@ -64,8 +64,8 @@ class ForestTrailEnv(EnvBase):
 
     def __init__(
         self,
-        map: "str | MapSpec" = "A",
-        map_seeds: "int | Sequence[int] | None" = None,
+        map: str | MapSpec = "A",
+        map_seeds: int | Sequence[int] | None = None,
         seed_mode: str = "random",
         map_overrides: dict | None = None,
         camera: CameraModel | None = None,
@@ -266,7 +266,6 @@ class ForestTrailEnv(EnvBase):
         th_mid = th + 0.5 * yaw_rate * dt
         self._odom = np.array([x + v_enc * np.cos(th_mid) * dt, y + v_enc * np.sin(th_mid) * dt,
                                _wrap(th + yaw_rate * dt)])
-        self._yaw_rate = yaw_rate
         return v_enc, yaw_rate
 
     # ------------------------------------------------------------------------------------------------ observe
@@ -301,8 +300,8 @@ class ForestTrailEnv(EnvBase):
         pitch = float(-np.arcsin(np.clip(rot[2, 0], -1, 1)))
         self._upright = float(rot[2, 2])
         self._edge, self._goal_dist = edge, goal_dist
-        f = lambda *v: torch.tensor(v, dtype=torch.float32)  # noqa: E731
-        b = lambda v: torch.tensor([bool(v)])  # noqa: E731
+        f = lambda *v: torch.tensor(v, dtype=torch.float32)
+        b = lambda v: torch.tensor([bool(v)])
         return TensorDict(
             {
                 "pixels": torch.from_numpy(self._pixels.copy()),
