@@ -64,8 +64,9 @@ def main(cfg: DictConfig) -> None:
                           title=f"Map {cfg.env.map} seed {rec.map_seed}: {rec.status}, {rec.collisions} collisions")
     if r.video_episodes:
         # Re-run the first episodes with frames kept (the metrics run does not hold images in memory).
-        from tr_forest.evaluation import run_episode
         from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        from tr_forest.evaluation import run_episode
 
         env.base_env.map_seeds, env.base_env._cycle_pos = seeds[: r.video_episodes], 0
         for i in range(r.video_episodes):

@@ -177,5 +177,5 @@ def load_checkpoint(path: str | Path) -> dict:
         raise FileNotFoundError(f"checkpoint {path} does not exist (checkpoint.resume=true needs it)")
     try:
         return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - re-raised with the file named
+    except Exception as err:
         raise RuntimeError(f"checkpoint {path} is unreadable or corrupt: {err}") from err

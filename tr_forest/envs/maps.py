@@ -63,7 +63,7 @@ class MapSpec:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
-    def with_overrides(self, **overrides) -> "MapSpec":
+    def with_overrides(self, **overrides) -> MapSpec:
         """A copy with some fields replaced, e.g. ``MAPS["A"].with_overrides(goal_distance_m=30)``."""
         unknown = set(overrides) - set(self.__dataclass_fields__)
         if unknown:
@@ -93,7 +93,7 @@ MAP_C = MapSpec(
 MAPS: dict[str, MapSpec] = {"A": MAP_A, "B": MAP_B, "C": MAP_C}
 
 
-def get_map_spec(map_name: "str | MapSpec") -> MapSpec:
+def get_map_spec(map_name: str | MapSpec) -> MapSpec:
     if isinstance(map_name, MapSpec):
         return map_name
     key = str(map_name).upper()
