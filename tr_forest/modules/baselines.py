@@ -22,6 +22,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from tr_forest.modules.pure_pursuit import (
     INVALID_BEHAVIORS,
+    check_fallback,
     check_positive,
     clean_centerline,
     fallback_command,
@@ -253,10 +254,7 @@ class NaiveWaypointController(TensorDictModuleBase):
             raise ValueError(
                 f"speed_mps must be in [0, max_linear_speed_mps={max_linear_speed_mps}], got {speed_mps}"
             )
-        if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
-            raise ValueError(f"creep_speed_mps must be in [0, max_linear_speed_mps], got {creep_speed_mps}")
-        if invalid_behavior not in INVALID_BEHAVIORS:
-            raise ValueError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {invalid_behavior!r}")
+        check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
         self.speed_mps = float(speed_mps)
         self.heading_gain = float(heading_gain)
         self.waypoint_reach_m = float(waypoint_reach_m)

@@ -122,6 +122,14 @@ def fallback_command(
     return (speed_mps if behavior == "creep_to_goal" else zero), omega
 
 
+def check_fallback(invalid_behavior: str, creep_speed_mps: float, max_linear_speed_mps: float) -> None:
+    """Validate the no-trail behaviour shared by the trail controllers (see ``fallback_command``)."""
+    if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
+        raise ValueError(f"creep_speed_mps must be in [0, max_linear_speed_mps], got {creep_speed_mps}")
+    if invalid_behavior not in INVALID_BEHAVIORS:
+        raise ValueError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {invalid_behavior!r}")
+
+
 def check_positive(**values: float) -> None:
     """Raise ValueError naming the first keyword that is not a finite number > 0."""
     for name, value in values.items():
@@ -263,10 +271,7 @@ class PurePursuit(TensorDictModuleBase):
             raise ValueError(
                 f"proximity_stop_m must be in [0, proximity_slow_m={proximity_slow_m}), got {proximity_stop_m}"
             )
-        if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
-            raise ValueError(f"creep_speed_mps must be in [0, max_linear_speed_mps], got {creep_speed_mps}")
-        if invalid_behavior not in INVALID_BEHAVIORS:
-            raise ValueError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {invalid_behavior!r}")
+        check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
 
         self.lookahead_m = float(lookahead_m)
         self.desired_speed_mps = float(desired_speed_mps)
