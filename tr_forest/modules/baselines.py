@@ -21,7 +21,6 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from tr_forest.modules.pure_pursuit import (
-    INVALID_BEHAVIORS,
     check_fallback,
     check_positive,
     clean_centerline,
