@@ -78,6 +78,10 @@ policy:
 network:                # tr_forest.modules.make_sac_actor / make_qvalue
   hidden: [256, 256, 256]   # paper: 3 fully connected layers of 256 ReLU (actor and both critics)
   scale_lb: 0.1
+  # true: the actor runs the controller first and centres its TanhNormal on the controller's command
+  # (residual policy, zero-initialised last layer: at step 0 the deterministic action is Pure Pursuit's), and
+  # the critics also read pp_action. false: the paper's actor, an MLP of the observation alone.
+  controller_prior: false
 
 controller:
   name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
@@ -123,6 +127,7 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   gamma: 0.99           # paper
   batch_size: 128       # paper
   utd_ratio: 1.0        # gradient updates per collected frame
+  actor_delay_frames: 0 # critic warm-up: until this many frames, only the critics learn (actor, alpha frozen)
   tau: 0.005            # Polyak rate of the target critics
   alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
   target_entropy: auto  # -action_dim
@@ -158,6 +163,7 @@ checkpoint:
   dir: runs/sac/${logger.exp_name}
   every_frames: 10000
   resume: false         # true: continue from ${checkpoint.dir}/last.pt
+  actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
 compile:
   compile: false        # torch.compile the update; on 1 CPU thread it is not faster (benchmarks/sac_speed.py)

@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import hydra
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from tr_forest import factories as F
@@ -23,6 +24,25 @@ from tr_forest.viz import trajectory_figure
 
 def sac_has_no_say(cfg) -> bool:
     return cfg.policy.name != "sac" or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
+
+
+# The blocks that shape the policy a checkpoint was trained with; rollout takes them from the run's config.yaml.
+POLICY_BLOCKS = ("policy", "network", "controller", "blend")
+
+
+def with_training_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
+    """``cfg`` with the policy blocks of the training run beside ``checkpoint`` (its ``config.yaml``, written by
+    train_sac.py), then this command line's overrides on top: a checkpoint rolls out as it was trained (same
+    network, controller prior, blend) unless the user says otherwise, e.g. ``blend.lambda_static=0.3``."""
+    trained_file = Path(checkpoint).parent / "config.yaml"
+    if not trained_file.is_file():
+        return cfg
+    trained = OmegaConf.load(trained_file)
+    merged = OmegaConf.merge(cfg, {k: trained[k] for k in POLICY_BLOCKS if k in trained})
+    overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("+", "~"))]
+    merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(overrides))
+    print(f"policy blocks {POLICY_BLOCKS} from {trained_file}, command-line overrides on top")
+    return merged
 
 
 def write_video(frames, path: Path, fps: int) -> None:
@@ -37,13 +57,14 @@ def write_video(frames, path: Path, fps: int) -> None:
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
+    if cfg.rollout.checkpoint:
+        cfg = with_training_config(cfg, hydra.utils.to_absolute_path(cfg.rollout.checkpoint))
     r = cfg.rollout
     seeds = list(range(r.map_seeds_first, r.map_seeds_first + r.episodes))
     env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map_seeds": seeds, "seed_mode": "cycle"}
     env = F.make_env(env_cfg, cfg.perception, cfg.get("reward"))
     env.set_seed(cfg.seed)
-    actor = F.make_actor(cfg, env)
-    policy = F.make_policy_chain(actor, F.make_controller(cfg.controller, env), F.make_blend(cfg.blend, env))
+    actor, policy = F.make_policy_parts(cfg, env)
     policy(env.fake_tensordict())
     if r.checkpoint:
         state = F.load_checkpoint(hydra.utils.to_absolute_path(r.checkpoint))

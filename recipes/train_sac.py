@@ -28,6 +28,8 @@ from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, ma
 
 @hydra.main(config_path="../configs", config_name="train_sac", version_base=None)
 def main(cfg: DictConfig) -> None:
+    if cfg.optim.actor_delay_frames < 0:
+        raise ValueError(f"optim.actor_delay_frames must be >= 0, got {cfg.optim.actor_delay_frames}")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
@@ -40,15 +42,13 @@ def main(cfg: DictConfig) -> None:
     make_train_env = F.env_factory(cfg.env, cfg.perception, cfg.get("reward"))
     eval_env = F.make_env({**config["env"], **config["eval_env"]}, cfg.perception, cfg.get("reward"))
     eval_env.set_seed(cfg.seed + 1)
-    actor = F.make_actor(cfg, eval_env)
-    controller = F.make_controller(cfg.controller, eval_env)
-    blend = F.make_blend(cfg.blend, eval_env)
-    policy = F.make_policy_chain(actor, controller, blend)
+    actor, policy = F.make_policy_parts(cfg, eval_env)
     policy(eval_env.fake_tensordict())  # initialise shapes
     trainable = cfg.policy.name == "sac"
     logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
     if trainable:
-        qnet = make_qvalue(eval_env.observation_spec, eval_env.action_spec, hidden=list(cfg.network.hidden))
+        qnet = make_qvalue(eval_env.observation_spec, eval_env.action_spec, hidden=list(cfg.network.hidden),
+                           observe_controller=bool(cfg.network.get("controller_prior", False)))
         loss, updater = make_sac_loss(actor, qnet, eval_env.action_spec, gamma=cfg.optim.gamma,
                                       alpha_init=cfg.optim.alpha_init, target_entropy=cfg.optim.target_entropy,
                                       loss_function=cfg.optim.loss_function, tau=cfg.optim.tau)
@@ -112,7 +112,8 @@ def main(cfg: DictConfig) -> None:
             t = time.perf_counter()
             rb.extend(data.select(*loss.in_keys))
             n_updates = int(data.numel() * cfg.optim.utd_ratio)
-            losses = [sac_update(loss, optimizer, updater, rb.sample()) for _ in range(n_updates)]
+            train_actor = frames > cfg.optim.actor_delay_frames
+            losses = [sac_update(loss, optimizer, updater, rb.sample(), train_actor) for _ in range(n_updates)]
             stacked = torch.stack(losses).mean()
             metrics.update({f"train/{k}": float(v) for k, v in stacked.items()})
             collector.update_policy_weights_()
@@ -121,6 +122,8 @@ def main(cfg: DictConfig) -> None:
             t = time.perf_counter()
             summary, _ = evaluate(eval_env, policy, cfg.logger.eval_episodes)
             history["eval"].append({"frames": frames, **summary})
+            if trainable and cfg.checkpoint.get("actor_snapshots", False):
+                torch.save(actor.state_dict(), ckpt_dir / f"actor_{frames}.pt")  # ~0.6 MB: re-evaluate later
             metrics.update({f"eval/{k}": v for k, v in summary.items() if isinstance(v, float)})
             timings["eval"] += time.perf_counter() - t
             next_eval += cfg.logger.eval_every_frames

@@ -104,3 +104,13 @@ def test_make_policy_rejects_a_module_writing_the_wrong_key():
     spec = Bounded(low=-1.0, high=1.0, shape=(2,))
     with pytest.raises(ValueError, match="controller"):
         make_policy(make_sac_actor(4, spec, hidden=(8,)), ActionBlend(), ActionBlend())
+
+
+def test_make_policy_with_a_controller_prior_actor_takes_no_second_controller():
+    spec = Bounded(low=-1.0, high=1.0, shape=(2,))
+    prior_actor = make_sac_actor(4, spec, hidden=(8,), controller=PurePursuit())
+    assert len(make_policy(prior_actor, None, ActionBlend()).module) == 2
+    with pytest.raises(ValueError, match="controller=None"):
+        make_policy(prior_actor, PurePursuit(), ActionBlend())
+    with pytest.raises(ValueError, match="pass the controller"):
+        make_policy(make_sac_actor(4, spec, hidden=(8,)), None, ActionBlend())

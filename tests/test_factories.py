@@ -45,3 +45,20 @@ def test_ablations_are_config_overrides():
         F.make_segmenter({"segmenter": "sobel"})
     with pytest.raises(FileNotFoundError):
         F.load_checkpoint("/nonexistent/last.pt")
+
+
+def test_controller_prior_policy_from_config_runs_pure_pursuit_once():
+    cfg = config("network.controller_prior=true", "network.hidden=[32]")
+    env = F.make_env(cfg.env, cfg.perception, cfg.reward)
+    actor, policy = F.make_policy_parts(cfg, env)
+    assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "ActionBlend"]
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(4, policy)
+    # Untrained residual: the deterministic SAC command is Pure Pursuit's, so the blend is too.
+    assert torch.allclose(td["sac_action"], td["pp_action"], atol=1e-4)
+    assert torch.allclose(td["action"], td["pp_action"], atol=1e-4)
+    with pytest.raises(ValueError, match="controller_prior"):
+        F.make_actor(cfg, env)
+    env.close()

@@ -134,3 +134,92 @@ def test_bad_loss_arguments_name_the_parameter(kwargs, name):
     )
     with pytest.raises(ValueError, match=name):
         make_sac_loss(actor, qnet, ACTION_SPEC, **kwargs)
+
+
+# ------------------------------------------------------------------ controller-prior (residual) actor
+def arc_batch(n: int, seed: int = 0) -> TensorDict:
+    """Transitions on arcs of random curvature in [-0.6, 0.6] 1/m, with the keys Pure Pursuit reads."""
+    g = torch.Generator().manual_seed(seed)
+
+    def state():
+        kappa = 1.2 * torch.rand(n, 1, 1, generator=g) - 0.6
+        s = torch.linspace(0.2, 5.0, 20).expand(n, 1, 20)
+        pts = torch.stack([torch.sin(kappa.squeeze(-1) * s.squeeze(1)) / kappa.squeeze(-1),
+                           (1 - torch.cos(kappa.squeeze(-1) * s.squeeze(1))) / kappa.squeeze(-1)], -1)
+        return {"observation": torch.randn(n, OBS_DIM, generator=g), "centerline": pts,
+                "centerline_valid": torch.ones(n, 1, dtype=torch.bool), "goal_rel": torch.randn(n, 2, generator=g)}
+
+    td = TensorDict(state(), [n])
+    td["sac_action"] = ACTION_SPEC.low + (ACTION_SPEC.high - ACTION_SPEC.low) * torch.rand(n, 2, generator=g)
+    td["next"] = TensorDict({**state(), "reward": torch.randn(n, 1, generator=g),
+                             "done": torch.zeros(n, 1, dtype=torch.bool),
+                             "terminated": torch.zeros(n, 1, dtype=torch.bool)}, [n])
+    return td
+
+
+def test_controller_prior_actor_starts_exactly_on_pure_pursuit():
+    from tr_forest.modules import PurePursuit
+
+    torch.manual_seed(0)
+    actor = make_sac_actor(OBS_DIM, ACTION_SPEC, controller=PurePursuit())
+    assert actor.out_keys[0] == "pp_action" and "sac_action" in actor.out_keys
+    td = arc_batch(256)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        out = actor(td.clone())
+    # 0.8 m/s and omega = v * kappa, up to 0.48 rad/s on these arcs; the prior's margin costs at most 0.1 %
+    # of the half range.
+    assert out["pp_action"][:, 1].abs().max() > 0.4
+    assert torch.allclose(out["sac_action"], out["pp_action"], atol=1e-4)
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        sampled = actor(td.clone())["sac_action"]
+    assert ((sampled >= ACTION_SPEC.space.low) & (sampled <= ACTION_SPEC.space.high)).all()
+    assert (sampled - out["pp_action"]).abs().mean() > 0.1  # it explores around the prior
+
+
+def test_controller_prior_loss_recomputes_the_controller_on_next_states_and_learns():
+    from tr_forest.modules import PurePursuit
+
+    torch.manual_seed(0)
+    actor = make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(64, 64), controller=PurePursuit())
+    qnet = make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(64, 64), observe_controller=True)
+    assert qnet.in_keys == ["observation", "sac_action", "pp_action"]
+    loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+    assert {("next", "centerline"), ("next", "centerline_valid"), "pp_action"} <= set(loss.in_keys)
+    optimizer = make_sac_optimizer(loss)
+    batch = arc_batch(128)
+    with torch.no_grad():
+        batch["pp_action"] = actor(batch.clone())["pp_action"]
+    first = sac_update(loss, optimizer, updater, batch.clone())["loss_qvalue"].item()
+    for _ in range(150):
+        last = sac_update(loss, optimizer, updater, batch.clone())["loss_qvalue"].item()
+    assert last < 0.2 * first, (first, last)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        out = actor(batch.clone())
+    assert (out["sac_action"] - out["pp_action"]).abs().max() > 1e-3  # the residual head left zero
+
+
+def test_critic_warm_up_leaves_actor_and_alpha_unchanged():
+    torch.manual_seed(0)
+    actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(32,)), make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(32,))
+    loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+    optimizer = make_sac_optimizer(loss)
+    actor_before = loss.actor_network_params.clone()
+    q_before = loss.qvalue_network_params.clone()
+    alpha_before = loss.log_alpha.detach().clone()
+    for _ in range(5):
+        sac_update(loss, optimizer, updater, transitions(64), train_actor=False)
+    assert all(torch.equal(a, b) for a, b in zip(actor_before.values(True, True),
+                                                loss.actor_network_params.values(True, True)))
+    assert torch.equal(loss.log_alpha.detach(), alpha_before)
+    assert sum((a - b).abs().sum().item() for a, b in zip(q_before.values(True, True),
+                                                        loss.qvalue_network_params.values(True, True))) > 0
+    sac_update(loss, optimizer, updater, transitions(64), train_actor=True)
+    assert not all(torch.equal(a, b) for a, b in zip(actor_before.values(True, True),
+                                                    loss.actor_network_params.values(True, True)))
+
+
+def test_controller_prior_rejects_a_module_without_pp_action():
+    from tr_forest.modules import ActionBlend
+
+    with pytest.raises(ValueError, match="controller must write 'pp_action'"):
+        make_sac_actor(OBS_DIM, ACTION_SPEC, controller=ActionBlend())

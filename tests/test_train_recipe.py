@@ -43,3 +43,22 @@ def test_short_training_checkpoints_and_resumes(tmp_path):
 @pytest.mark.slow
 def test_2k_frame_training_run_resumes(tmp_path):
     check_resume(tmp_path, 2000, 2500)
+
+
+def test_controller_prior_run_rolls_out_with_its_training_config(tmp_path):
+    """A prior-actor checkpoint loads in rollout.py without repeating network.controller_prior=true: rollout
+    takes the policy blocks from the run's config.yaml; the command line still wins (blend.lambda_static)."""
+    train(tmp_path, 200, "network.controller_prior=true", "network.hidden=[32,32]", "optim.actor_delay_frames=100",
+          "checkpoint.actor_snapshots=true", "logger.eval_every_frames=200", "logger.eval_episodes=1",
+          "env.max_episode_s=3.0")
+    assert (tmp_path / "ckpt/actor_200.pt").is_file()
+    cmd = [sys.executable, str(ROOT / "recipes/rollout.py"), f"rollout.checkpoint={tmp_path / 'ckpt/actor.pt'}",
+           "rollout.episodes=1", "rollout.video_episodes=0", "rollout.trajectory_plots=0", "env.max_episode_s=3.0",
+           "blend.lambda_static=0.25", f"rollout.out_dir={tmp_path / 'rollout'}", f"hydra.run.dir={tmp_path / 'h2'}"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "rollout/metrics.json").read_text())
+    assert result["config"]["network"]["controller_prior"] is True
+    assert result["config"]["network"]["hidden"] == [32, 32]
+    assert result["config"]["blend"]["lambda_static"] == 0.25
+    assert result["summary"]["episodes"] == 1

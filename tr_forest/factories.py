@@ -111,14 +111,21 @@ def make_blend(blend_cfg: Mapping, env):
     return ActionBlend(**kw, action_spec=env.action_spec if clip else None)
 
 
-def make_actor(cfg, env):
-    """``policy.name``: "sac" (trained actor) or "rule_based" (the "without SAC" ablation, nothing trained)."""
+def make_actor(cfg, env, controller=None):
+    """``policy.name``: "sac" (trained actor) or "rule_based" (the "without SAC" ablation, nothing trained).
+
+    With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
+    distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
+    from ``make_controller`` then."""
     from tr_forest.modules import RuleBasedPolicy, make_sac_actor
 
     name = cfg.policy.name
     if name == "sac":
+        prior = bool(cfg.network.get("controller_prior", False))
+        if prior and controller is None:
+            raise ValueError("network.controller_prior=true needs the controller: make_actor(cfg, env, controller)")
         return make_sac_actor(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
-                              scale_lb=cfg.network.scale_lb)
+                              scale_lb=cfg.network.scale_lb, controller=controller if prior else None)
     if name == "rule_based":
         base = getattr(env, "base_env", env)
         return RuleBasedPolicy(lidar_angles_rad=base.lidar_angles_rad.tolist(), **_plain(cfg.policy.rule_based))
@@ -126,9 +133,18 @@ def make_actor(cfg, env):
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
+    """actor -> controller -> blend; the controller is left out when the actor already runs it (prior actor)."""
     from tr_forest.modules import make_policy
 
-    return make_policy(actor, controller, blend)
+    return make_policy(actor, None if "pp_action" in actor.out_keys else controller, blend)
+
+
+def make_policy_parts(cfg, env) -> tuple:
+    """``(actor, policy)`` from the ``policy``, ``network``, ``controller`` and ``blend`` blocks: the actor is
+    what SACLoss trains and checkpoints save, the policy is what collectors and evaluation run."""
+    controller = make_controller(cfg.controller, env)
+    actor = make_actor(cfg, env, controller)
+    return actor, make_policy_chain(actor, controller, make_blend(cfg.blend, env))
 
 
 # ------------------------------------------------------------------------------------------------- collector

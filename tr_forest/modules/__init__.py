@@ -13,6 +13,7 @@ from tr_forest.modules.baselines import NaiveWaypointController, RuleBasedPolicy
 from tr_forest.modules.blend import BLEND_MODES, ActionBlend
 from tr_forest.modules.pure_pursuit import INVALID_BEHAVIORS, PurePursuit, fallback_command, lookahead_point
 from tr_forest.modules.sac import (
+    ControllerPriorNet,
     make_qvalue,
     make_replay_buffer,
     make_sac_actor,
@@ -24,24 +25,35 @@ from tr_forest.modules.sac import (
 
 def make_policy(
     actor: TensorDictModuleBase,
-    controller: TensorDictModuleBase,
+    controller: TensorDictModuleBase | None,
     blend: TensorDictModuleBase,
 ) -> TensorDictSequential:
     """Chain ``actor`` (writes ``sac_action``) -> ``controller`` (writes ``pp_action``) -> ``blend`` (``action``).
 
+    ``controller=None`` when the actor already runs it (a controller-prior actor, ``make_sac_actor(controller=
+    ...)``): the chain is then ``actor -> blend``.
+
     The result is the collector's policy; ``set_exploration_type`` reaches the ProbabilisticActor inside it.
     Train SAC on ``actor`` alone (the loss reads ``sac_action``), never on this chain.
     """
-    for name, module, key in (("actor", actor, "sac_action"), ("controller", controller, "pp_action")):
-        if key not in module.out_keys:
-            raise ValueError(f"{name} must write {key!r}, but its out_keys are {module.out_keys}")
+    if "sac_action" not in actor.out_keys:
+        raise ValueError(f"actor must write 'sac_action', but its out_keys are {actor.out_keys}")
+    actor_has_controller = "pp_action" in actor.out_keys
+    if controller is None and not actor_has_controller:
+        raise ValueError("controller is None but the actor does not write 'pp_action'; pass the controller")
+    if controller is not None and actor_has_controller:
+        raise ValueError("the actor already runs a controller (it writes 'pp_action'); pass controller=None")
+    if controller is not None and "pp_action" not in controller.out_keys:
+        raise ValueError(f"controller must write 'pp_action', but its out_keys are {controller.out_keys}")
     if "action" not in blend.out_keys:
         raise ValueError(f"blend must write 'action', but its out_keys are {blend.out_keys}")
-    return TensorDictSequential(actor, controller, blend)
+    modules = (actor, blend) if controller is None else (actor, controller, blend)
+    return TensorDictSequential(*modules)
 
 
 __all__ = [
     "BLEND_MODES",
+    "ControllerPriorNet",
     "INVALID_BEHAVIORS",
     "ActionBlend",
     "NaiveWaypointController",

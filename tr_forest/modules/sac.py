@@ -28,7 +28,7 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.data import (
     Bounded,
@@ -45,6 +45,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
 OBSERVATION_KEY = "observation"
 SAC_ACTION_KEY = "sac_action"
+CONTROLLER_ACTION_KEY = "pp_action"
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 
 
@@ -94,11 +95,58 @@ def _check_hidden(hidden: Sequence[int]) -> list[int]:
     return hidden
 
 
+class ControllerPriorNet(nn.Module):
+    """(observation, controller command) -> (loc, scale) of a TanhNormal centred on the controller's command.
+
+    The residual-policy form of the actor (Silver et al. 2018, "Residual Policy Learning"; Johannink et al.
+    2019): the pre-tanh mean is ``atanh(u_c) + f(observation, u_c)``, where ``u_c`` is the controller's command
+    (Pure Pursuit's ``pp_action``) mapped to [-1, 1] over the action box, and ``f`` is the paper's 3x256 MLP
+    with its last layer zero-initialised. So at initialisation the deterministic action tanh(loc) *is* the
+    controller's command and SAC learns a correction to it, instead of starting from an arbitrary tanh(loc)
+    that the convex blend then averages with Pure Pursuit (what made the plain actor under-steer, see
+    artifacts/SAC_RESULTS.md). Samples are still a TanhNormal over the action box, so SACLoss, its
+    log-probabilities and the critics are unchanged.
+
+    ``u_c`` is kept ``prior_margin`` inside (-1, 1) before atanh because a saturated command (|omega| at its
+    limit) has an infinite pre-tanh value; 1e-3 caps the prior's pre-tanh mean at +-3.8, i.e. 99.9 % of the
+    half range, a loss of at most 0.1 % of the command.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_spec: Bounded,
+        hidden: Sequence[int],
+        scale_lb: float,
+        prior_margin: float = 1e-3,
+    ) -> None:
+        super().__init__()
+        if not 0.0 < prior_margin < 0.5:
+            raise ValueError(f"prior_margin must be in (0, 0.5), got {prior_margin}")
+        action_dim = action_spec.shape[-1]
+        self.mlp = MLP(in_features=obs_dim + action_dim, out_features=2 * action_dim, num_cells=list(hidden),
+                       activation_class=nn.ReLU)
+        last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+        self.extractor = NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb)
+        self.register_buffer("low", action_spec.space.low.clone().float())
+        self.register_buffer("high", action_spec.space.high.clone().float())
+        self.prior_margin = float(prior_margin)
+
+    def forward(self, observation: torch.Tensor, prior_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        unit = 2.0 * (prior_action.to(self.low) - self.low) / (self.high - self.low) - 1.0
+        unit = unit.clamp(-1.0 + self.prior_margin, 1.0 - self.prior_margin)
+        residual_loc, scale = self.extractor(self.mlp(observation, unit))
+        return torch.atanh(unit) + residual_loc, scale
+
+
 def make_sac_actor(
     observation: int | TensorSpec,
     action_spec: TensorSpec,
     hidden: Sequence[int] = (256, 256, 256),
     scale_lb: float = 0.1,
+    controller: TensorDictModuleBase | None = None,
 ) -> ProbabilisticActor:
     """Build the SAC actor: ``observation`` -> TanhNormal over the action box -> ``sac_action``.
 
@@ -109,11 +157,16 @@ def make_sac_actor(
             TanhNormal is squashed to exactly these bounds, so samples always respect them.
         hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
         scale_lb: lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing.
+        controller: ``None`` (the paper's actor: an MLP of ``observation``), or a module writing ``pp_action``
+            (``PurePursuit``, ``NaiveWaypointController``): the actor then runs it first and centres its
+            distribution on that command (``ControllerPriorNet``). The controller becomes part of the actor, so
+            SACLoss recomputes ``pp_action`` on ``next`` states too, and the policy chain is
+            ``make_policy(actor, None, blend)``.
 
     Returns:
-        A ``ProbabilisticActor`` reading ``observation`` and writing ``loc``, ``scale`` and ``sac_action``;
-        it samples under ``ExplorationType.RANDOM`` (training) and returns ``tanh(loc)`` scaled to the bounds
-        under ``DETERMINISTIC`` (evaluation).
+        A ``ProbabilisticActor`` reading ``observation`` (plus the controller's inputs) and writing ``loc``,
+        ``scale`` and ``sac_action`` (plus ``pp_action``); it samples under ``ExplorationType.RANDOM``
+        (training) and returns ``tanh(loc)`` scaled to the bounds under ``DETERMINISTIC`` (evaluation).
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_spec = _bounded_action_spec(action_spec)
@@ -121,12 +174,24 @@ def make_sac_actor(
     if scale_lb <= 0:
         raise ValueError(f"scale_lb must be > 0, got {scale_lb}")
     action_dim = action_spec.shape[-1]
-    net = nn.Sequential(
-        MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=nn.ReLU),
-        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
-    )
+    if controller is None:
+        net = nn.Sequential(
+            MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=nn.ReLU),
+            NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
+        )
+        module = TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["loc", "scale"])
+    else:
+        if CONTROLLER_ACTION_KEY not in controller.out_keys:
+            raise ValueError(
+                f"controller must write {CONTROLLER_ACTION_KEY!r}, but its out_keys are {controller.out_keys}"
+            )
+        prior_net = ControllerPriorNet(obs_dim, action_spec, hidden, scale_lb)
+        module = TensorDictSequential(
+            controller,
+            TensorDictModule(prior_net, in_keys=[OBSERVATION_KEY, CONTROLLER_ACTION_KEY], out_keys=["loc", "scale"]),
+        )
     return ProbabilisticActor(
-        TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["loc", "scale"]),
+        module,
         in_keys=["loc", "scale"],
         out_keys=[SAC_ACTION_KEY],
         spec=action_spec,
@@ -145,6 +210,7 @@ def make_qvalue(
     observation: int | TensorSpec,
     action: int | TensorSpec,
     hidden: Sequence[int] = (256, 256, 256),
+    observe_controller: bool = False,
 ) -> ValueOperator:
     """Build one soft Q-network Q(observation, sac_action) -> ``state_action_value`` [..., 1].
 
@@ -155,13 +221,19 @@ def make_qvalue(
         observation: the observation size or a spec (see ``make_sac_actor``).
         action: the action size or the action spec (its last dim is used).
         hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
+        observe_controller: also read ``pp_action``, i.e. Q(observation, sac_action, pp_action). Use it with a
+            controller-prior actor (``make_sac_actor(controller=...)``), which writes ``pp_action`` on every
+            state SACLoss scores, ``next`` included: the critic then sees directly how far SAC's action is
+            from the controller's, instead of having to infer the controller's command from the observation.
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_dim = _feature_dim(action, "action", "action")
     hidden = _check_hidden(hidden)
+    in_keys = [OBSERVATION_KEY, SAC_ACTION_KEY] + ([CONTROLLER_ACTION_KEY] if observe_controller else [])
     return ValueOperator(
-        MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=hidden, activation_class=nn.ReLU),
-        in_keys=[OBSERVATION_KEY, SAC_ACTION_KEY],
+        MLP(in_features=obs_dim + action_dim * len(in_keys[1:]), out_features=1, num_cells=hidden,
+            activation_class=nn.ReLU),
+        in_keys=in_keys,
         # ValueOperator names its output "state_value" unless an in_key is literally "action"; SACLoss reads
         # "state_action_value", so without this the critic output is silently missing from the loss.
         out_keys=["state_action_value"],
@@ -269,17 +341,27 @@ def sac_update(
     optimizer: torch.optim.Optimizer,
     updater: SoftUpdate,
     batch: TensorDictBase,
+    train_actor: bool = True,
 ) -> TensorDictBase:
     """One SAC gradient step on ``batch``: losses -> backward -> Adam steps -> Polyak target update.
 
     The three losses touch disjoint parameters (SACLoss detaches the critics inside the actor loss and the
     entropy inside the alpha loss), so one backward of their sum equals three separate backwards.
 
+    ``train_actor=False`` backpropagates the critic loss only, so the actor and alpha keep their values (Adam
+    skips parameters without a gradient): the recipe's critic warm-up (``optim.actor_delay_frames``). Why:
+    Adam moves every parameter by about lr per step whatever the gradient's size, so an actor following the
+    action-gradient of a critic that has seen a few hundred transitions drifts fast, e.g. a controller-prior
+    actor's speed went from Pure Pursuit's 0.8 m/s to -0.2 m/s in 400 updates.
+
     Returns:
         The detached loss TensorDict: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``, ``entropy``.
     """
     loss_td = loss(batch)
-    total = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
+    if train_actor:
+        total = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
+    else:
+        total = loss_td["loss_qvalue"]
     total.backward()
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)
