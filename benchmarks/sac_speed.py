@@ -4,7 +4,10 @@ One update is ``tr_forest.modules.sac_update``: SACLoss forward + backward + thr
 a batch of 128 sampled from an in-memory replay buffer (sampling is outside the timed region, as in the
 recipe's "update" timing block). Networks are the paper's (3 x 256 ReLU), observation dim 40 by default.
 
-    .venv/bin/python benchmarks/sac_speed.py [--obs-dim 40] [--iters 200] [--no-compile]
+    .venv/bin/python benchmarks/sac_speed.py [--obs-dim 40] [--iters 200] [--no-compile] [--controller-prior]
+
+``--controller-prior`` times the residual actor (``make_sac_actor(controller=PurePursuit())``, critics reading
+``pp_action``): SACLoss then runs Pure Pursuit on the batch and on its ``next`` states inside every update.
 
 If ``torch.compile`` fails on this machine (no C compiler, unsupported op...), the error goes into the JSON
 under ``compiled.error`` instead of crashing the benchmark.
@@ -25,6 +28,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 
 from tr_forest.modules import (
+    PurePursuit,
     make_qvalue,
     make_replay_buffer,
     make_sac_actor,
@@ -34,28 +38,37 @@ from tr_forest.modules import (
 )
 
 
-def build(obs_dim: int, batch_size: int, seed: int):
+def trail_state(n: int, obs_dim: int) -> dict:
+    """Observation plus a 20-point centerline (straight, random lateral offset and slope) for Pure Pursuit."""
+    x = torch.linspace(0.2, 5.0, 20).expand(n, 20)
+    y = 0.5 * torch.randn(n, 1) + 0.2 * torch.randn(n, 1) * x
+    return {"observation": torch.randn(n, obs_dim), "centerline": torch.stack([x, y], -1),
+            "centerline_valid": torch.ones(n, 1, dtype=torch.bool), "goal_rel": 10 * torch.randn(n, 2)}
+
+
+def build(obs_dim: int, batch_size: int, seed: int, controller_prior: bool = False):
     torch.manual_seed(seed)
     spec = Bounded(low=torch.tensor([-0.3, -2.0]), high=torch.tensor([1.2, 2.0]), shape=(2,))
-    loss, updater = make_sac_loss(make_sac_actor(obs_dim, spec), make_qvalue(obs_dim, spec), spec)
+    actor = make_sac_actor(obs_dim, spec, controller=PurePursuit() if controller_prior else None)
+    loss, updater = make_sac_loss(actor, make_qvalue(obs_dim, spec, observe_controller=controller_prior), spec)
     optimizer = make_sac_optimizer(loss)
     rb = make_replay_buffer(size=10_000, batch_size=batch_size)
     n = 10_000
-    rb.extend(
-        TensorDict(
-            {
-                "observation": torch.randn(n, obs_dim),
-                "sac_action": spec.rand((n,)),
-                "next": {
-                    "observation": torch.randn(n, obs_dim),
-                    "reward": torch.randn(n, 1),
-                    "done": torch.zeros(n, 1, dtype=torch.bool),
-                    "terminated": torch.zeros(n, 1, dtype=torch.bool),
-                },
+    data = TensorDict(
+        {
+            **trail_state(n, obs_dim),
+            "sac_action": spec.rand((n,)),
+            "pp_action": spec.rand((n,)),
+            "next": {
+                **trail_state(n, obs_dim),
+                "reward": torch.randn(n, 1),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
             },
-            [n],
-        )
+        },
+        [n],
     )
+    rb.extend(data.select(*loss.in_keys))
     return loss, optimizer, updater, rb
 
 
@@ -84,6 +97,7 @@ def main() -> None:
     parser.add_argument("--iters", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--controller-prior", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -95,9 +109,10 @@ def main() -> None:
         "batch_size": args.batch_size,
         "hidden": [256, 256, 256],
         "iters": args.iters,
+        "controller_prior": args.controller_prior,
         "load_avg_1min_before": round(os.getloadavg()[0], 2),
     }
-    loss, optimizer, updater, rb = build(args.obs_dim, args.batch_size, seed=0)
+    loss, optimizer, updater, rb = build(args.obs_dim, args.batch_size, seed=0, controller_prior=args.controller_prior)
     result["eager"] = time_updates(
         lambda b: sac_update(loss, optimizer, updater, b), rb, args.warmup, args.iters
     )
@@ -106,7 +121,7 @@ def main() -> None:
         result["compiled"] = {"skipped": True}
     else:
         # Fresh modules so the compiled run does not inherit the eager run's optimiser state.
-        loss, optimizer, updater, rb = build(args.obs_dim, args.batch_size, seed=0)
+        loss, optimizer, updater, rb = build(args.obs_dim, args.batch_size, seed=0, controller_prior=args.controller_prior)
         compiled = torch.compile(sac_update)
         try:
             start = time.perf_counter()

@@ -50,7 +50,7 @@ def test_ablations_are_config_overrides():
 def test_controller_prior_policy_from_config_runs_pure_pursuit_once():
     cfg = config("network.controller_prior=true", "network.hidden=[32]")
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
-    actor, policy = F.make_policy_parts(cfg, env)
+    _, policy = F.make_policy_parts(cfg, env)
     assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "ActionBlend"]
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 

@@ -16,7 +16,7 @@ def train(tmp_path, total, *extra):
            "collector.frames_per_batch=100", "logger.backend=csv", f"logger.log_dir={tmp_path / 'logs'}",
            "logger.eval_every_frames=100000", "checkpoint.every_frames=100", f"checkpoint.dir={tmp_path / 'ckpt'}",
            "env.map_seeds=[1,2]", f"hydra.run.dir={tmp_path / 'hydra'}", *extra]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout
 
@@ -55,7 +55,7 @@ def test_controller_prior_run_rolls_out_with_its_training_config(tmp_path):
     cmd = [sys.executable, str(ROOT / "recipes/rollout.py"), f"rollout.checkpoint={tmp_path / 'ckpt/actor.pt'}",
            "rollout.episodes=1", "rollout.video_episodes=0", "rollout.trajectory_plots=0", "env.max_episode_s=3.0",
            "blend.lambda_static=0.25", f"rollout.out_dir={tmp_path / 'rollout'}", f"hydra.run.dir={tmp_path / 'h2'}"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((tmp_path / "rollout/metrics.json").read_text())
     assert result["config"]["network"]["controller_prior"] is True

@@ -53,9 +53,9 @@ def make_policy(
 
 __all__ = [
     "BLEND_MODES",
-    "ControllerPriorNet",
     "INVALID_BEHAVIORS",
     "ActionBlend",
+    "ControllerPriorNet",
     "NaiveWaypointController",
     "PurePursuit",
     "RuleBasedPolicy",
