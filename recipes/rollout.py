@@ -89,7 +89,7 @@ def main(cfg: DictConfig) -> None:
 
         from tr_forest.evaluation import run_episode
 
-        env.base_env.map_seeds, env.base_env._cycle_pos = seeds[: r.video_episodes], 0
+        env.base_env.set_map_seeds(seeds[: r.video_episodes], "cycle")
         for i in range(r.video_episodes):
             with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
                 _, td = run_episode(env, policy)

@@ -268,3 +268,15 @@ def test_two_envs_in_one_process_stay_independent():
     assert torch.equal(torch.stack(got_a), ref_a) and torch.equal(torch.stack(got_c), ref_c)
     env_a.close()
     env_c.close()
+
+
+def test_set_map_seeds_restarts_the_cycle_and_checks_its_input():
+    env = ForestTrailEnv(map="A", map_seeds=[7, 8, 9], seed_mode="cycle")
+    assert [env._next_map_seed() for _ in range(4)] == [7, 8, 9, 7]
+    env.set_map_seeds([5, 6], "cycle")
+    assert [env._next_map_seed() for _ in range(3)] == [5, 6, 5]
+    with pytest.raises(ValueError, match="map_seeds"):
+        env.set_map_seeds([-1], "cycle")
+    with pytest.raises(ValueError, match="seed_mode"):
+        env.set_map_seeds([1], "shuffle")
+    env.close()

@@ -90,15 +90,7 @@ class ForestTrailEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([]))
         spec = get_map_spec(map)
         self.map_spec = spec.with_overrides(**map_overrides) if map_overrides else spec
-        if seed_mode not in ("random", "cycle"):
-            raise ValueError(f"seed_mode must be 'random' or 'cycle', got {seed_mode!r}")
-        if isinstance(map_seeds, (int, np.integer)):
-            map_seeds = [int(map_seeds)]
-        if map_seeds is not None:
-            map_seeds = [int(s) for s in map_seeds]
-            if not map_seeds or min(map_seeds) < 0:
-                raise ValueError(f"map_seeds must be non-negative ints (at least one), got {map_seeds}")
-        self.map_seeds, self.seed_mode = map_seeds, seed_mode
+        self.set_map_seeds(map_seeds, seed_mode)
         if action_out_of_range not in ("raise", "clip"):
             raise ValueError(f"action_out_of_range must be 'raise' or 'clip', got {action_out_of_range!r}")
         self.action_out_of_range = action_out_of_range
@@ -129,7 +121,6 @@ class ForestTrailEnv(EnvBase):
         self.action_low = np.array([v_lo, -omega_limit_rps], dtype=np.float32)
         self.action_high = np.array([v_hi, omega_limit_rps], dtype=np.float32)
         self._rng = np.random.default_rng(0)
-        self._cycle_pos = 0
         self.world: World | None = None
         self._make_specs()
 
@@ -170,6 +161,20 @@ class ForestTrailEnv(EnvBase):
     # ------------------------------------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
+        self._cycle_pos = 0
+
+    def set_map_seeds(self, map_seeds: int | Sequence[int] | None, seed_mode: str = "random") -> None:
+        """Choose the worlds of the next episodes (the ``map_seeds``/``seed_mode`` arguments of the constructor);
+        a "cycle" starts again from the first seed."""
+        if seed_mode not in ("random", "cycle"):
+            raise ValueError(f"seed_mode must be 'random' or 'cycle', got {seed_mode!r}")
+        if isinstance(map_seeds, (int, np.integer)):
+            map_seeds = [int(map_seeds)]
+        if map_seeds is not None:
+            map_seeds = [int(s) for s in map_seeds]
+            if not map_seeds or min(map_seeds) < 0:
+                raise ValueError(f"map_seeds must be non-negative ints (at least one), got {map_seeds}")
+        self.map_seeds, self.seed_mode = map_seeds, seed_mode
         self._cycle_pos = 0
 
     def _next_map_seed(self) -> int:
