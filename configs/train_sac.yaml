@@ -120,6 +120,7 @@ blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1
   lambda_min: 0.2
   lambda_max: 1.0
   curvature_ref_inv_m: 1.0
+  sac_dim_weights: [1.0, 1.0]  # (v, omega) scale of lambda; [1, 1] = the paper's scalar blend
   clip_to_action_spec: false   # recipe passes action_spec=env.action_spec when true
 
 optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer and the update loop

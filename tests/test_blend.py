@@ -114,3 +114,13 @@ def test_make_policy_with_a_controller_prior_actor_takes_no_second_controller():
         make_policy(prior_actor, PurePursuit(), ActionBlend())
     with pytest.raises(ValueError, match="pass the controller"):
         make_policy(make_sac_actor(4, spec, hidden=(8,)), None, ActionBlend())
+
+
+def test_per_dimension_weights_scale_lambda_for_each_action():
+    blend = ActionBlend(mode="static", lambda_static=0.5, sac_dim_weights=[1.0, 0.2])
+    td = TensorDict({"sac_action": torch.tensor([[1.0, 2.0]]), "pp_action": torch.tensor([[0.0, 0.0]])}, [1])
+    out = blend(td)
+    torch.testing.assert_close(out["action"], torch.tensor([[0.5, 0.2]]))  # 0.5 * 1.0 and 0.1 * 2.0
+    torch.testing.assert_close(out["blend_lambda"], torch.tensor([[0.5]]))
+    with pytest.raises(ValueError, match="sac_dim_weights"):
+        ActionBlend(sac_dim_weights=[1.0, 1.5])

@@ -43,12 +43,19 @@ class ActionBlend(TensorDictModuleBase):
     ``lambda_max``          1.0         -      lam with no trail or a straight one: SAC alone.
     ``curvature_ref_inv_m`` 1.0         1/m    |kappa| at which the curvature mode reaches ``lambda_min``
                                                (a 1 m radius bend, tight for a 0.5 m long robot).
+    ``sac_dim_weights``     (1, 1)      -      per-dimension scale of lam, (v, omega): the blend of dimension i
+                                               uses lam * w_i, so (1, 1) is the paper's scalar blend and
+                                               (1, 0.2) lets SAC set the speed with weight lam but steer
+                                               with only 0.2 lam (Pure Pursuit keeps the steering). Each
+                                               w_i in [0, 1], so every dimension stays a convex blend.
     ``action_spec``         None        -      a ``Bounded`` spec to clip ``action`` to, or None for no
                                                clipping. A convex blend of two in-bounds commands is in
                                                bounds (the box is convex), so clip only if a controller's
                                                limits are wider than the env's.
     ``out_key``             "action"    -      where the blend is written (the env executes ``action``).
     ======================  ==========  =====  ===========================================================
+
+    With weights w: ``action_i = lam w_i * sac_action_i + (1 - lam w_i) * pp_action_i``; ``blend_lambda`` is lam.
 
     Keys read: ``sac_action`` [..., 2], ``pp_action`` [..., 2], plus ``trail_confidence`` [..., 1] and
     ``centerline_valid`` [..., 1] (confidence mode) or ``pp_curvature`` [..., 1] and ``centerline_valid``
@@ -66,6 +73,7 @@ class ActionBlend(TensorDictModuleBase):
         lambda_min: float = 0.2,
         lambda_max: float = 1.0,
         curvature_ref_inv_m: float = 1.0,
+        sac_dim_weights: tuple[float, ...] | list[float] = (1.0, 1.0),
         action_spec: TensorSpec | None = None,
         out_key: str = "action",
     ) -> None:
@@ -83,6 +91,9 @@ class ActionBlend(TensorDictModuleBase):
             raise ValueError(f"lambda_min ({lambda_min}) must be <= lambda_max ({lambda_max})")
         if not (math.isfinite(curvature_ref_inv_m) and curvature_ref_inv_m > 0):
             raise ValueError(f"curvature_ref_inv_m must be a finite number > 0, got {curvature_ref_inv_m!r}")
+        weights = list(sac_dim_weights)
+        if not weights or any(not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0 for w in weights):
+            raise ValueError(f"sac_dim_weights must be a non-empty list of numbers in [0, 1], got {sac_dim_weights!r}")
         if action_spec is not None and not isinstance(action_spec, Bounded):
             raise ValueError(f"action_spec must be a Bounded spec or None, got {type(action_spec).__name__}")
 
@@ -91,6 +102,7 @@ class ActionBlend(TensorDictModuleBase):
         self.lambda_min = float(lambda_min)
         self.lambda_max = float(lambda_max)
         self.curvature_ref_inv_m = float(curvature_ref_inv_m)
+        self.register_buffer("sac_dim_weights", torch.tensor(weights, dtype=torch.float32))
         if action_spec is None:
             self.low = self.high = None
         else:
@@ -125,7 +137,11 @@ class ActionBlend(TensorDictModuleBase):
         sac_action = tensordict.get("sac_action")
         pp_action = tensordict.get("pp_action").to(sac_action)
         lam = self.blend_lambda(tensordict, sac_action[..., :1])
-        action = lam * sac_action + (1.0 - lam) * pp_action
+        if self.sac_dim_weights.shape[-1] not in (1, sac_action.shape[-1]):
+            raise ValueError(f"sac_dim_weights has {self.sac_dim_weights.shape[-1]} entries but the actions have "
+                             f"{sac_action.shape[-1]} dimensions")
+        weight = lam * self.sac_dim_weights.to(lam)
+        action = weight * sac_action + (1.0 - weight) * pp_action
         if self.low is not None:
             action = torch.maximum(torch.minimum(action, self.high), self.low)
         out_key, lambda_key = self.out_keys
