@@ -2,12 +2,18 @@
 # One group per factory; every key under a named sub-block (controller.pure_pursuit, blend, ...) is a keyword
 # argument of that class or function, so the recipe passes the block as **kwargs. Paper numbers are marked.
 #
+# The defaults are the configuration of artifacts/sac_mapA_gt_prior_confidence (Map A, ground-truth segmentation,
+# 30/30 held-out worlds): residual actor centred on Pure Pursuit, confidence blend, 5k-frame critic warm-up.
+# The paper's literal formulation (an MLP actor of the observation, static blend) is
+#   network.controller_prior=false optim.actor_delay_frames=0 blend.mode=static blend.lambda_static=0.5
+#
 # The paper's ablations (Table 2) are overrides of this one file, never copied scripts:
 #   full model               (defaults)
 #   without SAC              policy.name=rule_based
-#   without Mask R-CNN       perception.segmenter=hsv
+#   without Mask R-CNN       perception.segmenter=hsv (or maskrcnn: perception.segmenter=maskrcnn)
 #   without Pure Pursuit     controller.name=naive_waypoint
-#   SAC alone / PP alone     blend.lambda_static=1.0 / blend.lambda_static=0.0
+#   SAC alone                network.controller_prior=false blend.mode=static blend.lambda_static=1.0
+#   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
   - _self_
 
@@ -81,7 +87,7 @@ network:                # tr_forest.modules.make_sac_actor / make_qvalue
   # true: the actor runs the controller first and centres its TanhNormal on the controller's command
   # (residual policy, zero-initialised last layer: at step 0 the deterministic action is Pure Pursuit's), and
   # the critics also read pp_action. false: the paper's actor, an MLP of the observation alone.
-  controller_prior: false
+  controller_prior: true
 
 controller:
   name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
@@ -115,7 +121,7 @@ controller:
     goal_heading_gain: 1.0
 
 blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1 - lambda) * a_PP, eq. 13)
-  mode: static          # static | confidence | curvature
+  mode: confidence      # static | confidence | curvature (confidence: lambda_min while the trail is seen clearly)
   lambda_static: 0.5    # the paper gives no value
   lambda_min: 0.2
   lambda_max: 1.0
@@ -128,7 +134,7 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   gamma: 0.99           # paper
   batch_size: 128       # paper
   utd_ratio: 1.0        # gradient updates per collected frame
-  actor_delay_frames: 0 # critic warm-up: until this many frames, only the critics learn (actor, alpha frozen)
+  actor_delay_frames: 5000  # critic warm-up: until this many frames, only the critics learn (actor, alpha frozen)
   tau: 0.005            # Polyak rate of the target critics
   alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
   target_entropy: auto  # -action_dim

@@ -1,7 +1,7 @@
 """Run a trained policy (or Pure Pursuit alone, or the rule-based stand-in) for N episodes on held-out worlds.
 
     python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt
-    python recipes/rollout.py blend.lambda_static=0.0 env.map=C          # Pure Pursuit alone
+    python recipes/rollout.py blend.mode=static blend.lambda_static=0.0 env.map=C          # Pure Pursuit alone
     python recipes/rollout.py policy.name=rule_based                      # the "without SAC" stand-in
 
 Prints success rate, time to goal, lateral deviation, collisions and reward per episode (the paper's Table 1
@@ -71,7 +71,7 @@ def main(cfg: DictConfig) -> None:
         actor.load_state_dict(state.get("actor", state) if isinstance(state, dict) else state)
     elif not sac_has_no_say(cfg):
         raise ValueError("rollout.checkpoint is required when SAC drives (policy.name=sac and blend lambda > 0); "
-                         "for Pure Pursuit alone pass blend.lambda_static=0.0")
+                         "for Pure Pursuit alone pass blend.mode=static blend.lambda_static=0.0")
 
     summary, records = evaluate(env, policy, r.episodes, deterministic=r.deterministic)
     out = Path(hydra.utils.to_absolute_path(r.out_dir))

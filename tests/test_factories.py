@@ -22,8 +22,7 @@ def test_env_and_policy_from_config(segmenter):
     cfg = config(f"perception.segmenter={segmenter}")
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     check_env_specs(env, seed=0)
-    actor = F.make_actor(cfg, env)
-    policy = F.make_policy_chain(actor, F.make_controller(cfg.controller, env), F.make_blend(cfg.blend, env))
+    _, policy = F.make_policy_parts(cfg, env)
     td = env.rollout(4, policy)
     assert td["next", "observation"].shape == (4, 33)
     lam = td["blend_lambda"]
@@ -61,4 +60,13 @@ def test_controller_prior_policy_from_config_runs_pure_pursuit_once():
     assert torch.allclose(td["action"], td["pp_action"], atol=1e-4)
     with pytest.raises(ValueError, match="controller_prior"):
         F.make_actor(cfg, env)
+    env.close()
+
+
+def test_paper_literal_actor_is_an_override():
+    cfg = config("network.controller_prior=false", "network.hidden=[32]", "blend.mode=static")
+    env = F.make_env(cfg.env, cfg.perception, cfg.reward)
+    actor, policy = F.make_policy_parts(cfg, env)
+    assert actor.in_keys == ["observation"]
+    assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "PurePursuit", "ActionBlend"]
     env.close()

@@ -22,12 +22,12 @@ def train(tmp_path, total, *extra):
 
 
 def check_resume(tmp_path, first, total):
-    train(tmp_path, first)
+    train(tmp_path, first, "optim.actor_delay_frames=0")
     state = torch.load(tmp_path / "ckpt/last.pt", map_location="cpu", weights_only=False)
     assert state["frames"] == first
     assert {"loss", "optimizer", "actor"} <= set(state)
     log_alpha_before = state["loss"]["log_alpha"].clone()
-    out = train(tmp_path, total, "checkpoint.resume=true")
+    out = train(tmp_path, total, "optim.actor_delay_frames=0", "checkpoint.resume=true")
     assert f"resumed from {tmp_path / 'ckpt/last.pt'} at {first} frames" in out
     state = torch.load(tmp_path / "ckpt/last.pt", map_location="cpu", weights_only=False)
     assert state["frames"] == total
