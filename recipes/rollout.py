@@ -38,6 +38,8 @@ def with_training_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
     if not trained_file.is_file():
         return cfg
     trained = OmegaConf.load(trained_file)
+    if "network" in trained and "controller_prior" not in trained.network:
+        trained.network.controller_prior = False  # runs from before the key existed used the paper's actor
     merged = OmegaConf.merge(cfg, {k: trained[k] for k in POLICY_BLOCKS if k in trained})
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("+", "~"))]
     merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(overrides))

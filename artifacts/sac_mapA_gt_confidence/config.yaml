@@ -64,6 +64,7 @@ policy:
     max_linear_speed_mps: 1.2
     max_angular_speed_radps: 2.0
 network:
+  controller_prior: false  # added when the key was introduced: this run predates it (paper actor)
   hidden:
   - 256
   - 256
