@@ -18,7 +18,18 @@ from tensordict import TensorDictBase
 from torchrl.envs import Transform
 from torchrl.envs.batched_envs import BatchedEnvBase
 
-__all__ = ["CenterlineCarryOver", "base_env_attribute", "batch_reset_mask", "move_points"]
+__all__ = ["CENTERLINE_KEYS", "CenterlineCarryOver", "base_env_attribute", "batch_reset_mask", "move_points"]
+
+# What TrailCenterline writes (its OUT_KEYS) and CenterlineCarryOver carries over; defined here, beside the
+# helpers centerline.py already imports from this module, so both read one tuple.
+CENTERLINE_KEYS = (
+    "centerline",
+    "centerline_valid",
+    "centerline_branches",
+    "centerline_branches_valid",
+    "centerline_half_width",
+    "centerline_age",
+)
 
 
 def batch_reset_mask(tensordict: TensorDictBase | None, batch_shape: torch.Size) -> np.ndarray:
@@ -107,14 +118,7 @@ class CenterlineCarryOver(Transform):
     State is per env and cleared on reset for the envs being reset.
     """
 
-    KEYS = (
-        "centerline",
-        "centerline_valid",
-        "centerline_branches",
-        "centerline_branches_valid",
-        "centerline_half_width",
-        "centerline_age",
-    )
+    KEYS = CENTERLINE_KEYS
 
     def __init__(self, max_age_steps: int = 10, *, enabled: bool = True, odom_key: str = "odom"):
         if isinstance(max_age_steps, bool) or not isinstance(max_age_steps, (int, np.integer)) or max_age_steps < 0:

@@ -56,7 +56,7 @@ from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import Transform
 
 from tr_forest.camera import CameraModel
-from tr_forest.transforms.carry_over import base_env_attribute, batch_reset_mask
+from tr_forest.transforms.carry_over import CENTERLINE_KEYS, base_env_attribute, batch_reset_mask
 
 __all__ = [
     "CenterlineExtractor",
@@ -629,50 +629,22 @@ class TrailCenterline(Transform):
         self,
         camera: CameraModel | None = None,
         *,
-        num_points: int = 20,
-        max_branches: int = 3,
-        max_range_m: float = 5.0,
-        lateral_range_m: float = 4.0,
-        resolution_m: float = 0.04,
-        open_px: int = 3,
-        close_px: int = 5,
-        ground_close_m: float = 0.2,
-        min_area_m2: float = 0.2,
-        min_branch_length_m: float = 1.0,
-        min_length_m: float = 0.5,
-        spline_rms_m: float = 0.02,
-        max_extension_m: float = 1.5,
-        near_curvature_window_m: float = 1.5,
-        max_abs_curvature: float = 0.5,
         reuse_stale: bool = True,
         mask_key: str = "trail_mask",
         goal_key: str = "goal_rel",
         camera_fresh_key: str = "camera_fresh",
+        **extractor_kwargs,
     ):
+        # Every other keyword (num_points ... max_abs_curvature, listed above) is a CenterlineExtractor parameter,
+        # with its default there; building one now (with a default camera if none is given) validates them, so a
+        # bad config, or an unknown name, fails at construction rather than at the first step.
         super().__init__(in_keys=[mask_key], out_keys=list(self.OUT_KEYS))
         if camera is not None and not isinstance(camera, CameraModel):
             raise ValueError(f"camera must be a CameraModel or None, got {type(camera).__name__}")
-        self._extractor_kwargs = {
-            "num_points": num_points,
-            "max_branches": max_branches,
-            "max_range_m": max_range_m,
-            "lateral_range_m": lateral_range_m,
-            "resolution_m": resolution_m,
-            "open_px": open_px,
-            "close_px": close_px,
-            "ground_close_m": ground_close_m,
-            "min_area_m2": min_area_m2,
-            "min_branch_length_m": min_branch_length_m,
-            "min_length_m": min_length_m,
-            "spline_rms_m": spline_rms_m,
-            "max_extension_m": max_extension_m,
-            "near_curvature_window_m": near_curvature_window_m,
-            "max_abs_curvature": max_abs_curvature,
-        }
-        # validate now (with a default camera) so bad config fails at construction, not at the first step
-        CenterlineExtractor(camera or CameraModel(), **self._extractor_kwargs)
-        self.num_points = int(num_points)
-        self.max_branches = int(max_branches)
+        probe = CenterlineExtractor(camera or CameraModel(), **extractor_kwargs)
+        self._extractor_kwargs = dict(extractor_kwargs)
+        self.num_points = probe.num_points
+        self.max_branches = probe.max_branches
         self.reuse_stale = bool(reuse_stale)
         self.mask_key, self.goal_key, self.camera_fresh_key = mask_key, goal_key, camera_fresh_key
         self._camera = camera
@@ -681,14 +653,7 @@ class TrailCenterline(Transform):
         self._age: np.ndarray = np.zeros(0)
         self._width: np.ndarray = np.zeros(0)  # last half width measured between two seen edges, per env
 
-    OUT_KEYS = (
-        "centerline",
-        "centerline_valid",
-        "centerline_branches",
-        "centerline_branches_valid",
-        "centerline_half_width",
-        "centerline_age",
-    )
+    OUT_KEYS = CENTERLINE_KEYS
 
     @property
     def extractor(self) -> CenterlineExtractor:
