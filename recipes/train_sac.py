@@ -48,7 +48,7 @@ def main(cfg: DictConfig) -> None:
     logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
     if trainable:
         qnet = make_qvalue(eval_env.observation_spec, eval_env.action_spec, hidden=list(cfg.network.hidden),
-                           observe_controller=bool(cfg.network.get("controller_prior", False)))
+                           observe_controller="pp_action" in actor.out_keys)  # a residual actor writes it
         loss, updater = make_sac_loss(actor, qnet, eval_env.action_spec, gamma=cfg.optim.gamma,
                                       alpha_init=cfg.optim.alpha_init, target_entropy=cfg.optim.target_entropy,
                                       loss_function=cfg.optim.loss_function, tau=cfg.optim.tau)
