@@ -66,7 +66,8 @@ reward:                 # tr_forest.transforms.TrailReward keyword arguments (pa
   goal_absorbing_gamma: ${optim.gamma}   # null = paper-literal; see TrailReward: without it SAC learns to dawdle
 
 policy:
-  name: sac             # sac | rule_based (the "without SAC" ablation: nothing is trained)
+  name: sac             # sac | rule_based (the "without SAC" ablation: nothing is trained) | oracle (privileged planner: the upper bound)
+  oracle: {}            # tr_forest.modules.OraclePlanner keyword arguments (map_spec and omega_limit_rps come from the env)
   rule_based:           # tr_forest.modules.RuleBasedPolicy (lidar_angles_rad comes from the env)
     cruise_speed_mps: 0.6
     slow_speed_mps: 0.3

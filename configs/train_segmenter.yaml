@@ -15,6 +15,7 @@ data:
 
 checkpoint_dir: runs/segmenter/${segmenter.config}   # last.pt (resume) and best.pt (deploy)
 resume: false
+init_weights: null    # a best.pt of recipes/train_segmenter.py to fine-tune from (same segmenter.config); null = from scratch
 max_steps: null       # stop after this many optimiser steps (smoke runs)
 
 logger:

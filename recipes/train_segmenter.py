@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import generate_exp_name, get_logger
 
 from tr_forest.segmenters.dataset import TrailSegDataset
-from tr_forest.segmenters.maskrcnn import build_maskrcnn, count_parameters
+from tr_forest.segmenters.maskrcnn import build_maskrcnn, count_parameters, load_maskrcnn_checkpoint
 from tr_forest.segmenters.train import train_segmenter
 
 
@@ -32,6 +32,11 @@ def main(cfg: DictConfig) -> None:
     train_ds = TrailSegDataset(cfg.data.root, cfg.data.train_split, maps)
     val_ds = TrailSegDataset(cfg.data.root, cfg.data.val_split, maps) if cfg.data.val_split else None
     model = build_maskrcnn(cfg.segmenter.config, **cfg.segmenter.overrides).to(cfg.device)
+    if cfg.init_weights:
+        # Fine-tune: start from a checkpoint of this project's own training (never hub weights).
+        init, _ = load_maskrcnn_checkpoint(cfg.init_weights, expected_config=cfg.segmenter.config)
+        model.load_state_dict({k: v.float() for k, v in init.state_dict().items()})
+        print(f"initial weights from {cfg.init_weights}")
     print(
         f"{cfg.segmenter.config}: {count_parameters(model) / 1e6:.2f} M parameters; "
         f"{len(train_ds)} train / {len(val_ds) if val_ds else 0} val frames"

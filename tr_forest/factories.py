@@ -112,7 +112,8 @@ def make_blend(blend_cfg: Mapping, env):
 
 
 def make_actor(cfg, env, controller=None):
-    """``policy.name``: "sac" (trained actor) or "rule_based" (the "without SAC" ablation, nothing trained).
+    """``policy.name``: "sac" (trained actor), "rule_based" (the "without SAC" ablation, nothing trained) or
+    "oracle" (`OraclePlanner`: privileged, plans around the true obstacles; the upper bound of every table).
 
     With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
     distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
@@ -129,7 +130,13 @@ def make_actor(cfg, env, controller=None):
     if name == "rule_based":
         base = getattr(env, "base_env", env)
         return RuleBasedPolicy(lidar_angles_rad=base.lidar_angles_rad.tolist(), **_plain(cfg.policy.rule_based))
-    raise ValueError(f"policy.name must be 'sac' or 'rule_based', got {name!r}")
+    if name == "oracle":
+        from tr_forest.modules import OraclePlanner
+
+        base = getattr(env, "base_env", env)
+        kw = {"omega_limit_rps": float(base.action_high[1]), **_plain(cfg.policy.get("oracle", {}))}
+        return OraclePlanner(base.map_spec, **kw)
+    raise ValueError(f"policy.name must be 'sac', 'rule_based' or 'oracle', got {name!r}")
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
@@ -142,6 +149,9 @@ def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
 def make_policy_parts(cfg, env) -> tuple:
     """``(actor, policy)`` from the ``policy``, ``network``, ``controller`` and ``blend`` blocks: the actor is
     what SACLoss trains and checkpoints save, the policy is what collectors and evaluation run."""
+    if cfg.policy.name == "oracle":  # drives on its own: no controller, no blend
+        oracle = make_actor(cfg, env)
+        return oracle, oracle
     controller = make_controller(cfg.controller, env)
     actor = make_actor(cfg, env, controller)
     return actor, make_policy_chain(actor, controller, make_blend(cfg.blend, env))

@@ -25,7 +25,8 @@ ablation is a composition, not a fork.
 | ``odom_scale_std`` | 0.01 | – | per-episode wheel-encoder scale error (std; clipped at 3 std) |
 | ``gyro_bias_std_dps`` | 0.2 | deg/s | per-episode gyro yaw-rate bias (std; clipped at 3 std); yaw rate also gets 0.5 deg/s white noise |
 | ``start_noise`` | True | – | start pose jitter: ±0.1 m lateral, ±0.15 rad heading |
-| ``shadow_probability`` | 0.0 | – | chance that an episode renders with shadows (≈ +50 % render time) |
+| ``shadow_probability`` | 0.0 | – | chance that an episode renders with pybullet's own hard shadows (≈ +50 % render time) |
+| ``lighting_effects`` | True | – | canopy shade, trunk shadows, sun flecks, wet soil, leaf litter and exposure changes drawn over every frame, randomised per world and episode (`tr_forest.envs.lighting`, ≈ 1 ms a frame); False: plain shading |
 
 Odometry drift bound (documented, tested): with the defaults the odometry position error after driving d metres
 stays below ``0.05 * d + 0.2`` m (encoder scale ≤ 3 %, heading drift ≤ 0.6°/s plus wheel slip).
@@ -85,6 +86,7 @@ class ForestTrailEnv(EnvBase):
         gyro_bias_std_dps: float = 0.2,
         start_noise: bool = True,
         shadow_probability: float = 0.0,
+        lighting_effects: bool = True,
         device: str = "cpu",
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
@@ -112,7 +114,8 @@ class ForestTrailEnv(EnvBase):
         self.odom_scale_std, self.gyro_bias_std = float(odom_scale_std), np.deg2rad(gyro_bias_std_dps)
         self.start_noise, self.shadow_probability = bool(start_noise), float(shadow_probability)
 
-        self.sim = ForestSim(camera=camera, physics_hz=physics_hz, control_hz=control_hz, lidar_rays=lidar_rays)
+        self.sim = ForestSim(camera=camera, physics_hz=physics_hz, control_hz=control_hz, lidar_rays=lidar_rays,
+                             lighting_effects=bool(lighting_effects))
         self.camera = self.sim.camera
         self.lidar_angles_rad = self.sim.lidar_angles_rad
         self.lidar_max_range_m = self.sim.lidar_max_range_m

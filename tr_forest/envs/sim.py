@@ -16,8 +16,9 @@ four 0.1 m-radius wheels, skid-steer: the (v, omega) command becomes left/right 
 | ``lidar_height_m`` | 0.22 | m | height of the scan plane above the ground (low rocks below it are not seen) |
 | ``lidar_noise_std_m`` | 0.005 | m | Gaussian range noise |
 | ``wheel_force_n`` | 30 | N·m | motor torque limit per wheel |
-| ``track_scale`` | 1.05 | – | effective track width / geometric track, calibrated on flat ground so the yaw rate follows the command (within ~10 % for |omega| <= 2 rad/s) |
-| ``wheel_axle_friction`` | 0.15 | – | anisotropic friction along the wheel axle, relative to rolling direction: skid-steer wheels must slide sideways when turning, and with isotropic friction pybullet's stick-slip made the yaw response erratic |
+| ``lighting_effects`` | True | – | draw canopy shade, trunk shadows, sun flecks, wet soil, leaf litter and exposure changes over each frame (`tr_forest.envs.lighting`); False: pybullet's plain shading |
+| ``track_scale`` | 1.2 | – | effective track width / geometric track, calibrated on flat ground so the yaw rate follows the command (0.8, 1.06, 2.4, 0.27 rad/s measured for (v, omega) = (0, 1), (0.5, 1), (0.8, 2), (0.5, 0.3)) |
+| ``wheel_axle_friction`` | 0.3 | – | anisotropic friction along the wheel axle, relative to rolling direction: skid-steer wheels must slide sideways when turning, and with isotropic friction pybullet's stick-slip made the yaw response erratic. It also sets the cross-slope limit: at 0.15 the robot slid sideways off any slope over ~9° (measured, `tr_forest.envs.limits`), at 0.3 it holds 15° |
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ import numpy as np
 import pybullet as p
 
 from tr_forest.camera import CameraModel
-from tr_forest.envs.world import TRAIL_STEP_M, Trail, World
+from tr_forest.envs.lighting import LightingLayer
+from tr_forest.envs.world import TRAIL_STEP_M, Trail, World, terrain_half_extent_m
 
 WHEEL_RADIUS_M = 0.1
 WHEEL_WIDTH_M = 0.08
@@ -160,8 +162,9 @@ class ForestSim:
         lidar_height_m: float = 0.22,
         lidar_noise_std_m: float = 0.005,
         wheel_force_n: float = 30.0,
-        track_scale: float = 1.05,
-        wheel_axle_friction: float = 0.15,
+        track_scale: float = 1.2,
+        wheel_axle_friction: float = 0.3,
+        lighting_effects: bool = True,
     ):
         if physics_hz <= 0 or control_hz <= 0 or physics_hz < control_hz:
             raise ValueError(f"need physics_hz >= control_hz > 0, got physics_hz={physics_hz}, control_hz={control_hz}")
@@ -186,6 +189,7 @@ class ForestSim:
         p.setGravity(0, 0, -9.81, **self._p)
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10, **self._p)
         self.textures = TextureLibrary(self.client)
+        self.lighting = LightingLayer(enabled=lighting_effects)
         self._shape_cache: dict[tuple, int] = {}
         self._pool: dict[tuple, list[int]] = {}
         self._in_use: dict[tuple, int] = {}
@@ -296,11 +300,13 @@ class ForestSim:
         self.trail_ids = np.array(trail_ids, dtype=np.int64)
         self._build_trees(world, rng)
         self._build_discs(world.bushes, "bush", pal["bush"], rng, height_factor=0.7)
-        self._build_discs(world.rocks, "rock", pal["rock"], rng, height_factor=0.55)
+        self._build_discs(world.rocks, "rock", pal["rock"], rng, height_factor=0.55,
+                          alt_rgb=pal["trail"], alt_probability=0.35)
         self._build_cylinders(world.logs, pal["log"], rng, obstacle=True, lift=1.0, material="bark")
         self._build_cylinders(world.roots, pal["log"] * 0.8, rng, obstacle=False, lift=0.35, material="bark")
         self._build_low_branches(world, pal["bark"], rng)
         self._build_dirt_patches(world, rng)
+        self.lighting.build_world(world)
 
     def _tint(self, body: int, rgb, texture: int | None, rng, jitter: float = 0.08) -> None:
         h, s, v = colorsys.rgb_to_hsv(*np.clip(rgb, 0, 1))
@@ -313,9 +319,7 @@ class ForestSim:
 
     def _build_ground(self, world: World, rng) -> None:
         """One ground mesh per terrain variant (flat maps share one), covering every world the spec can make."""
-        spec = world.spec
-        half = spec.trail_before_start_m + spec.goal_distance_m + spec.trail_after_goal_m + spec.corridor_half_width_m + 2
-        half = float(np.ceil(half))
+        half = terrain_half_extent_m(world.spec)
         key = ("ground", world.terrain.key, half)
 
         def create(pos, orn):
@@ -453,9 +457,14 @@ class ForestSim:
                 "ico", (crown, crown, crown_h))), (x, y, z0 + h - 0.3 * crown_h))
             self._tint(canopy, pal["canopy"], leaf_tex, rng, jitter=0.12)
 
-    def _build_discs(self, discs: np.ndarray, kind: str, rgb, rng, height_factor: float) -> None:
+    def _build_discs(self, discs: np.ndarray, kind: str, rgb, rng, height_factor: float, alt_rgb=None,
+                     alt_probability: float = 0.0) -> None:
+        """Bushes or rocks; with ``alt_rgb``, that share of them takes the other tint (rocks in the trail's
+        colour: look-alikes off the trail for a colour threshold)."""
         tex = self.textures.pick("foliage" if kind == "bush" else "rock", rng)
+        base_rgb = rgb
         for x, y, r in discs:
+            rgb = alt_rgb if alt_rgb is not None and rng.random() < alt_probability else base_rgb
             z0 = self._ground_z(self.world, (x, y))
             r = _q(r, 0.05)
             hz = _q(r * height_factor, 0.05)
@@ -467,13 +476,18 @@ class ForestSim:
     def _build_cylinders(self, items: np.ndarray, rgb, rng, obstacle: bool, lift: float, material: str) -> None:
         tex = self.textures.pick(material, rng)
         for cx, cy, yaw, length, r in items:
-            z0 = self._ground_z(self.world, (cx, cy))
             r, length = _q(r, 0.01), _q(length, 0.25)
+            # Lay the cylinder along the ground: on a slope a level 3 m log or root would stand up to 0.3 m clear
+            # of the ground at its upper end, a bar across the trail at chassis height.
+            axis = 0.5 * length * np.array([np.cos(yaw), np.sin(yaw)])
+            z_a = self._ground_z(self.world, (cx - axis[0], cy - axis[1]))
+            z_b = self._ground_z(self.world, (cx + axis[0], cy + axis[1]))
+            tilt = float(np.arctan2(z_b - z_a, length))
             key = ("log" if obstacle else "root", r, length)
             body = self._acquire(key, self._body(self._cylinder_collision(r, length),
                                                  self._mesh_visual("prism", (r, r, length))),
-                                 (cx, cy, z0 + r * lift), p.getQuaternionFromEuler([0, np.pi / 2, yaw]),
-                                 obstacle=obstacle)
+                                 (cx, cy, 0.5 * (z_a + z_b) + r * lift),
+                                 p.getQuaternionFromEuler([0, np.pi / 2 - tilt, yaw]), obstacle=obstacle)
             if not obstacle:
                 p.changeDynamics(body, -1, lateralFriction=1.0, **self._p)
             self._tint(body, rgb, tex, rng)
@@ -499,6 +513,7 @@ class ForestSim:
             lightAmbientCoeff=rng.uniform(0.25, 0.75), lightDiffuseCoeff=rng.uniform(0.2, 0.8),
             lightSpecularCoeff=rng.uniform(0.0, 0.08), shadow=int(rng.random() < shadow_probability),
         )
+        self.lighting.build_episode(self.world, rng, np.asarray(self.light["lightDirection"]))
 
     def reset_robot(self, pose_xy_yaw) -> None:
         x, y, yaw = (float(v) for v in pose_xy_yaw)
@@ -542,13 +557,31 @@ class ForestSim:
         eye, target, up = self.camera.view_target_up(ground, rot)
         view = p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
         w, h = self.camera.width_px, self.camera.height_px
-        _, _, rgba, _, seg = p.getCameraImage(w, h, view, self._proj, renderer=p.ER_TINY_RENDERER, **self.light,
-                                              **self._p)
+        _, _, rgba, depth, seg = p.getCameraImage(w, h, view, self._proj, renderer=p.ER_TINY_RENDERER,
+                                                  **self.light, **self._p)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
         seg = np.asarray(seg).reshape(h, w)
         # Segmentation values are objectUid + (linkIndex + 1) << 24; world bodies have no links.
         mask = np.isin(seg, self.trail_ids)
+        if self.lighting.enabled:
+            rgb = self._light_frame(rgb, mask, np.asarray(depth, dtype=np.float64).reshape(h, w), seg, eye, rot,
+                                    ground)
         return rgb, mask
+
+    def _light_frame(self, rgb, mask, depth_buffer, seg, eye, rot, ground) -> np.ndarray:
+        """World points of every pixel from the depth buffer, then the lighting layer."""
+        cam = self.camera
+        near, far = cam.near_m, cam.far_m
+        z = far * near / (far - (far - near) * depth_buffer)  # linear depth along the optical axis
+        if not hasattr(self, "_pixel_rays"):
+            cx, cy = cam.principal_point
+            u, v = np.meshgrid(np.arange(cam.width_px) + 0.5, np.arange(cam.height_px) + 0.5)
+            self._pixel_rays = np.stack([(u - cx) / cam.focal_px, (v - cy) / cam.focal_px, np.ones_like(u)], -1)
+        axes = rot @ cam.rotation_robot_from_camera
+        points = eye + (self._pixel_rays * z[..., None]) @ axes.T
+        hit = seg >= 0
+        ground_h = self.world.terrain.height(points[..., :2]) if self.world.terrain.amplitude else np.zeros(z.shape)
+        return self.lighting.apply(rgb, mask, points, hit, ground_h, ground[:2])
 
     def lidar(self, rng=None) -> np.ndarray:
         ground, rot, _, _ = self.base_state()

@@ -12,10 +12,12 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
+from tr_forest.envs.difficulty import open_blocked_passages
 from tr_forest.envs.maps import MapSpec
 
 TRAIL_STEP_M = 0.1  # spacing of the trail polylines; nearest-point queries are exact to ~5 mm
 TRAIL_WIDTH_STEP_M = 0.05  # widths are quantised so the rendered surface pieces (pooled by size) match exactly
+MIN_TRAIL_OBSTACLE_SPACING_M = 3.5  # along the route, between obstacles that reach into the trail (map B)
 TERRAIN_VARIANTS = 16  # map B draws its heightfield from this many variants: pybullet cannot free a mesh, so the
 # simulator keeps one ground mesh per variant; the trail, obstacles and lighting still vary with every seed.
 
@@ -238,6 +240,35 @@ def _palette(rng) -> dict[str, np.ndarray]:
     }
 
 
+def terrain_half_extent_m(spec: MapSpec) -> float:
+    """Half side of the square ground mesh: covers every route the spec can draw plus its forest corridor."""
+    half = spec.trail_before_start_m + spec.goal_distance_m + spec.trail_after_goal_m + spec.corridor_half_width_m + 2
+    return float(np.ceil(half))
+
+
+def _make_terrain(spec: MapSpec, variant: int) -> Terrain:
+    """Four rolling sinusoids of 14-30 m wavelength, of total height ``terrain_amplitude_m``, scaled down where
+    needed so the steepest gradient anywhere on the ground mesh is ``terrain_max_slope_deg`` (the robot's
+    measured limits, `tr_forest.envs.limits`, are the reason for the cap)."""
+    trng = np.random.default_rng([variant, 99])
+    n_waves = 4
+    wavelengths = trng.uniform(14.0, 30.0, n_waves)
+    dirs = trng.uniform(0, 2 * np.pi, n_waves)
+    wave_vectors = np.stack([np.cos(dirs), np.sin(dirs)], 1) * (2 * np.pi / wavelengths)[:, None]
+    phases = trng.uniform(0, 2 * np.pi, n_waves)
+    weights = np.full(n_waves, spec.terrain_amplitude_m / n_waves)
+    half = terrain_half_extent_m(spec)
+    xs = np.arange(-half, half + 0.25, 0.5)
+    grid = np.stack(np.meshgrid(xs, xs), -1).reshape(-1, 2)
+    grad = (np.cos(grid @ wave_vectors.T + phases) * weights) @ wave_vectors  # (N, 2) dh/dx, dh/dy
+    max_slope = float(np.max(np.linalg.norm(grad, axis=1)))
+    cap = np.tan(np.deg2rad(spec.terrain_max_slope_deg))
+    if max_slope > cap:
+        weights = weights * (cap / max_slope)
+    return Terrain(amplitude=float(weights.sum()), key=variant, wave_vectors=wave_vectors, phases=phases,
+                   weights=weights)
+
+
 def generate_world(spec: MapSpec, seed: int) -> World:
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"map seed must be a non-negative int, got {seed!r}")
@@ -254,17 +285,7 @@ def generate_world(spec: MapSpec, seed: int) -> World:
     lo, hi = pts.min(0) - spec.corridor_half_width_m, pts.max(0) + spec.corridor_half_width_m
 
     if spec.terrain_amplitude_m > 0:
-        variant = int(seed) % TERRAIN_VARIANTS
-        trng = np.random.default_rng([variant, 99])
-        n_waves = 4
-        wavelengths = trng.uniform(14.0, 30.0, n_waves)
-        dirs = trng.uniform(0, 2 * np.pi, n_waves)
-        terrain = Terrain(
-            amplitude=spec.terrain_amplitude_m, key=variant,
-            wave_vectors=np.stack([np.cos(dirs), np.sin(dirs)], 1) * (2 * np.pi / wavelengths)[:, None],
-            phases=trng.uniform(0, 2 * np.pi, n_waves),
-            weights=np.full(n_waves, spec.terrain_amplitude_m / n_waves),
-        )
+        terrain = _make_terrain(spec, int(seed) % TERRAIN_VARIANTS)
     else:
         terrain = Terrain(amplitude=0.0)
 
@@ -285,6 +306,7 @@ def generate_world(spec: MapSpec, seed: int) -> World:
     dirt_patches = np.array([(x, y, rng.uniform(0, np.pi), r) for x, y, r in dirt]).reshape(-1, 4)
 
     rocks = []
+    trail_obstacle_s: list[float] = []  # arc length of every obstacle placed in the trail (on-trail rocks, logs)
     for i in _along_route(rng, route, 0.0, s[-1], spec.rocks_per_10m):
         normal = np.array([-np.sin(route.tangents[i]), np.cos(route.tangents[i])])
         hw = route.widths[i] / 2
@@ -295,10 +317,15 @@ def generate_world(spec: MapSpec, seed: int) -> World:
         xy = route.points[i] + rng.choice([-1, 1]) * offset * normal
         if np.hypot(*(xy - start_xy)) > 1.2:
             rocks.append((xy[0], xy[1], radius))
+            if on_trail:
+                trail_obstacle_s.append(s[i])
 
     logs = []
     for i in _along_route(rng, route, start_s + 3.0, goal_s - 2.0, spec.logs_per_10m):
         psi, hw = route.tangents[i], route.widths[i] / 2
+        # One obstacle in the trail at a time: two logs (or a log and a rock) from opposite edges within a few
+        # metres make a diagonal chicane the robot cannot turn through, though every cross-section is wide enough.
+        crowded = any(abs(s[i] - other) < MIN_TRAIL_OBSTACLE_SPACING_M for other in trail_obstacle_s)
         side = rng.choice([-1, 1])
         normal = np.array([-np.sin(psi), np.cos(psi)]) * side
         reach = rng.uniform(0.25, 0.45) * 2 * hw  # how far into the trail the log end reaches
@@ -308,12 +335,17 @@ def generate_world(spec: MapSpec, seed: int) -> World:
         inner_end = route.points[i] + normal * (hw - reach)
         length = rng.uniform(2.5, 4.0)
         centre = inner_end + axis * length / 2
-        logs.append((centre[0], centre[1], float(np.arctan2(axis[1], axis[0])), length, rng.uniform(0.12, 0.2)))
+        log_radius = rng.uniform(0.12, 0.2)
+        if not crowded:
+            logs.append((centre[0], centre[1], float(np.arctan2(axis[1], axis[0])), length, log_radius))
+            trail_obstacle_s.append(s[i])
 
     roots = []
     for i in _along_route(rng, route, start_s + 1.5, goal_s, spec.roots_per_10m):
         psi, w = route.tangents[i], route.widths[i]
-        roots.append((*route.points[i], psi + np.pi / 2 + rng.uniform(-0.5, 0.5), w + 0.8, rng.uniform(0.03, 0.05)))
+        # Radius 2-3 cm: the top stands 2.7-4 cm over the ground, under the 4.7 cm root the robot climbs on Map B's
+        # steepest uphill at slow speed (`tr_forest.envs.limits.climb_root`).
+        roots.append((*route.points[i], psi + np.pi / 2 + rng.uniform(-0.5, 0.5), w + 0.8, rng.uniform(0.02, 0.03)))
 
     low_branches = []
     for i in _along_route(rng, route, start_s + 1.0, s[-1], spec.low_branches_per_10m):
@@ -322,10 +354,15 @@ def generate_world(spec: MapSpec, seed: int) -> World:
                              rng.uniform(0.02, 0.05), rng.uniform(0.55, 1.1)))
 
     trees_arr = np.array([(x, y, r, rng.uniform(4.0, 9.0)) for x, y, r in trees]).reshape(-1, 4)
-    return World(
+    world = World(
         spec=spec, seed=int(seed), route=route, branches=branches,
         start_pose=np.array([0.0, 0.0, 0.0]), goal_xy=goal_xy.copy(), start_s=start_s, goal_s=float(s[i_goal]),
         terrain=terrain, trees=trees_arr, bushes=np.array(bushes).reshape(-1, 3), rocks=np.array(rocks).reshape(-1, 3),
         logs=np.array(logs).reshape(-1, 5), roots=np.array(roots).reshape(-1, 5),
         low_branches=np.array(low_branches).reshape(-1, 6), dirt_patches=dirt_patches, palette=_palette(rng),
     )
+    # Logs and on-trail rocks (both only where logs_per_10m > 0) may together close the trail: reopen every gap to
+    # the robot's width plus a margin.
+    if spec.logs_per_10m > 0:
+        open_blocked_passages(world)
+    return world

@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
 from tr_forest.modules.baselines import NaiveWaypointController, RuleBasedPolicy
 from tr_forest.modules.blend import BLEND_MODES, ActionBlend
+from tr_forest.modules.oracle import OraclePlanner
 from tr_forest.modules.pure_pursuit import INVALID_BEHAVIORS, PurePursuit, fallback_command, lookahead_point
 from tr_forest.modules.sac import (
     ControllerPriorNet,
@@ -57,6 +58,7 @@ __all__ = [
     "ActionBlend",
     "ControllerPriorNet",
     "NaiveWaypointController",
+    "OraclePlanner",
     "PurePursuit",
     "RuleBasedPolicy",
     "fallback_command",
