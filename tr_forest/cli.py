@@ -2,6 +2,7 @@
 
     tr-forest preview --map C --seed 3 [--out preview.png]
     tr-forest drive --map A --seed 3 [--episodes 2]   # privileged route follower: checks the world, prints metrics
+    tr-forest difficulty --map B --first 0 --count 100  # distribution of the world difficulty metrics
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ def _preview(args) -> int:
     out = args.out or f"preview_map{args.map.upper()}_seed{args.seed}.png"
     preview_figure(env, td, out)
     print(f"wrote {out}")
+    print("difficulty: " + ", ".join(f"{k} {v:.3g}" for k, v in env.world.difficulty.items()))
     env.close()
     return 0
 
@@ -52,6 +54,22 @@ def _drive(args) -> int:
     return 0
 
 
+def _difficulty(args) -> int:
+    import json
+
+    import numpy as np
+
+    from tr_forest.envs.maps import get_map_spec
+    from tr_forest.envs.world import generate_world
+
+    spec = get_map_spec(args.map)
+    rows = [generate_world(spec, s).difficulty for s in range(args.first, args.first + args.count)]
+    stats = {k: {q: float(np.percentile([r[k] for r in rows], p)) for q, p in
+                 (("min", 0), ("p10", 10), ("median", 50), ("p90", 90), ("max", 100))} for k in rows[0]}
+    print(json.dumps({"map": spec.name, "seeds": [args.first, args.first + args.count - 1], "metrics": stats}))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="tr-forest", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -64,10 +82,16 @@ def main(argv=None) -> int:
     dr.add_argument("--map", default="A", choices=["A", "B", "C", "a", "b", "c"])
     dr.add_argument("--seed", type=int, default=0)
     dr.add_argument("--episodes", type=int, default=1)
+    df = sub.add_parser("difficulty", help="print the distribution of the world difficulty metrics over seeds (JSON)")
+    df.add_argument("--map", default="A", choices=["A", "B", "C", "a", "b", "c"], help="map family")
+    df.add_argument("--first", type=int, default=0, help="first map seed (training seeds are 0-9999)")
+    df.add_argument("--count", type=int, default=100, help="number of consecutive seeds")
     args = parser.parse_args(argv)
+    if args.command == "difficulty" and (args.first < 0 or args.count < 1):
+        parser.error("--first must be >= 0 and --count >= 1")
     if getattr(args, "seed", 0) < 0:
         parser.error("--seed must be >= 0")
-    return {"preview": _preview, "drive": _drive}[args.command](args)
+    return {"preview": _preview, "drive": _drive, "difficulty": _difficulty}[args.command](args)
 
 
 if __name__ == "__main__":

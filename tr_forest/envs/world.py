@@ -7,11 +7,13 @@ the robot starts at the origin facing +x. Everything here is deterministic in ``
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
+from tr_forest.envs.difficulty import difficulty as _difficulty
 from tr_forest.envs.difficulty import open_blocked_passages
 from tr_forest.envs.maps import MapSpec
 
@@ -79,6 +81,11 @@ class World:
     low_branches: np.ndarray  # (n, 6) cx, cy, yaw, length, radius, height above ground
     dirt_patches: np.ndarray  # (n, 4) cx, cy, yaw, radius: bare-earth patches off the trail that look like it
     palette: dict[str, np.ndarray]
+
+    @cached_property
+    def difficulty(self) -> dict:
+        """BARN-style difficulty metrics of this world (`tr_forest.envs.difficulty`), computed once."""
+        return _difficulty(self)
 
     @property
     def trails(self) -> list[Trail]:
