@@ -5,10 +5,10 @@ segmenter:
   mask_threshold: 0.5
   morph_kernel_px: 3
   train:
-    epochs: 8
-    lr: 0.001
+    epochs: 4
+    lr: 0.0005
     batch_size: 8
-    warmup_steps: 100
+    warmup_steps: 20
     grad_clip_norm: 10.0
     weight_decay: 0.0
     hflip: true
@@ -22,8 +22,9 @@ data:
   train_split: train
   val_split: val
   maps: null
-checkpoint_dir: runs/segmenter/${segmenter.config}
+checkpoint_dir: runs/segmenter/realtime_lit
 resume: false
+init_weights: artifacts/maskrcnn_realtime/best.pt
 max_steps: null
 logger:
   backend: csv
