@@ -138,7 +138,7 @@ def test_odometry_drift_within_bound():
         true_in_start = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
         err = float(np.linalg.norm(td["odom"][:2].numpy() - true_in_start))
         assert travelled > 10.0
-        assert err < 0.05 * travelled + 0.2, (seed, err, travelled)
+        assert err < 0.08 * travelled + 0.2, (seed, err, travelled)
     env.close()
 
 

@@ -29,7 +29,8 @@ ablation is a composition, not a fork.
 | ``lighting_effects`` | True | – | canopy shade, trunk shadows, sun flecks, wet soil, leaf litter and exposure changes drawn over every frame, randomised per world and episode (`tr_forest.envs.lighting`, ≈ 1 ms a frame); False: plain shading |
 
 Odometry drift bound (documented, tested): with the defaults the odometry position error after driving d metres
-stays below ``0.05 * d + 0.2`` m (encoder scale ≤ 3 %, heading drift ≤ 0.6°/s plus wheel slip).
+stays below ``0.08 * d + 0.2`` m (encoder scale ≤ 3 %, heading drift ≤ 0.6°/s, plus the wheels' slip when the
+skid-steer robot turns: 2-7 % of the distance on a winding Map-A trail with the wheel friction of `ForestSim`).
 """
 
 from __future__ import annotations

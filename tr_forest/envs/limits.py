@@ -126,12 +126,12 @@ def drive_slope(deg: float, direction: str, speed_mps: float = 0.6, seconds: flo
     flat_distance = speed_mps * seconds
     if direction == "up":
         x, _, upright, _ = _tilted_run(deg, 0.0, speed_mps, seconds)
-        return upright and x >= 0.6 * flat_distance
+        return bool(upright and x >= 0.6 * flat_distance)
     if direction == "down":
         x, _, upright, peak = _tilted_run(-deg, 0.0, speed_mps, seconds)
-        return upright and peak <= 1.5 * speed_mps and x > 0
+        return bool(upright and peak <= 1.5 * speed_mps and x > 0)
     x, y, upright, _ = _tilted_run(0.0, deg, speed_mps, seconds)
-    return upright and abs(y) < 0.5 and x > 0.5 * flat_distance
+    return bool(upright and abs(y) < 0.5 and x > 0.5 * flat_distance)
 
 
 def turn_flip(speed_mps: float, omega_rps: float, seconds: float = 4.0) -> bool:
