@@ -478,7 +478,9 @@ class ForestSim:
         for cx, cy, yaw, length, r in items:
             r, length = _q(r, 0.01), _q(length, 0.25)
             # Lay the cylinder along the ground: on a slope a level 3 m log or root would stand up to 0.3 m clear
-            # of the ground at its upper end, a bar across the trail at chassis height.
+            # of the ground at its upper end, a bar across the trail at chassis height. The tilt follows the ends,
+            # the height the ground at the centre (on the trail): a chord between the ends floats up to 4 cm over
+            # a hollow, which would lift a 2.7 cm root over the robot's 5.4 cm climb limit.
             axis = 0.5 * length * np.array([np.cos(yaw), np.sin(yaw)])
             z_a = self._ground_z(self.world, (cx - axis[0], cy - axis[1]))
             z_b = self._ground_z(self.world, (cx + axis[0], cy + axis[1]))
@@ -486,7 +488,7 @@ class ForestSim:
             key = ("log" if obstacle else "root", r, length)
             body = self._acquire(key, self._body(self._cylinder_collision(r, length),
                                                  self._mesh_visual("prism", (r, r, length))),
-                                 (cx, cy, 0.5 * (z_a + z_b) + r * lift),
+                                 (cx, cy, self._ground_z(self.world, (cx, cy)) + r * lift),
                                  p.getQuaternionFromEuler([0, np.pi / 2 - tilt, yaw]), obstacle=obstacle)
             if not obstacle:
                 p.changeDynamics(body, -1, lateralFriction=1.0, **self._p)
