@@ -184,7 +184,8 @@ class ForestSim:
         self.client = p.connect(p.DIRECT)
         self._p = dict(physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, **self._p)
-        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10, **self._p)
+        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10,
+                                    deterministicOverlappingPairs=1, **self._p)
         self.textures = TextureLibrary(self.client)
         self._shape_cache: dict[tuple, int] = {}
         self._pool: dict[tuple, list[int]] = {}
@@ -266,10 +267,13 @@ class ForestSim:
         n = self._in_use.get(key, 0)
         if n < len(pool):
             body = pool[n]
-            p.resetBasePositionAndOrientation(body, position, orientation, **self._p)
         else:
-            body = create(position, orientation)
+            # Created unrotated, then posed like a reused body: pybullet's pose after createMultiBody differs in
+            # the last bits from the one after resetBasePositionAndOrientation, and a grazing LiDAR ray turns that
+            # into a range difference, so a world would not be bit-identical after a rebuild.
+            body = create(position, (0, 0, 0, 1))
             pool.append(body)
+        p.resetBasePositionAndOrientation(body, position, orientation, **self._p)
         self._in_use[key] = n + 1
         self._active.append(body)
         if obstacle:
@@ -507,6 +511,10 @@ class ForestSim:
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], **self._p)
         for j in range(4):
             p.resetJointState(self.robot, j, 0.0, 0.0, **self._p)
+        # The motors keep the last command of the previous episode unless told otherwise: send them what a fresh
+        # robot has (zero target, no torque), so an episode never depends on the one before it.
+        p.setJointMotorControlArray(self.robot, [0, 1, 2, 3], p.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
+                                    forces=[0.0] * 4, **self._p)
         self._wheel_targets = np.zeros(4)
         # Let the suspension settle so the first observation is not of a falling robot.
         for _ in range(int(self.physics_hz * 0.1)):
