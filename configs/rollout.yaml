@@ -10,7 +10,8 @@ rollout:
   episodes: 30
   map_seeds_first: 100000   # held-out worlds: seeds first .. first + episodes - 1, in order
   deterministic: true       # tanh(loc) of the actor (evaluation), not a sample
-  out_dir: runs/rollout/${logger.exp_name}
+  out_dir: runs/rollout/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}   # a new directory per rollout
+  overwrite: false          # a non-empty out_dir is refused; true deletes its files first
   video_episodes: 1         # record the camera of the first n episodes to mp4 (0: none)
   trajectory_plots: 3       # top-down plots of the first n episodes
 

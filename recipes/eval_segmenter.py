@@ -10,13 +10,13 @@ and ``<out_dir>/examples.png`` (image / ground truth / prediction).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import hydra
 import torch
 from omegaconf import DictConfig
 
+from tr_forest.io import save_json
 from tr_forest.segmenters.dataset import TrailSegDataset
 from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint
 from tr_forest.segmenters.train import evaluate_segmenter, example_figure
@@ -49,7 +49,7 @@ def main(cfg: DictConfig) -> None:
         **metrics,
         "checkpoint_metrics": info.get("metrics", {}),
     }
-    (out_dir / "metrics.json").write_text(json.dumps(report, indent=1))
+    save_json(report, out_dir / "metrics.json")
     example_figure(segmenter, ds, n=cfg.num_examples, path=out_dir / "examples.png")
     o = metrics["overall"]
     print(

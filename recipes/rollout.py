@@ -8,7 +8,7 @@ Prints success rate, time to goal, lateral deviation, collisions and reward per 
 metrics, see ``tr_forest.evaluation``); writes ``metrics.json``, trajectory plots and an episode video.
 """
 
-import json
+import warnings
 from pathlib import Path
 
 import cv2
@@ -18,7 +18,16 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from tr_forest import factories as F
+from tr_forest import validation as V
 from tr_forest.evaluation import evaluate, records_to_json
+from tr_forest.io import (
+    atomic_write_file,
+    check_run_dir,
+    dumps_json,
+    load_json_or_none,
+    prepare_run_dir,
+    save_json,
+)
 from tr_forest.viz import trajectory_figure
 
 
@@ -49,14 +58,34 @@ def with_training_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
 
 def write_video(frames, path: Path, fps: int) -> None:
     h, w = frames[0].shape[:2]
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * 2, h * 2))
-    for f in frames:
-        out.write(cv2.cvtColor(cv2.resize(f, (w * 2, h * 2), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2BGR))
-    out.release()
+
+    def write(name):
+        out = cv2.VideoWriter(name, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * 2, h * 2))
+        for f in frames:
+            out.write(cv2.cvtColor(cv2.resize(f, (w * 2, h * 2), interpolation=cv2.INTER_NEAREST),
+                                   cv2.COLOR_RGB2BGR))
+        out.release()
+
+    atomic_write_file(path, write)
+
+
+def validate_rollout_config(cfg) -> None:
+    r = cfg.rollout
+    V.check_int("rollout.episodes", r.episodes, low=1)
+    V.check_int("rollout.map_seeds_first", r.map_seeds_first, low=0)
+    V.check_int("rollout.video_episodes", r.video_episodes, low=0, high=r.episodes)
+    V.check_int("rollout.trajectory_plots", r.trajectory_plots, low=0)
+    V.check_bool("rollout.deterministic", r.deterministic)
+    V.check_bool("rollout.overwrite", r.get("overwrite", False))
+    V.check_int("seed", cfg.seed, low=0)
+    V.check_int("threads", cfg.threads, low=1)
 
 
 @hydra.main(config_path="../configs", config_name="rollout", version_base=None)
 def main(cfg: DictConfig) -> None:
+    validate_rollout_config(cfg)
+    out = check_run_dir(hydra.utils.to_absolute_path(cfg.rollout.out_dir), overwrite=cfg.rollout.get("overwrite", False),
+                        what="rollout.out_dir")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     if cfg.rollout.checkpoint:
@@ -68,19 +97,26 @@ def main(cfg: DictConfig) -> None:
     env.set_seed(cfg.seed)
     actor, policy = F.make_policy_parts(cfg, env)
     policy(env.fake_tensordict())
+    notes = []
     if r.checkpoint:
-        state = F.load_checkpoint(hydra.utils.to_absolute_path(r.checkpoint))
+        ckpt = Path(hydra.utils.to_absolute_path(r.checkpoint))
+        state = F.load_checkpoint(ckpt)
         actor.load_state_dict(state.get("actor", state) if isinstance(state, dict) else state)
+        trained = load_json_or_none(ckpt.parent / "history.json")
+        if trained is not None and trained.get("actor_trained") is False:
+            notes.append(f"{ckpt} holds an untrained actor (its run's history.json: actor_trained=false)")
+            warnings.warn(notes[-1], stacklevel=1)
     elif not sac_has_no_say(cfg):
         raise ValueError("rollout.checkpoint is required when SAC drives (policy.name=sac and blend lambda > 0); "
                          "for Pure Pursuit alone pass blend.mode=static blend.lambda_static=0.0")
 
     summary, records = evaluate(env, policy, r.episodes, deterministic=r.deterministic)
-    out = Path(hydra.utils.to_absolute_path(r.out_dir))
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_run_dir(out, overwrite=cfg.rollout.get("overwrite", False), what="rollout.out_dir")
+    # JSON has no NaN: a metric without a value (time_to_goal_s when no episode succeeded) is written as null.
     result = {"summary": summary, "episodes": records_to_json(records), "map": cfg.env.map,
-              "map_seeds": seeds, "checkpoint": r.checkpoint, "config": OmegaConf.to_container(cfg, resolve=True)}
-    (out / "metrics.json").write_text(json.dumps(result, indent=1))
+              "map_seeds": seeds, "checkpoint": r.checkpoint, "notes": notes,
+              "config": OmegaConf.to_container(cfg, resolve=True)}
+    save_json(result, out / "metrics.json")
     for i, rec in enumerate(records[: r.trajectory_plots]):
         env.base_env.load_world(rec.map_seed)
         trajectory_figure(env.base_env.world, [rec.trajectory], str(out / f"trajectory_{i}_seed{rec.map_seed}.png"),
@@ -96,7 +132,7 @@ def main(cfg: DictConfig) -> None:
             with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
                 _, td = run_episode(env, policy)
             write_video(list(td["next", "pixels"].numpy()), out / f"episode_{i}.mp4", int(env.base_env.control_dt_s ** -1))
-    print(json.dumps({"map": cfg.env.map, **summary}))
+    print(dumps_json({"map": cfg.env.map, **summary}, indent=None))
     print(f"wrote {out}")
     env.close()
 

@@ -2,16 +2,23 @@
 
     python recipes/train_sac.py                                    # Map A, ground-truth segmentation
     python recipes/train_sac.py env.map=C perception.segmenter=hsv collector.total_frames=100000
-    python recipes/train_sac.py checkpoint.resume=true             # continue from checkpoint.dir/last.pt
+    python recipes/train_sac.py checkpoint.resume=true checkpoint.dir=runs/sac/<exp>/<time>   # continue that run
+
+Each run writes to its own ``checkpoint.dir`` (timestamped by default) and refuses a non-empty one unless
+``checkpoint.overwrite=true`` (or ``checkpoint.resume=true``). Every file is written atomically
+(``tr_forest.io``); ``config.yaml`` only once the config passed its checks and the run has started. A resumed
+run continues exactly: models, optimisers, replay buffer, RNG states, frame and episode counters come from
+``last.pt``, and the training envs are reseeded and reset at every checkpoint in both the uninterrupted and the
+resumed run.
 
 Reads top to bottom: setup, one factory call per part, the update step, then the loop (collect → extend →
 update → log → evaluate → checkpoint). Factories live in ``tr_forest.factories``; the config is
 ``configs/train_sac.yaml``.
 """
 
-import json
+import random
 import time
-from pathlib import Path
+import warnings
 
 import hydra
 import numpy as np
@@ -23,20 +30,54 @@ from tr_forest import factories as F
 from tr_forest.curves import plot_training_curve
 from tr_forest.envs.forest_env import STATUS_GOAL
 from tr_forest.evaluation import evaluate
+from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
 from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, sac_update
+
+
+def rng_states() -> dict:
+    """torch, numpy (global) and Python RNG states as plain tensors/ints/lists (loadable with weights_only)."""
+    np_state = np.random.get_state(legacy=False)
+    np_state["state"]["key"] = np_state["state"]["key"].tolist()
+    return {"torch": torch.get_rng_state(), "numpy": np_state, "python": random.getstate()}
+
+
+def set_rng_states(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np_state = dict(state["numpy"])
+    np_state["state"] = {**np_state["state"], "key": np.asarray(np_state["state"]["key"], dtype=np.uint32)}
+    np.random.set_state(np_state)
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+
+
+def restart_envs(collector, seed: int, frames: int) -> None:
+    """Reseed and reset the training envs: at the start and after every checkpoint. A run resumed from that
+    checkpoint restarts its envs the same way, so it collects exactly what the uninterrupted run collects (an
+    episode in flight at a checkpoint is cut there, in both)."""
+    collector.set_seed(int(np.random.SeedSequence([seed, frames]).generate_state(1)[0]))
+    if hasattr(collector, "reset"):
+        collector.reset()
 
 
 @hydra.main(config_path="../configs", config_name="train_sac", version_base=None)
 def main(cfg: DictConfig) -> None:
-    if cfg.optim.actor_delay_frames < 0:
-        raise ValueError(f"optim.actor_delay_frames must be >= 0, got {cfg.optim.actor_delay_frames}")
+    # ---- checks: nothing is built or written before the config and the run directory pass
+    F.validate_run_config(cfg)
+    resume, overwrite = bool(cfg.checkpoint.resume), bool(cfg.checkpoint.get("overwrite", False))
+    ckpt_dir = check_run_dir(hydra.utils.to_absolute_path(cfg.checkpoint.dir), resume, overwrite)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
+    random.seed(cfg.seed)
     config = OmegaConf.to_container(cfg, resolve=True)
-    ckpt_dir = Path(hydra.utils.to_absolute_path(cfg.checkpoint.dir))
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    (ckpt_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    trainable = cfg.policy.name == "sac"
+    notes = []  # recorded in history.json
+    untrained = (f"the actor is never trained: collector.total_frames={cfg.collector.total_frames} <= "
+                 f"optim.actor_delay_frames={cfg.optim.actor_delay_frames} (critic warm-up), so actor.pt is the "
+                 "initial actor")
+    if trainable and cfg.collector.total_frames <= cfg.optim.actor_delay_frames:
+        notes.append(untrained)
+        warnings.warn(untrained, stacklevel=1)
 
     # ---- parts
     make_train_env = F.env_factory(cfg.env, cfg.perception, cfg.get("reward"))
@@ -44,8 +85,6 @@ def main(cfg: DictConfig) -> None:
     eval_env.set_seed(cfg.seed + 1)
     actor, policy = F.make_policy_parts(cfg, eval_env)
     policy(eval_env.fake_tensordict())  # initialise shapes
-    trainable = cfg.policy.name == "sac"
-    logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
     if trainable:
         qnet = make_qvalue(eval_env.observation_spec, eval_env.action_spec, hidden=list(cfg.network.hidden),
                            observe_controller="pp_action" in actor.out_keys)  # a residual actor writes it
@@ -58,32 +97,55 @@ def main(cfg: DictConfig) -> None:
                                 hydra.utils.to_absolute_path(scratch) if scratch else None)
 
     # ---- resume
-    frames, history = 0, {"frames": [], "episode_reward": [], "success": [], "eval": []}
-    if cfg.checkpoint.resume:
+    frames, episodes, actor_updates = 0, 0, 0
+    history = {"frames": [], "episode_reward": [], "success": [], "eval": [], "train": []}
+    state = None
+    if resume:
         state = F.load_checkpoint(ckpt_dir / "last.pt")
         frames, history = state["frames"], state["history"]
+        history.setdefault("train", [])
+        episodes = state.get("episodes", len(history["episode_reward"]))
+        actor_updates = state.get("actor_updates", 0)
         if trainable:
             loss.load_state_dict(state["loss"])
+            actor.load_state_dict(state["actor"])
             optimizer.load_state_dict(state["optimizer"])
             if "replay_buffer" in state:
                 rb.load_state_dict(state["replay_buffer"])
+            else:
+                notes.append("resumed without a saved replay buffer (checkpoint.save_replay_buffer was false): "
+                             "the buffer restarts empty, so this is not an exact continuation")
+                warnings.warn(notes[-1], stacklevel=1)
+        if "eval_env" in state:
+            eval_env.base_env.set_rng_state(state["eval_env"])
         print(f"resumed from {ckpt_dir / 'last.pt'} at {frames} frames")
 
     def checkpoint(name: str) -> None:
-        state = {"frames": frames, "history": history, "config": config}
+        state = {"frames": frames, "episodes": episodes, "actor_updates": actor_updates, "history": history,
+                 "config": config, "rng": rng_states(), "eval_env": eval_env.base_env.rng_state()}
         if trainable:
             state.update(loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                          actor=actor.state_dict())
-            if cfg.checkpoint.get("save_replay_buffer", False):
+            if cfg.checkpoint.get("save_replay_buffer", True):
                 state["replay_buffer"] = rb.state_dict()
         F.save_checkpoint(ckpt_dir / name, **state)
+        save_json({**history, "frames_total": frames, "episodes_total": episodes, "actor_updates": actor_updates,
+                   "actor_trained": actor_updates > 0 or not trainable, "notes": notes}, ckpt_dir / "history.json")
 
     remaining = cfg.collector.total_frames - frames
     if remaining <= 0:
         print(f"nothing to do: {frames} frames already >= collector.total_frames")
         return
-    collector = F.make_collector(OmegaConf.merge(cfg, {"collector": {"total_frames": remaining}}), policy,
-                                 make_train_env)
+    collector = F.make_collector(
+        OmegaConf.merge(cfg, {"collector": {"total_frames": remaining, "init_random_frames": max(
+            0, cfg.collector.init_random_frames - frames)}}), policy, make_train_env)
+    logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
+    if state is not None:
+        set_rng_states(state["rng"])  # last, after everything that draws random numbers while being built
+    restart_envs(collector, cfg.seed, frames)
+    # ---- the run has started: claim the directory, then record the config that the artifacts come from
+    prepare_run_dir(ckpt_dir, resume, overwrite)
+    save_yaml(cfg, ckpt_dir / "config.yaml")
 
     # ---- loop
     timings = {"collect": 0.0, "update": 0.0, "eval": 0.0}
@@ -101,10 +163,11 @@ def main(cfg: DictConfig) -> None:
             ep_r = data["next", "episode_reward"][done].squeeze(-1).tolist()
             succ = ((data["next", "privileged", "status"][done].squeeze(-1) == STATUS_GOAL)
                     & (data["next", "privileged", "collision_count"][done].squeeze(-1) == 0)).tolist()
+            episodes += len(ep_r)
             history["frames"] += [frames] * len(ep_r)
             history["episode_reward"] += ep_r
             history["success"] += [bool(s) for s in succ]
-        metrics = {"train/frames": frames}
+        metrics = {"train/frames": frames, "train/episodes": episodes}
         if history["episode_reward"]:
             metrics["train/episode_reward"] = float(np.mean(history["episode_reward"][-20:]))
             metrics["train/success_rate_last20"] = float(np.mean(history["success"][-20:]))
@@ -114,8 +177,12 @@ def main(cfg: DictConfig) -> None:
             n_updates = int(data.numel() * cfg.optim.utd_ratio)
             train_actor = frames > cfg.optim.actor_delay_frames
             losses = [sac_update(loss, optimizer, updater, rb.sample(), train_actor) for _ in range(n_updates)]
-            stacked = torch.stack(losses).mean()
-            metrics.update({f"train/{k}": float(v) for k, v in stacked.items()})
+            actor_updates += n_updates if train_actor else 0
+            if losses:
+                stacked = torch.stack(losses).mean()
+                metrics.update({f"train/{k}": float(v) for k, v in stacked.items()})
+                history["train"].append({"frames": frames, "updates": n_updates, "actor": train_actor,
+                                         **{k: float(v) for k, v in stacked.items()}})
             collector.update_policy_weights_()
             timings["update"] += time.perf_counter() - t
         if frames >= next_eval:
@@ -123,7 +190,7 @@ def main(cfg: DictConfig) -> None:
             summary, _ = evaluate(eval_env, policy, cfg.logger.eval_episodes)
             history["eval"].append({"frames": frames, **summary})
             if trainable and cfg.checkpoint.get("actor_snapshots", False):
-                torch.save(actor.state_dict(), ckpt_dir / f"actor_{frames}.pt")  # ~0.6 MB: re-evaluate later
+                save_torch(actor.state_dict(), ckpt_dir / f"actor_{frames}.pt")  # ~0.6 MB: re-evaluate later
             metrics.update({f"eval/{k}": v for k, v in summary.items() if isinstance(v, float)})
             timings["eval"] += time.perf_counter() - t
             next_eval += cfg.logger.eval_every_frames
@@ -135,6 +202,8 @@ def main(cfg: DictConfig) -> None:
         if frames >= next_ckpt:
             checkpoint("last.pt")
             next_ckpt += cfg.checkpoint.every_frames
+            if frames < cfg.collector.total_frames:
+                restart_envs(collector, cfg.seed, frames)
         bar.set_postfix({k.split("/")[-1]: round(v, 3) for k, v in metrics.items()
                          if k in ("train/episode_reward", "train/success_rate_last20", "train/alpha")})
         t0 = time.perf_counter()
@@ -142,17 +211,21 @@ def main(cfg: DictConfig) -> None:
     collector.shutdown()
 
     # ---- wrap up: checkpoint, curve, final evaluation summary
+    if trainable and actor_updates == 0 and untrained not in notes:
+        notes.append(untrained)
+        warnings.warn(untrained, stacklevel=1)
     checkpoint("last.pt")
     if trainable:
-        torch.save(actor.state_dict(), ckpt_dir / "actor.pt")
+        save_torch(actor.state_dict(), ckpt_dir / "actor.pt")
     tc = None
     if history["episode_reward"]:
         c = cfg.get("curve", {})
         tc = plot_training_curve(history["frames"], history["episode_reward"], str(ckpt_dir / "training_curve.png"),
                                  ma_window=c.get("ma_window", 20), k=c.get("k", 20), epsilon=c.get("epsilon", 0.05),
                                  sigma2=c.get("sigma2", 4.0), title=cfg.logger.exp_name)
-    (ckpt_dir / "history.json").write_text(json.dumps({**history, "converged_at_frames": tc,
-                                                       "timings_s": timings}, indent=1))
+    save_json({**history, "frames_total": frames, "episodes_total": episodes, "actor_updates": actor_updates,
+               "actor_trained": actor_updates > 0 or not trainable, "notes": notes, "converged_at_frames": tc,
+               "timings_s": timings}, ckpt_dir / "history.json")
     if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
         logger.experiment.finish()
     eval_env.close()

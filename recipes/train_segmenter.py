@@ -10,7 +10,6 @@ Writes ``<checkpoint_dir>/last.pt`` (training state), ``best.pt`` (best validati
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import hydra
@@ -18,6 +17,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import generate_exp_name, get_logger
 
+from tr_forest.io import save_json
 from tr_forest.segmenters.dataset import TrailSegDataset
 from tr_forest.segmenters.maskrcnn import build_maskrcnn, count_parameters
 from tr_forest.segmenters.train import train_segmenter
@@ -69,7 +69,7 @@ def main(cfg: DictConfig) -> None:
         **cfg.segmenter.train,
     )
     out = Path(cfg.checkpoint_dir) / "history.json"
-    out.write_text(json.dumps(history, indent=1))
+    save_json(history, out)
     print(
         f"best epoch {history['best_epoch']} val IoU {history['best_val_iou']}: {history['best_checkpoint']}"
     )

@@ -12,6 +12,7 @@ import json
 import numpy as np
 import torch
 
+from tr_forest.io import save_json
 from tr_forest.segmenters.dataset import TrailSegDataset
 from tr_forest.segmenters.hsv import DEFAULT_RANGES, HSVSegmenter, tune_hsv_range
 from tr_forest.segmenters.train import evaluate_segmenter
@@ -32,8 +33,7 @@ def main():
     best, train_iou = tune_hsv_range(images, masks, start=DEFAULT_RANGES[0])
     test = evaluate_segmenter(HSVSegmenter([best]), TrailSegDataset(args.root, "test"))
     result = {"range": best, "train_mean_iou": train_iou, "tuning_frames": len(idx), "test": test}
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
+    save_json(result, args.out)
     print(json.dumps({"range": best, "train_mean_iou": round(train_iou, 4),
                       "test_iou": {m: round(v["iou"], 4) for m, v in test["per_map"].items()},
                       "test_iou_overall": round(test["overall"]["iou"], 4)}))

@@ -45,6 +45,12 @@ class CameraModel:
     far_m: float = 30.0
 
     def __post_init__(self):
+        from tr_forest.validation import check_float, check_int
+
+        check_int("width_px", self.width_px, 16, 1920)
+        check_int("height_px", self.height_px, 16, 1080)
+        for name in ("fov_deg", "mount_height_m", "mount_forward_m", "pitch_deg", "near_m", "far_m"):
+            check_float(name, getattr(self, name))
         if not (16 <= self.width_px <= 1920 and 16 <= self.height_px <= 1080):
             raise ValueError(
                 f"width_px/height_px must be within 16..1920 x 16..1080, got {self.width_px}x{self.height_px}"

@@ -58,6 +58,8 @@ def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int 
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    from tr_forest.io import save_figure
+
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return tc_frame

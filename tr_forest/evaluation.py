@@ -88,7 +88,8 @@ def summarize(records: list[EpisodeRecord]) -> dict:
 def evaluate(env, policy, episodes: int, deterministic: bool = True) -> tuple[dict, list[EpisodeRecord]]:
     """Run ``episodes`` episodes (the env's ``map_seeds``/``seed_mode`` decide the worlds) and summarise them.
 
-    ``time_to_goal_s`` is NaN when no episode succeeded (there is no time to average), never 0."""
+    ``time_to_goal_s`` is NaN when no episode succeeded (there is no time to average), never 0; JSON writers
+    (``tr_forest.io.save_json``) write it as null."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     records = []

@@ -17,7 +17,9 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
+from tr_forest import validation as V
 from tr_forest.envs import ForestTrailEnv
+from tr_forest.io import load_torch, save_torch
 
 
 def _plain(cfg) -> dict:
@@ -179,19 +181,38 @@ def make_logger(logger_cfg, exp_name: str, config: dict):
 
 # ------------------------------------------------------------------------------------------------- checkpoints
 def save_checkpoint(path: str | Path, **state) -> None:
-    """Atomic save: a crash mid-write never leaves a truncated ``last.pt``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """Atomic save (``tr_forest.io``): a crash mid-write never leaves a truncated ``last.pt``. ``state`` holds
+    tensors, numbers, strings, lists and dicts only, so it loads with ``weights_only=True``."""
+    save_torch(state, path)
 
 
 def load_checkpoint(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist (checkpoint.resume=true needs it)")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise RuntimeError(f"checkpoint {path} is unreadable or corrupt: {err}") from err
+    """``torch.load(weights_only=True)``: a foreign file cannot run code. Errors name the file."""
+    return load_torch(path, "checkpoint")
+
+
+# ------------------------------------------------------------------------------------------------- config checks
+def validate_run_config(cfg) -> None:
+    """The numbers of a recipe config that nothing else checks before envs are built (collector, optimiser,
+    replay buffer, checkpoint and logger cadence). Errors name the key, the value and what is allowed. The
+    ``env`` block is checked by ``ForestTrailEnv`` itself, the first thing the recipes build."""
+    c = cfg.collector
+    V.check_int("seed", cfg.seed, low=0)
+    V.check_int("threads", cfg.threads, low=1)
+    V.check_int("collector.total_frames", c.total_frames, low=1)
+    V.check_int("collector.frames_per_batch", c.frames_per_batch, low=1)
+    V.check_int("collector.init_random_frames", c.init_random_frames, low=0)
+    V.check_int("collector.num_workers", c.num_workers, low=1)
+    o = cfg.optim
+    V.check_int("optim.actor_delay_frames", o.actor_delay_frames, low=0)
+    V.check_int("optim.batch_size", o.batch_size, low=1)
+    V.check_float("optim.utd_ratio", o.utd_ratio, 0.0, low_open=True)
+    V.check_float("optim.lr", o.lr, 0.0, low_open=True)
+    V.check_int("replay_buffer.size", cfg.replay_buffer.size, low=1)
+    k = cfg.checkpoint
+    V.check_int("checkpoint.every_frames", k.every_frames, low=1)
+    for key in ("resume", "overwrite", "save_replay_buffer", "actor_snapshots"):
+        if key in k:
+            V.check_bool(f"checkpoint.{key}", k[key])
+    V.check_int("logger.eval_every_frames", cfg.logger.eval_every_frames, low=1)
+    V.check_int("logger.eval_episodes", cfg.logger.eval_episodes, low=1)

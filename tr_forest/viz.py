@@ -9,6 +9,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Circle
 
+from tr_forest.io import save_figure
+
 
 def draw_map(ax, world, trajectories=None) -> None:
     """Top-down map of ``world`` on ``ax``: trails with their widths, obstacles, start, goal, optional paths."""
@@ -78,7 +80,7 @@ def preview_figure(env, td, path: str) -> None:
     ax_lidar.set_rmax(env.lidar_max_range_m)
     ax_lidar.set_title("LiDAR (m), forward up")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90)
     plt.close(fig)
 
 
@@ -87,5 +89,5 @@ def trajectory_figure(world, trajectories, path: str, title: str = "") -> None:
     draw_map(ax, world, trajectories)
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90)
     plt.close(fig)

@@ -17,7 +17,7 @@ ablation is a composition, not a fork.
 | ``lidar_rays`` | 72 | – | 2D LiDAR rays over 360°, range 12 m |
 | ``v_limits_mps`` | (-0.3, 1.2) | m/s | linear speed command bounds (``action_spec``) |
 | ``omega_limit_rps`` | 2.0 | rad/s | angular speed command bound |
-| ``action_out_of_range`` | "raise" | – | "raise": an action outside ``action_spec`` (beyond 1e-4) is a ValueError; "clip": clipped to the bounds. NaN/inf always raise |
+| ``action_out_of_range`` | "raise" | – | "raise": an action outside ``action_spec`` (beyond 1e-4) is a ValueError; "clip": clipped to the bounds, and the tensordict's ``action`` becomes the clipped command. NaN/inf, non-float dtypes (bool) and shapes other than (2,) always raise |
 | ``max_episode_s`` | 60 | s | truncation time limit |
 | ``goal_radius_m`` | 0.75 | m | the paper's epsilon: success when the robot centre is this close to the goal (about the robot's length plus margin) |
 | ``stuck_time_s`` / ``stuck_progress_m`` | 6 / 0.3 | s / m | terminate when progress along the route improved by less than this over that time (dead ends in map C end here) |
@@ -27,13 +27,17 @@ ablation is a composition, not a fork.
 | ``start_noise`` | True | – | start pose jitter: ±0.1 m lateral, ±0.15 rad heading |
 | ``shadow_probability`` | 0.0 | – | chance that an episode renders with shadows (≈ +50 % render time) |
 
+Every argument is checked at construction (``tr_forest.validation``): a wrong type or value raises a ValueError
+naming the argument, the value and what is allowed. ``step`` before ``reset``, or after the episode ended
+(``done``), raises a RuntimeError.
+
 Odometry drift bound (documented, tested): with the defaults the odometry position error after driving d metres
 stays below ``0.05 * d + 0.2`` m (encoder scale ≤ 3 %, heading drift ≤ 0.6°/s plus wheel slip).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
@@ -41,6 +45,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from tr_forest import validation as V
 from tr_forest.camera import CameraModel
 from tr_forest.envs.maps import MapSpec, get_map_spec
 from tr_forest.envs.sim import WHEEL_RADIUS_M, ForestSim
@@ -89,22 +94,35 @@ class ForestTrailEnv(EnvBase):
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
         spec = get_map_spec(map)
+        if map_overrides is not None and not isinstance(map_overrides, Mapping):
+            raise ValueError(f"map_overrides must be a dict of MapSpec fields or None, got {map_overrides!r}")
         self.map_spec = spec.with_overrides(**map_overrides) if map_overrides else spec
         self.set_map_seeds(map_seeds, seed_mode)
-        if action_out_of_range not in ("raise", "clip"):
-            raise ValueError(f"action_out_of_range must be 'raise' or 'clip', got {action_out_of_range!r}")
-        self.action_out_of_range = action_out_of_range
-        if not (isinstance(camera_period, int) and camera_period >= 1):
-            raise ValueError(f"camera_period must be an int >= 1, got {camera_period!r}")
-        v_lo, v_hi = (float(v) for v in v_limits_mps)
+        self.action_out_of_range = V.check_choice("action_out_of_range", action_out_of_range, ("raise", "clip"))
+        camera_period = V.check_int("camera_period", camera_period, low=1)
+        if isinstance(camera, Mapping):  # a config block of CameraModel fields
+            camera = CameraModel(**camera)
+        if camera is not None and not isinstance(camera, CameraModel):
+            raise ValueError(f"camera must be a CameraModel, a dict of its fields or None, got {camera!r}")
+        control_hz = V.check_float("control_hz", control_hz, 0.0, low_open=True)
+        physics_hz = V.check_float("physics_hz", physics_hz, 0.0, low_open=True)
+        lidar_rays = V.check_int("lidar_rays", lidar_rays, 4, 2048)
+        v_lo, v_hi = V.check_pair("v_limits_mps", v_limits_mps)
         if not (v_lo <= 0.0 < v_hi <= 3.0):
             raise ValueError(f"v_limits_mps must satisfy low <= 0 < high <= 3 m/s, got {v_limits_mps}")
-        if not 0.0 < omega_limit_rps <= 6.0:
-            raise ValueError(f"omega_limit_rps must be within (0, 6] rad/s, got {omega_limit_rps}")
+        omega_limit_rps = V.check_float("omega_limit_rps", omega_limit_rps, 0.0, 6.0, low_open=True)
         for name, val in (("max_episode_s", max_episode_s), ("goal_radius_m", goal_radius_m),
                           ("stuck_time_s", stuck_time_s), ("off_trail_limit_m", off_trail_limit_m)):
-            if not val > 0:
-                raise ValueError(f"{name} must be > 0, got {val}")
+            V.check_float(name, val, 0.0, low_open=True)
+        if round(max_episode_s * control_hz) < 1:
+            raise ValueError(f"max_episode_s must give at least one control step (>= {1 / control_hz:g} s at "
+                             f"control_hz={control_hz:g}), got {max_episode_s!r}")
+        V.check_float("stuck_progress_m", stuck_progress_m, 0.0)
+        # The encoder scale 1 + e, with e clipped at 3 std, must stay positive.
+        V.check_float("odom_scale_std", odom_scale_std, 0.0, 1.0 / 3.0, high_open=True)
+        V.check_float("gyro_bias_std_dps", gyro_bias_std_dps, 0.0, 30.0)
+        V.check_bool("start_noise", start_noise)
+        V.check_probability("shadow_probability", shadow_probability)
         self.camera_period = camera_period
         self.goal_radius_m, self.max_episode_s = float(goal_radius_m), float(max_episode_s)
         self.stuck_time_s, self.stuck_progress_m = float(stuck_time_s), float(stuck_progress_m)
@@ -163,17 +181,21 @@ class ForestTrailEnv(EnvBase):
         self._rng = np.random.default_rng(seed)
         self._cycle_pos = 0
 
+    def rng_state(self) -> dict:
+        """The env's random state (episode draws, noise, the cycle position): save it with a checkpoint and give it
+        back to ``set_rng_state`` to continue exactly where the env was (plain ints and dicts only)."""
+        return {"rng": self._rng.bit_generator.state, "cycle_pos": int(self._cycle_pos)}
+
+    def set_rng_state(self, state: dict) -> None:
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = state["rng"]
+        self._cycle_pos = int(state["cycle_pos"])
+
     def set_map_seeds(self, map_seeds: int | Sequence[int] | None, seed_mode: str = "random") -> None:
         """Choose the worlds of the next episodes (the ``map_seeds``/``seed_mode`` arguments of the constructor);
         a "cycle" starts again from the first seed."""
-        if seed_mode not in ("random", "cycle"):
-            raise ValueError(f"seed_mode must be 'random' or 'cycle', got {seed_mode!r}")
-        if isinstance(map_seeds, (int, np.integer)):
-            map_seeds = [int(map_seeds)]
-        if map_seeds is not None:
-            map_seeds = [int(s) for s in map_seeds]
-            if not map_seeds or min(map_seeds) < 0:
-                raise ValueError(f"map_seeds must be non-negative ints (at least one), got {map_seeds}")
+        seed_mode = V.check_choice("seed_mode", seed_mode, ("random", "cycle"))
+        map_seeds = V.check_seeds("map_seeds", map_seeds)
         self.map_seeds, self.seed_mode = map_seeds, seed_mode
         self._cycle_pos = 0
 
@@ -217,6 +239,7 @@ class ForestTrailEnv(EnvBase):
                                          3 * self.odom_scale_std)
         self._gyro_bias = np.clip(rng.normal(0, self.gyro_bias_std), -3 * self.gyro_bias_std, 3 * self.gyro_bias_std)
         self._step_count = 0
+        self._episode_done = False
         self._route_i = int(np.searchsorted(self._route_s, world.start_s))
         self._contacts: set[int] = set()
         self._collision_count = 0
@@ -230,9 +253,13 @@ class ForestTrailEnv(EnvBase):
 
     # ------------------------------------------------------------------------------------------------ step
     def _check_action(self, action: torch.Tensor) -> np.ndarray:
+        if not isinstance(action, torch.Tensor) or not action.dtype.is_floating_point:
+            raise ValueError(f"action must be a float tensor of shape (2,) = (v m/s, omega rad/s), got "
+                             f"{getattr(action, 'dtype', type(action).__name__)}: {action!r}")
+        if tuple(action.shape) != (2,):
+            raise ValueError(f"action must have shape (2,) = (v m/s, omega rad/s), got {tuple(action.shape)} "
+                             "(it is not reshaped; batch envs with ParallelEnv/SerialEnv)")
         a = action.detach().to("cpu", torch.float64).numpy().reshape(-1)
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,) = (v m/s, omega rad/s), got {tuple(action.shape)}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()}")
         out = (a < self.action_low - 1e-4) | (a > self.action_high + 1e-4)
@@ -245,7 +272,24 @@ class ForestTrailEnv(EnvBase):
         return np.clip(a, self.action_low, self.action_high)
 
     def _step(self, tensordict: TensorDict) -> TensorDict:
-        v_cmd, w_cmd = self._check_action(tensordict["action"])
+        if not hasattr(self, "_step_count"):
+            raise RuntimeError("ForestTrailEnv.step() before any reset(): call env.reset() first")
+        if self._episode_done:
+            raise RuntimeError("ForestTrailEnv.step() after the episode ended (done=True, status "
+                               f"{STATUS_NAMES[self._last_status]!r}): call env.reset() before stepping again")
+        action = tensordict["action"]
+        a = self._check_action(action)
+        if self.action_out_of_range == "clip":
+            clipped = torch.as_tensor(a, dtype=action.dtype)
+            if not torch.equal(clipped, action):
+                # The tensordict records the command the robot executed, not the one it was asked for: in place,
+                # so the caller's tensordict (not only the copy a TransformedEnv hands down) carries it.
+                try:
+                    with torch.no_grad():
+                        action.copy_(clipped)
+                except RuntimeError:
+                    tensordict.set("action", clipped.to(action.device))
+        v_cmd, w_cmd = a
         self.sim.step(v_cmd, w_cmd)
         self._step_count += 1
         measured = self._update_odometry()
@@ -259,6 +303,7 @@ class ForestTrailEnv(EnvBase):
         td = self._observe(new_contacts=new_contacts, measured=measured, fresh=fresh)
         td.update(self._done_keys(self._status(td)))
         td.set(("privileged", "status"), torch.tensor([self._last_status], dtype=torch.int64))
+        self._episode_done = self._last_status != STATUS_RUNNING
         return td
 
     def _update_odometry(self) -> tuple[float, float]:

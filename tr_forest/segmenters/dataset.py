@@ -34,6 +34,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from tr_forest.io import atomic_write, save_json
+
 DATASET_FORMAT = "tr_forest.trailseg"
 DATASET_VERSION = 1
 MANIFEST = "manifest.json"
@@ -45,10 +47,7 @@ def _as_numpy(x: torch.Tensor | np.ndarray) -> np.ndarray:
 
 
 def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-    os.replace(tmp, path)
+    atomic_write(path, write)
 
 
 class DatasetWriter:
@@ -187,7 +186,7 @@ class DatasetWriter:
             "shards": self._shards,
             "frames": self._frames,
         }
-        _atomic_write(self.root / MANIFEST, lambda f: f.write(json.dumps(manifest, indent=1).encode()))
+        save_json(manifest, self.root / MANIFEST)
         self._closed = True
         return self.root / MANIFEST
 

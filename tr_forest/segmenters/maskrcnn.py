@@ -60,6 +60,8 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops import MultiScaleRoIAlign
 
+from tr_forest.io import save_torch
+
 CHECKPOINT_FORMAT = "tr_forest.maskrcnn"
 CHECKPOINT_VERSION = 1
 
@@ -344,12 +346,7 @@ def save_maskrcnn_checkpoint(
         "torchvision_version": torchvision.__version__,
         **dict(extra or {}),
     }
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
-    return path
+    return save_torch(blob, path)
 
 
 def read_checkpoint(path: str | os.PathLike, expected_format: str = CHECKPOINT_FORMAT) -> dict[str, Any]:

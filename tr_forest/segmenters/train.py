@@ -33,6 +33,7 @@ from torch.utils.data import Dataset
 from tqdm.auto import tqdm
 
 from tr_forest import metrics
+from tr_forest.io import save_figure, save_torch
 from tr_forest.segmenters.base import Segmenter
 from tr_forest.segmenters.maskrcnn import (
     CHECKPOINT_VERSION,
@@ -272,10 +273,7 @@ def _save_train_state(path, model, optimizer, scheduler, epoch, step, history, l
         "history": history,
         "train_args": {"lr": lr, "batch_size": batch_size, "seed": seed},
     }
-    tmp = path.with_name(path.name + ".tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(state, tmp)
-    tmp.replace(path)
+    save_torch(state, path)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -371,8 +369,7 @@ def example_figure(segmenter: Segmenter, ds: Dataset, n: int = 6, path: str | Pa
             row += 1
     fig.tight_layout()
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100)
+        save_figure(fig, path, dpi=100)
     return fig
 
 

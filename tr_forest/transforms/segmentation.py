@@ -65,7 +65,9 @@ class TrailSegmentation(Transform):
         image_shape = x.shape[-self._image_ndim() :][:2]
         if mask.shape != (*x.shape[: x.ndim - self._image_ndim()], *image_shape):
             raise ValueError(f"segmenter returned a mask of shape {tuple(mask.shape)} for input {tuple(x.shape)}")
-        return mask.to(torch.bool), conf.to(torch.float32).clamp(0.0, 1.0)
+        # A NaN confidence (a segmenter that could not score the frame) means no trust in the mask: 0, never NaN.
+        conf = torch.nan_to_num(conf.to(torch.float32), nan=0.0, posinf=1.0, neginf=0.0)
+        return mask.to(torch.bool), conf.clamp(0.0, 1.0)
 
     def _process(self, td: TensorDictBase, reset: torch.Tensor | None) -> TensorDictBase:
         x = td.get(self.input_key)

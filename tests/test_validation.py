@@ -1,0 +1,181 @@
+"""Bad input is refused at construction / config time, with a message naming the parameter, the value and what
+is allowed (tr_forest.validation); misuse of a built env (step before reset, step after done) raises clearly."""
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from tr_forest import validation as V
+from tr_forest.camera import CameraModel
+from tr_forest.envs import ForestTrailEnv
+from tr_forest.factories import validate_run_config
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+
+# (constructor keyword arguments, regex the ValueError must match: parameter name, and the value or the rule)
+BAD_ENV_ARGS = [
+    ({"map_seeds": "12"}, r"map_seeds must be a non-negative int or a non-empty list.*got '12'"),
+    ({"map_seeds": True}, r"map_seeds must be .*got True"),
+    ({"map_seeds": 1.7}, r"map_seeds must be .*got 1\.7"),
+    ({"map_seeds": "x"}, r"map_seeds must be .*got 'x'"),
+    ({"map_seeds": [1, "2"]}, r"map_seeds must be .*got \[1, '2'\]"),
+    ({"map_seeds": []}, r"map_seeds must be .*got \[\]"),
+    ({"map_seeds": [-1]}, r"map_seeds must be .*got \[-1\]"),
+    ({"seed_mode": "shuffle"}, r"seed_mode must be one of 'random', 'cycle', got 'shuffle'"),
+    ({"control_hz": float("nan")}, r"control_hz must be a finite number > 0.0, got nan"),
+    ({"control_hz": "10"}, r"control_hz must be a finite number > 0.0, got '10'"),
+    ({"max_episode_s": float("inf")}, r"max_episode_s must be a finite number > 0.0, got inf"),
+    ({"max_episode_s": 0.01}, r"max_episode_s must give at least one control step .*got 0\.01"),
+    ({"max_episode_s": 0}, r"max_episode_s must be a finite number > 0.0, got 0"),
+    ({"camera": CameraModel}, r"camera must be a CameraModel"),
+    ({"camera": {"width_px": 160.5}}, r"width_px must be an int in \[16, 1920\], got 160\.5"),
+    ({"camera_period": 1.0}, r"camera_period must be an int >= 1, got 1\.0"),
+    ({"odom_scale_std": -1}, r"odom_scale_std must be a finite number in \[0.0, 0.333+\), got -1"),
+    ({"gyro_bias_std_dps": float("nan")}, r"gyro_bias_std_dps must be .*got nan"),
+    ({"shadow_probability": 5}, r"shadow_probability must be a finite number in \[0.0, 1.0\], got 5"),
+    ({"stuck_progress_m": -1}, r"stuck_progress_m must be a finite number >= 0.0, got -1"),
+    ({"stuck_time_s": -2}, r"stuck_time_s must be .*> 0.0, got -2"),
+    ({"goal_radius_m": "1"}, r"goal_radius_m must be .*got '1'"),
+    ({"off_trail_limit_m": True}, r"off_trail_limit_m must be .*got True"),
+    ({"start_noise": "no"}, r"start_noise must be a bool .*got 'no'"),
+    ({"lidar_rays": 72.5}, r"lidar_rays must be an int in \[4, 2048\], got 72\.5"),
+    ({"v_limits_mps": "fast"}, r"v_limits_mps must be a pair of finite numbers"),
+    ({"v_limits_mps": (0.0, float("nan"))}, r"v_limits_mps must be a pair of finite numbers"),
+    ({"omega_limit_rps": float("nan")}, r"omega_limit_rps must be .*got nan"),
+    ({"action_out_of_range": "wrap"}, r"action_out_of_range must be one of 'raise', 'clip', got 'wrap'"),
+    ({"map_overrides": [("goal_distance_m", 3)]}, r"map_overrides must be a dict"),
+]
+
+
+@pytest.mark.parametrize(("kwargs", "match"), BAD_ENV_ARGS, ids=[next(iter(k)) + "=" + repr(next(iter(k.values())))
+                                                                 for k, _ in BAD_ENV_ARGS])
+def test_bad_env_argument_is_refused_at_construction(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ForestTrailEnv(map="A", **kwargs)
+
+
+def test_camera_model_checks_its_fields():
+    with pytest.raises(ValueError, match=r"width_px must be an int in \[16, 1920\], got 160\.5"):
+        CameraModel(width_px=160.5)
+    with pytest.raises(ValueError, match=r"fov_deg must be a finite number, got nan"):
+        CameraModel(fov_deg=float("nan"))
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = ForestTrailEnv(map="A", map_seeds=1, start_noise=False, max_episode_s=0.3)
+    yield e
+    e.close()
+
+
+BAD_ACTIONS = [
+    (torch.tensor([True, False]), r"action must be a float tensor"),
+    (torch.tensor([1, 0]), r"action must be a float tensor"),
+    (torch.zeros(1, 2), r"action must have shape \(2,\) .*got \(1, 2\)"),
+    (torch.zeros(2, 1), r"action must have shape \(2,\) .*got \(2, 1\)"),
+    (torch.zeros(3), r"action must have shape \(2,\) .*got \(3,\)"),
+    (torch.tensor([float("nan"), 0.0]), r"action must be finite"),
+    (torch.tensor([5.0, 0.0]), r"outside action_spec"),
+]
+
+
+@pytest.mark.parametrize(("action", "match"), BAD_ACTIONS, ids=[m.split()[1] + str(i) for i, (_, m) in
+                                                                 enumerate(BAD_ACTIONS)])
+def test_bad_action_is_refused(env, action, match):
+    td = env.reset()
+    td.set("action", action)
+    with pytest.raises(ValueError, match=match):
+        env._step(td)  # the env's own check (EnvBase.step may refuse a bad shape even earlier)
+
+
+def test_step_before_reset_and_after_done_raise_clearly():
+    e = ForestTrailEnv(map="A", map_seeds=1, start_noise=False, max_episode_s=0.2)
+    td = e.fake_tensordict()
+    td["action"] = torch.tensor([0.5, 0.0])
+    with pytest.raises(RuntimeError, match=r"step\(\) before any reset\(\)"):
+        e.step(td)
+    td = e.reset()
+    for _ in range(2):  # max_episode_s=0.2 at 10 Hz: done after the second step
+        td["action"] = torch.tensor([0.5, 0.0])
+        td = e.step(td)["next"]
+    assert td["done"].item() and td["truncated"].item()
+    td["action"] = torch.tensor([0.5, 0.0])
+    with pytest.raises(RuntimeError, match=r"after the episode ended \(done=True, status 'time_limit'\)"):
+        e.step(td)
+    td = e.reset()  # a reset makes it usable again
+    td["action"] = torch.tensor([0.5, 0.0])
+    e.step(td)
+    e.close()
+
+
+def test_clipped_action_is_what_the_tensordict_records():
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    e = TransformedEnv(ForestTrailEnv(map="A", map_seeds=1, action_out_of_range="clip"), InitTracker())
+    td = e.reset()
+    td["action"] = torch.tensor([5.0, -9.0])
+    out = e.step(td)
+    assert out["action"].tolist() == pytest.approx([1.2, -2.0])
+    rollout = e.rollout(3, lambda td: td.set("action", torch.tensor([-4.0, 3.0])))
+    assert torch.allclose(rollout["action"], torch.tensor([[-0.3, 2.0]] * 3))
+    e.close()
+
+
+def test_nan_segmenter_confidence_becomes_zero():
+    from tr_forest.transforms.segmentation import TrailSegmentation
+
+    class NaNSegmenter:
+        input_key = "pixels"
+
+        def __call__(self, x):
+            return torch.zeros(x.shape[:-1], dtype=torch.bool), torch.full((*x.shape[:-3], 1), float("nan"))
+
+    seg = TrailSegmentation(NaNSegmenter())
+    _, conf = seg._segment(torch.zeros(2, 8, 8, 3, dtype=torch.uint8))
+    assert conf.tolist() == [[0.0], [0.0]]
+
+
+def train_cfg(*overrides):
+    cfg = OmegaConf.load(ROOT / "configs/train_sac.yaml")
+    cfg.merge_with_dotlist(list(overrides))
+    return cfg
+
+
+BAD_RUN_CONFIG = [
+    ("collector.total_frames=abc", r"collector.total_frames must be an int >= 1, got 'abc'"),
+    ("collector.total_frames=-1", r"collector.total_frames must be an int >= 1, got -1"),
+    ("collector.frames_per_batch=0", r"collector.frames_per_batch must be an int >= 1, got 0"),
+    ("collector.frames_per_batch=1.5", r"collector.frames_per_batch must be an int >= 1, got 1\.5"),
+    ("collector.num_workers=0", r"collector.num_workers must be an int >= 1, got 0"),
+    ("optim.actor_delay_frames=-5", r"optim.actor_delay_frames must be an int >= 0, got -5"),
+    ("optim.utd_ratio=nan", r"optim.utd_ratio must be a finite number > 0.0, got '?nan"),
+    ("optim.batch_size=0", r"optim.batch_size must be an int >= 1, got 0"),
+    ("replay_buffer.size=0", r"replay_buffer.size must be an int >= 1, got 0"),
+    ("checkpoint.every_frames=0", r"checkpoint.every_frames must be an int >= 1, got 0"),
+    ("checkpoint.resume=maybe", r"checkpoint.resume must be a bool .*got 'maybe'"),
+    ("logger.eval_every_frames=0", r"logger.eval_every_frames must be an int >= 1, got 0"),
+]
+
+
+@pytest.mark.parametrize(("override", "match"), BAD_RUN_CONFIG, ids=[o for o, _ in BAD_RUN_CONFIG])
+def test_bad_run_config_is_refused_before_anything_is_built(override, match):
+    with pytest.raises(ValueError, match=match):
+        validate_run_config(train_cfg(override))
+
+
+def test_default_run_config_passes():
+    validate_run_config(train_cfg())
+
+
+def test_validation_helpers_do_not_coerce():
+    assert V.check_seeds("s", 3) == [3] and V.check_seeds("s", range(2)) == [0, 1] and V.check_seeds("s", None) is None
+    assert V.check_float("x", 2) == 2.0 and math.isinf(V.check_float("x", float("inf"), finite=False))
+    for bad in (True, 3.0, "3", None):
+        with pytest.raises(ValueError, match="n must be an int"):
+            V.check_int("n", bad)
+    with pytest.raises(ValueError, match=r"p must be a finite number in \(0, 1\], got 0"):
+        V.check_float("p", 0, 0, 1, low_open=True)
