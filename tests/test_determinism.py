@@ -50,6 +50,18 @@ def test_episode_does_not_depend_on_the_episodes_before_it():
     assert_identical(first, from_fresh)
 
 
+def test_a_world_renders_and_drives_the_same_whoever_built_the_worlds_before():
+    """Body ids depend on the worlds built before (pooled bodies); nothing the robot senses may depend on them."""
+    env = ForestTrailEnv(map="A", map_seeds=[1], max_episode_s=2.0)
+    episode(env, 7, steps=2)
+    env.set_map_seeds([2])
+    after_world_1 = episode(env, 7, steps=15)
+    env.close()
+    fresh = ForestTrailEnv(map="A", map_seeds=[2], max_episode_s=2.0)
+    assert_identical(after_world_1, episode(fresh, 7, steps=15))
+    fresh.close()
+
+
 def test_gymnasium_reset_with_a_seed_repeats_the_episode():
     import gymnasium
 

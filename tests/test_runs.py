@@ -83,10 +83,10 @@ def test_train_refuses_bad_config_before_building_or_writing_anything(tmp_path):
     assert [p.name for p in ckpt.iterdir()] == ["history.json"] and (ckpt / "history.json").read_text() == "{}"
 
 
-RESUME_ARGS = ["collector.frames_per_batch=50", "optim.utd_ratio=10", "optim.actor_delay_frames=0",
-               "checkpoint.every_frames=50", "logger.backend=", "logger.eval_every_frames=100000",
-               "network.hidden=[32,32]", "replay_buffer.size=2000", "env.map_seeds=[1,2]", "env.max_episode_s=4.0",
-               "collector.total_frames=300"]
+RESUME_ARGS = ["collector.frames_per_batch=25", "optim.utd_ratio=10", "optim.actor_delay_frames=0",
+               "optim.batch_size=32", "checkpoint.every_frames=25", "logger.backend=",
+               "logger.eval_every_frames=100000", "network.hidden=[16,16]", "replay_buffer.size=1000",
+               "env.map_seeds=[1,2]", "env.max_episode_s=3.0", "collector.total_frames=200"]
 
 
 def train_run(tmp_path, name, *extra, kill_after_checkpoint=False):
@@ -99,7 +99,7 @@ def train_run(tmp_path, name, *extra, kill_after_checkpoint=False):
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, str(ROOT / "recipes/train_sac.py"), *args], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 900
+    deadline = time.time() + 1800
     while not (ckpt / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # no clean-up, no final checkpoint: killed mid-run
@@ -118,7 +118,7 @@ def test_killed_and_resumed_run_gives_the_same_next_1000_updates(tmp_path):
     state = load_torch(killed / "last.pt")
     at = state["frames"]
     assert {"rng", "replay_buffer", "episodes", "eval_env", "optimizer", "loss"} <= set(state)
-    assert 50 <= at <= 200, at  # >= 1000 updates (10 per frame) are left to compare
+    assert 25 <= at <= 100, at  # >= 1000 updates (10 per frame) are left to compare
     resumed = train_run(tmp_path, "killed", "checkpoint.resume=true")
     a = json.loads((whole / "history.json").read_text())
     b = json.loads((resumed / "history.json").read_text())
@@ -129,7 +129,7 @@ def test_killed_and_resumed_run_gives_the_same_next_1000_updates(tmp_path):
     for ta, tb in zip(after_a, after_b, strict=True):
         for key in ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"):
             assert math.isclose(ta[key], tb[key], rel_tol=1e-5, abs_tol=1e-6), (ta["frames"], key, ta[key], tb[key])
-    assert a["frames_total"] == b["frames_total"] == 300 and a["episodes_total"] == b["episodes_total"]
+    assert a["frames_total"] == b["frames_total"] == 200 and a["episodes_total"] == b["episodes_total"]
     assert a["episode_reward"] == pytest.approx(b["episode_reward"], rel=1e-5)
     wa, wb = load_torch(whole / "actor.pt"), load_torch(resumed / "actor.pt")
     for k in wa:

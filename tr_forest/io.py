@@ -25,12 +25,17 @@ from pathlib import Path
 import torch
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 def atomic_write(path: str | Path, write: Callable, binary: bool = True) -> Path:
     """Write ``path`` atomically: ``write(f)`` fills a temporary file in the same directory (or ``write(name)``
     when it takes a file name, see ``save_figure``), which then replaces ``path``. Creates parent directories."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; artifacts get the usual permissions
     try:
         with os.fdopen(fd, "wb" if binary else "w") as f:
             write(f)
@@ -51,6 +56,7 @@ def atomic_write_file(path: str | Path, write_to: Callable[[str], None]) -> Path
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)
     try:
         write_to(tmp)
         if not os.path.getsize(tmp):

@@ -25,6 +25,7 @@ from __future__ import annotations
 import colorsys
 import os
 import tempfile
+import weakref
 
 import cv2
 import numpy as np
@@ -147,6 +148,11 @@ class TextureLibrary:
         return self.ids[material][int(rng.integers(len(self.ids[material])))]
 
 
+def _disconnect(client: int) -> None:
+    if p.isConnected(client):
+        p.disconnect(client)
+
+
 class ForestSim:
     """A pybullet forest with one robot. ``build(world)`` lays out a world; ``reset_robot``/``step``/sensors."""
 
@@ -182,6 +188,10 @@ class ForestSim:
         self.wheel_axle_friction = float(wheel_axle_friction)
 
         self.client = p.connect(p.DIRECT)
+        # An env dropped without close() still frees its client once garbage-collected. (Clients are not reused
+        # across sims: body ids would then depend on the process's history, and with them the order of contact
+        # constraints, so a new env would no longer be bit-identical to one in a fresh process.)
+        self._finalizer = weakref.finalize(self, _disconnect, self.client)
         self._p = dict(physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, **self._p)
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10,
@@ -257,7 +267,9 @@ class ForestSim:
     # when bodies were created and removed per world). So bodies are pooled by shape: a new world re-poses and
     # re-tints the bodies it needs, and parks the rest far below the ground (out of the camera's far plane), each
     # on its own spot so the broadphase sees no overlapping pairs. Sizes are quantised (`_q`) so a bounded set of
-    # shapes serves every world: memory stays flat.
+    # shapes serves every world. The pool holds, per shape, the most bodies any one world needed, so it still
+    # grows slowly with the number of worlds seen (Map A: 571 bodies after 1 world, 1632 after 50, 1744 after 75);
+    # benchmarks/soak.py measures it.
     @staticmethod
     def _park_position(k: int) -> tuple[float, float, float]:
         return (5000.0 + 25.0 * (k % 200), 5000.0 + 25.0 * (k // 200), -500.0)
@@ -388,7 +400,9 @@ class ForestSim:
             # Overlap covers the wedge a bend opens at the outer edge: (w / 2) * kappa_max * chord, shared by two pieces.
             length = float(np.linalg.norm(b - a)) + 0.06 + 0.06 * width
             length = _q(length, 0.02)
-            z = world.terrain.height(centre) + lift
+            # Overlapping pieces sit 1 mm apart in height: coplanar ones would be drawn in body-id order, and
+            # body ids depend on the worlds built before, so the same world would render differently.
+            z = world.terrain.height(centre) + lift + 0.001 * (len(self._active) % 4)
             roll, pitch = self._terrain_tilt(world, centre, yaw)
             orn = p.getQuaternionFromEuler([roll, pitch, yaw])
             variant = int(rng.integers(self.TRAIL_UV_VARIANTS))
@@ -588,6 +602,6 @@ class ForestSim:
                              (float(xy[0]), float(xy[1]), z0 + h / 2), obstacle=True)
 
     def close(self) -> None:
-        if self.client is not None and p.isConnected(self.client):
-            p.disconnect(self.client)
+        self._finalizer()  # disconnects once; later calls do nothing
         self.client = None
+        self._p = dict(physicsClientId=-1)  # a closed sim cannot touch the client another sim now uses
