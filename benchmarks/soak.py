@@ -45,7 +45,7 @@ def soak_map(map_name: str, steps: int, window: int, episode_s: float, seed: int
     end = {"rss_mib": proc.memory_info().rss / 2**20, "bodies": p.getNumBodies(physicsClientId=env.sim.client),
            "step_ms": 1e3 * sum(times[-window:]) / len(times[-window:])}
     env.close()
-    r = lambda d: {k: round(v, 2) for k, v in d.items()}  # noqa: E731
+    r = lambda d: {k: round(v, 2) for k, v in d.items()}
     return {"start": r(start), "end": r(end), "rss_growth_mib": round(end["rss_mib"] - start["rss_mib"], 1),
             "body_growth": end["bodies"] - start["bodies"], "resets": resets, "worlds": len(worlds)}
 

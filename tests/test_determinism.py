@@ -104,7 +104,7 @@ def lidar_policy() -> TensorDictModule:
 def test_collector_worker_gives_the_same_frames_as_the_main_process():
     make = functools.partial(seeded_env, 3)
     policy = lidar_policy()
-    kw = dict(frames_per_batch=40, total_frames=40)
+    kw = {"frames_per_batch": 40, "total_frames": 40}
     local = Collector(make(), policy, **kw)
     try:
         [local_batch] = list(local)
