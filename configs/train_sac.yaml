@@ -172,8 +172,9 @@ checkpoint:
   resume: false         # true: continue from ${checkpoint.dir}/last.pt (pass checkpoint.dir=<that run's directory>)
   overwrite: false      # true: delete a non-empty checkpoint.dir's files first; false: refuse it (never overwrite)
   # The replay buffer goes into last.pt so that resume continues exactly (RNG states, counters, optimisers and
-  # models always do). It costs about 0.3 kB per stored transition (~300 MB at 1M); false keeps last.pt small,
-  # and a resumed run then starts with an empty buffer (it warns and records so in history.json).
+  # models always do). last.pt then holds the whole preallocated storage, about 0.7 kB per slot of
+  # replay_buffer.size with the default keys (~700 MB at 1M); false keeps last.pt small, and a resumed run then
+  # starts with an empty buffer (it warns and records so in history.json).
   save_replay_buffer: true
   actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
