@@ -5,7 +5,8 @@
 
 Drives the privileged route follower (``ForestTrailEnv.route_follow_action``) through episodes of at most
 ``--episode-s`` seconds; every reset draws a new training world. Prints one JSON line: per map the RSS (MiB),
-pybullet body count and mean step time (ms) over the first and the last ``--window`` steps, and the worlds seen.
+pybullet body count and mean step time (ms, resets included) over the first and the last ``--window`` steps,
+and the worlds seen.
 """
 
 from __future__ import annotations
