@@ -26,6 +26,7 @@ from __future__ import annotations
 import colorsys
 import os
 import tempfile
+import weakref
 
 import cv2
 import numpy as np
@@ -149,6 +150,11 @@ class TextureLibrary:
         return self.ids[material][int(rng.integers(len(self.ids[material])))]
 
 
+def _disconnect(client: int) -> None:
+    if p.isConnected(client):
+        p.disconnect(client)
+
+
 class ForestSim:
     """A pybullet forest with one robot. ``build(world)`` lays out a world; ``reset_robot``/``step``/sensors."""
 
@@ -185,9 +191,14 @@ class ForestSim:
         self.wheel_axle_friction = float(wheel_axle_friction)
 
         self.client = p.connect(p.DIRECT)
+        # An env dropped without close() still frees its client once garbage-collected. (Clients are not reused
+        # across sims: body ids would then depend on the process's history, and with them the order of contact
+        # constraints, so a new env would no longer be bit-identical to one in a fresh process.)
+        self._finalizer = weakref.finalize(self, _disconnect, self.client)
         self._p = dict(physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, **self._p)
-        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10, **self._p)
+        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10,
+                                    deterministicOverlappingPairs=1, **self._p)
         self.textures = TextureLibrary(self.client)
         self.lighting = LightingLayer(enabled=lighting_effects)
         self._shape_cache: dict[tuple, int] = {}
@@ -260,7 +271,9 @@ class ForestSim:
     # when bodies were created and removed per world). So bodies are pooled by shape: a new world re-poses and
     # re-tints the bodies it needs, and parks the rest far below the ground (out of the camera's far plane), each
     # on its own spot so the broadphase sees no overlapping pairs. Sizes are quantised (`_q`) so a bounded set of
-    # shapes serves every world: memory stays flat.
+    # shapes serves every world. The pool holds, per shape, the most bodies any one world needed, so it still
+    # grows slowly with the number of worlds seen (Map A: 571 bodies after 1 world, 1632 after 50, 1744 after 75);
+    # benchmarks/soak.py measures it.
     @staticmethod
     def _park_position(k: int) -> tuple[float, float, float]:
         return (5000.0 + 25.0 * (k % 200), 5000.0 + 25.0 * (k // 200), -500.0)
@@ -270,10 +283,13 @@ class ForestSim:
         n = self._in_use.get(key, 0)
         if n < len(pool):
             body = pool[n]
-            p.resetBasePositionAndOrientation(body, position, orientation, **self._p)
         else:
-            body = create(position, orientation)
+            # Created unrotated, then posed like a reused body: pybullet's pose after createMultiBody differs in
+            # the last bits from the one after resetBasePositionAndOrientation, and a grazing LiDAR ray turns that
+            # into a range difference, so a world would not be bit-identical after a rebuild.
+            body = create(position, (0, 0, 0, 1))
             pool.append(body)
+        p.resetBasePositionAndOrientation(body, position, orientation, **self._p)
         self._in_use[key] = n + 1
         self._active.append(body)
         if obstacle:
@@ -388,7 +404,9 @@ class ForestSim:
             # Overlap covers the wedge a bend opens at the outer edge: (w / 2) * kappa_max * chord, shared by two pieces.
             length = float(np.linalg.norm(b - a)) + 0.06 + 0.06 * width
             length = _q(length, 0.02)
-            z = world.terrain.height(centre) + lift
+            # Overlapping pieces sit 1 mm apart in height: coplanar ones would be drawn in body-id order, and
+            # body ids depend on the worlds built before, so the same world would render differently.
+            z = world.terrain.height(centre) + lift + 0.001 * (len(self._active) % 4)
             roll, pitch = self._terrain_tilt(world, centre, yaw)
             orn = p.getQuaternionFromEuler([roll, pitch, yaw])
             variant = int(rng.integers(self.TRAIL_UV_VARIANTS))
@@ -524,6 +542,10 @@ class ForestSim:
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], **self._p)
         for j in range(4):
             p.resetJointState(self.robot, j, 0.0, 0.0, **self._p)
+        # The motors keep the last command of the previous episode unless told otherwise: send them what a fresh
+        # robot has (zero target, no torque), so an episode never depends on the one before it.
+        p.setJointMotorControlArray(self.robot, [0, 1, 2, 3], p.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
+                                    forces=[0.0] * 4, **self._p)
         self._wheel_targets = np.zeros(4)
         # Let the suspension settle so the first observation is not of a falling robot.
         for _ in range(int(self.physics_hz * 0.1)):
@@ -615,6 +637,6 @@ class ForestSim:
                              (float(xy[0]), float(xy[1]), z0 + h / 2), obstacle=True)
 
     def close(self) -> None:
-        if self.client is not None and p.isConnected(self.client):
-            p.disconnect(self.client)
+        self._finalizer()  # disconnects once; later calls do nothing
         self.client = None
+        self._p = dict(physicsClientId=-1)  # a closed sim cannot touch the client another sim now uses
