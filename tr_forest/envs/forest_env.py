@@ -134,7 +134,7 @@ class ForestTrailEnv(EnvBase):
         self.start_noise, self.shadow_probability = bool(start_noise), float(shadow_probability)
 
         self.sim = ForestSim(camera=camera, physics_hz=physics_hz, control_hz=control_hz, lidar_rays=lidar_rays,
-                             lighting_effects=bool(lighting_effects))
+                             lighting_effects=V.check_bool("lighting_effects", lighting_effects))
         self.camera = self.sim.camera
         self.lidar_angles_rad = self.sim.lidar_angles_rad
         self.lidar_max_range_m = self.sim.lidar_max_range_m
