@@ -224,16 +224,16 @@ def test_resets_keep_memory_flat():
 def test_gymnasium_make_gives_a_working_env():
     import gymnasium
 
-    import tr_forest.envs  # noqa: F401  (registers tr_forest/MapA-v0, MapB-v0, MapC-v0)
+    import tr_forest  # noqa: F401  (registers tr_forest/MapA-v0 ... MapC-v0; the checkers: tests/test_gym_envs.py)
 
-    env = gymnasium.make("tr_forest/MapC-v0", map_seeds=4, disable_env_checker=True)
+    env = gymnasium.make("tr_forest/MapC-v0", map_seeds=4)
     obs, info = env.reset(seed=0)
     assert obs["pixels"].shape == (120, 160, 3) and obs["lidar"].shape == (72,)
     assert "privileged" in info and "privileged" not in obs  # truth stays out of the observation
     total = 0.0
     for _ in range(5):
         obs, reward, terminated, truncated, info = env.step(np.array([0.6, 0.0], dtype=np.float32))
-        total += float(np.asarray(reward).reshape(-1)[0])
+        total += reward
     assert np.isfinite(total) and total > 0  # on the trail, moving forward: positive paper reward
     env.close()
 

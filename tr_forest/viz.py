@@ -89,3 +89,187 @@ def trajectory_figure(world, trajectories, path: str, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------- video frames
+# Colours are RGB uint8 (the frames are RGB; cv2 draws whatever triplet it is given).
+_ROUTE, _BRANCH, _GROUND = (200, 161, 115), (217, 185, 143), (70, 105, 55)
+_PATH, _ROBOT, _GOAL, _START = (30, 120, 255), (255, 255, 255), (230, 40, 40), (40, 90, 230)
+
+
+class TopDownRenderer:
+    """A fast top-down raster of a ``World`` (cv2, no matplotlib), the map drawn once, then the robot's path and
+    pose on a copy per frame: the ``render_view="top_down"`` of the gymnasium env and the inset of the videos.
+
+    The map keeps its aspect ratio inside ``width_px`` x ``height_px`` (letterboxed); ``height_px=None`` makes
+    the image as tall as the map's aspect needs for ``width_px``."""
+
+    def __init__(self, world, width_px: int = 240, height_px: int | None = None, margin_m: float = 3.0):
+        import cv2
+
+        self.world = world
+        lo, hi = world.bounds(margin_m)
+        span = hi - lo
+        if height_px is None:
+            height_px = max(16, int(round(width_px * span[1] / span[0])))
+        self.width_px, self.height_px = int(width_px), int(height_px)
+        self.scale = min(self.width_px / span[0], self.height_px / span[1])  # px per metre
+        self._offset = np.array([(self.width_px - span[0] * self.scale) / 2, (self.height_px - span[1] * self.scale) / 2])
+        self._lo = lo
+        img = np.empty((self.height_px, self.width_px, 3), np.uint8)
+        img[:] = _GROUND
+        for trail in world.trails:
+            pts = trail.points
+            d = np.gradient(pts, axis=0)
+            n = np.stack([-d[:, 1], d[:, 0]], 1)
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            poly = np.concatenate([pts + n * trail.widths[:, None] / 2, (pts - n * trail.widths[:, None] / 2)[::-1]])
+            cv2.fillPoly(img, [self.px(poly)], _ROUTE if trail.is_route else _BRANCH, lineType=cv2.LINE_AA)
+        for x, y, r, *_ in world.trees:
+            cv2.circle(img, tuple(self.px(np.array([x, y]))), max(1, int(r * self.scale)), (59, 42, 26), -1)
+        for x, y, r in world.rocks:
+            cv2.circle(img, tuple(self.px(np.array([x, y]))), max(1, int(r * self.scale)), (138, 138, 138), -1)
+        for cx, cy, yaw, length, _ in world.logs:
+            d = np.array([np.cos(yaw), np.sin(yaw)]) * length / 2
+            cv2.line(img, tuple(self.px(np.array([cx, cy]) - d)), tuple(self.px(np.array([cx, cy]) + d)),
+                     (90, 61, 34), max(1, int(0.3 * self.scale)))
+        cv2.circle(img, tuple(self.px(world.start_pose[:2])), 4, _START, -1)
+        cv2.drawMarker(img, tuple(self.px(world.goal_xy)), _GOAL, cv2.MARKER_STAR, 12, 2)
+        self.background = img
+
+    def px(self, xy) -> np.ndarray:
+        """World metres (..., 2) to integer pixel coordinates (..., 2) (column, row), y up."""
+        xy = np.asarray(xy, dtype=np.float64)
+        u = (xy[..., 0] - self._lo[0]) * self.scale + self._offset[0]
+        v = self.height_px - ((xy[..., 1] - self._lo[1]) * self.scale + self._offset[1])
+        return np.stack([u, v], -1).round().astype(np.int32)
+
+    def draw(self, path=None, pose=None) -> np.ndarray:
+        """The map with ``path`` (T, 2) and the robot at ``pose`` (x, y, yaw), (H, W, 3) uint8."""
+        import cv2
+
+        img = self.background.copy()
+        if path is not None and len(path) > 1:
+            cv2.polylines(img, [self.px(np.asarray(path)[:, :2])], False, _PATH, 2, cv2.LINE_AA)
+        if pose is not None:
+            x, y, yaw = (float(v) for v in np.asarray(pose).reshape(-1)[:3])
+            tip = np.array([x, y]) + 0.9 * np.array([np.cos(yaw), np.sin(yaw)])
+            cv2.circle(img, tuple(self.px(np.array([x, y]))), 4, _ROBOT, -1)
+            cv2.line(img, tuple(self.px(np.array([x, y]))), tuple(self.px(tip)), _ROBOT, 2)
+        return img
+
+
+def _project_polyline(camera, pts_xy: np.ndarray, scale: float) -> np.ndarray | None:
+    pts_xy = np.asarray(pts_xy, dtype=np.float64).reshape(-1, 2)
+    pts_xy = pts_xy[np.isfinite(pts_xy).all(1)]
+    if len(pts_xy) == 0:
+        return None
+    uv, front = camera.project(np.concatenate([pts_xy, np.zeros((len(pts_xy), 1))], 1))
+    uv = uv[front]
+    return (uv * scale).round().astype(np.int32) if len(uv) else None
+
+
+# Keys a fork-aware centerline may write to say which branch it chose (read when present, otherwise slot 0 of
+# ``centerline_branches`` is the chosen one, as docs/KEYS.md says).
+FORK_CHOICE_KEYS = ("centerline_chosen_branch", "centerline_branch_index", "fork_choice", "branch_choice")
+
+
+def _get(td, key):
+    if key in td.keys(include_nested=True):
+        v = td.get(key)
+        return v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v)
+    return None
+
+
+def overlay_frame(td, camera, top_down: TopDownRenderer | None = None, path=None, scale: int = 2) -> np.ndarray:
+    """One video frame from the root tensordict of one step (what the policy saw and did): the camera
+    (upscaled by ``scale``) with the predicted mask tinted, the centerline (bold) and the other fork branches
+    (thin), the chosen branch at forks, the Pure Pursuit lookahead point; a text panel with lambda and
+    (v, omega) of SAC, PP and the blend; beside it, the top-down inset with the robot's path (when
+    ``top_down`` is given). Missing keys are skipped, so it works on any stage of the chain. RGB uint8."""
+    import cv2
+
+    rgb = _get(td, "pixels")
+    h, w = rgb.shape[:2]
+    cam = cv2.resize(rgb, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    mask = _get(td, "trail_mask")
+    if mask is not None:
+        m = cv2.resize(mask.astype(np.uint8), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST).astype(bool)
+        cam[m] = (0.7 * cam[m] + 0.3 * np.array([255, 40, 200])).astype(np.uint8)
+    branches, bvalid = _get(td, "centerline_branches"), _get(td, "centerline_branches_valid")
+    chosen = None
+    for key in FORK_CHOICE_KEYS:
+        c = _get(td, key)
+        if c is not None:
+            chosen = int(np.asarray(c).reshape(-1)[0])
+            break
+    if branches is not None:
+        valid = bvalid.reshape(-1).astype(bool) if bvalid is not None else np.ones(len(branches), bool)
+        for i, br in enumerate(branches):
+            if valid[i] and i != (chosen if chosen is not None else 0):
+                uv = _project_polyline(camera, br, scale)
+                if uv is not None:
+                    cv2.polylines(cam, [uv], False, (255, 220, 0), 1, cv2.LINE_AA)
+    cl, cl_valid = _get(td, "centerline"), _get(td, "centerline_valid")
+    if cl is not None and (cl_valid is None or bool(np.asarray(cl_valid).reshape(-1)[0])):
+        uv = _project_polyline(camera, cl, scale)
+        if uv is not None:
+            cv2.polylines(cam, [uv], False, (0, 255, 255), 2, cv2.LINE_AA)
+        look = _get(td, "pp_lookahead_m")
+        if look is not None:
+            import torch
+
+            from tr_forest.modules.pure_pursuit import lookahead_point
+
+            g = lookahead_point(torch.as_tensor(cl, dtype=torch.float32),
+                                torch.as_tensor(look, dtype=torch.float32).reshape(1)).numpy()
+            uv = _project_polyline(camera, g, scale)
+            if uv is not None:
+                cv2.circle(cam, tuple(uv[0]), 5, (255, 60, 0), -1, cv2.LINE_AA)
+                cv2.circle(cam, tuple(uv[0]), 5, (255, 255, 255), 1, cv2.LINE_AA)
+    lines = []
+    lam = _get(td, "blend_lambda")
+    lines.append("lambda " + (f"{float(lam.reshape(-1)[0]):.2f}" if lam is not None else "-")
+                 + (f"   fork: branch {chosen}" if chosen is not None else ""))
+    for name, key in (("SAC", "sac_action"), ("PP", "pp_action"), ("blend", "action")):
+        a = _get(td, key)
+        if a is not None:
+            a = a.reshape(-1)
+            lines.append(f"{name:5s} v {a[0]:+.2f} m/s  w {a[1]:+.2f} rad/s")
+    panel = np.full((14 * len(lines) + 6, cam.shape[1], 3), 20, np.uint8)
+    for i, text in enumerate(lines):
+        cv2.putText(panel, text, (4, 14 * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (235, 235, 235), 1, cv2.LINE_AA)
+    left = np.concatenate([cam, panel], 0)
+    if top_down is None:
+        return left
+    pose = _get(td, ("privileged", "pose"))
+    inset = top_down.draw(path, pose)
+    out = np.zeros((max(left.shape[0], inset.shape[0]), left.shape[1] + inset.shape[1], 3), np.uint8)
+    out[: left.shape[0], : left.shape[1]] = left
+    out[: inset.shape[0], left.shape[1]:] = inset
+    return out
+
+
+def episode_frames(td, camera, world, scale: int = 2) -> list[np.ndarray]:
+    """Overlay frames of one ``env.rollout`` episode (root keys: what the policy saw and did at each step).
+    The inset is as tall as the camera panel; its width follows the map's aspect ratio (capped)."""
+    first = overlay_frame(td[0], camera, None, scale=scale)
+    height = first.shape[0]
+    lo, hi = world.bounds(3.0)
+    width = int(np.clip(height * (hi - lo)[0] / (hi - lo)[1], height * 0.6, height * 2.5))
+    top_down = TopDownRenderer(world, width_px=width, height_px=height)
+    path = td["privileged", "pose"][:, :2].numpy()
+    frames = [overlay_frame(td[t], camera, top_down, path=path[: t + 1], scale=scale) for t in range(td.shape[0])]
+    # even sizes for mp4 encoders
+    return [f[: f.shape[0] // 2 * 2, : f.shape[1] // 2 * 2] for f in frames]
+
+
+def write_mp4(frames, path, fps: int) -> None:
+    """Frames (RGB uint8, same size) to an mp4 (OpenCV's mp4v; no FFmpeg needed)."""
+    import cv2
+
+    h, w = frames[0].shape[:2]
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for f in frames:
+        out.write(cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2BGR))
+    out.release()

@@ -1,13 +1,11 @@
 """The forest world, the robot and the TorchRL environment."""
 
 from tr_forest.envs.forest_env import STATUS_NAMES, ForestTrailEnv
-from tr_forest.envs.gym_api import GYM_IDS, register_gym_envs
 from tr_forest.envs.maps import MAP_A, MAP_B, MAP_C, MAPS, MapSpec, get_map_spec
 from tr_forest.envs.sim import ForestSim
 from tr_forest.envs.world import World, generate_world
 
 __all__ = [
-    "GYM_IDS",
     "MAPS",
     "MAP_A",
     "MAP_B",
@@ -19,7 +17,4 @@ __all__ = [
     "World",
     "generate_world",
     "get_map_spec",
-    "register_gym_envs",
 ]
-
-register_gym_envs()

@@ -508,6 +508,10 @@ class ForestSim:
         for j in range(4):
             p.resetJointState(self.robot, j, 0.0, 0.0, **self._p)
         self._wheel_targets = np.zeros(4)
+        # Free wheels, as a freshly built robot has: the last episode's motor targets would otherwise drive it
+        # while it settles, and a reset would depend on the episode before it.
+        p.setJointMotorControlArray(self.robot, [0, 1, 2, 3], p.VELOCITY_CONTROL, targetVelocities=[0.0] * 4,
+                                    forces=[0.0] * 4, **self._p)
         # Let the suspension settle so the first observation is not of a falling robot.
         for _ in range(int(self.physics_hz * 0.1)):
             p.stepSimulation(**self._p)

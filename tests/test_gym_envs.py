@@ -1,0 +1,86 @@
+"""The gymnasium face (tr_forest.gym_envs): both checkers, vector envs, RecordVideo, info contents."""
+
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+
+import tr_forest  # noqa: F401  (registers the ids, as documented)
+from tr_forest.gym_envs import GYM_IDS, PERCEPTION_GYM_IDS
+
+SHORT = {"map_seeds": [1, 2], "max_episode_s": 2.0}
+
+
+def run_checkers(env):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # advice only (unbounded odometry boxes, action units)
+        check_env(env.unwrapped, skip_render_check=False)
+        sb3_check_env(env.unwrapped, warn=True)
+
+
+@pytest.mark.parametrize("map_name", ["A", "B", "C"])
+def test_sensor_ids_pass_gymnasium_and_sb3_checkers(map_name):
+    env = gymnasium.make(GYM_IDS[map_name], render_mode="rgb_array", **SHORT)
+    run_checkers(env)
+    obs, info = env.reset(seed=0)
+    assert obs["pixels"].dtype == np.uint8 and obs["pixels"].shape == (120, 160, 3)
+    assert all(v.dtype == np.float32 for k, v in obs.items() if k != "pixels")
+    assert "trail_mask_gt" not in obs and "privileged" not in obs  # truth stays in info
+    assert info["trail_mask_gt"].shape == (120, 160) and "pose" in info["privileged"]
+    obs, reward, terminated, truncated, info = env.step(np.array([0.6, 0.0], np.float32))
+    assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
+    assert set(info["reward_terms"]) == {"trail", "progress", "goal", "collision", "deviation"}
+    assert env.render().shape == (120, 160, 3)
+    env.close()
+
+
+def test_perception_id_passes_checkers_and_carries_the_chain():
+    env = gymnasium.make(PERCEPTION_GYM_IDS["C"], **SHORT)
+    run_checkers(env)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == env.observation_space.shape and obs.dtype == np.float32
+    for key in ("trail_mask", "centerline", "centerline_valid", "trail_confidence", "privileged"):
+        assert key in info
+    env.close()
+
+
+def test_string_id_with_module_prefix_needs_no_import():
+    import subprocess
+    import sys
+
+    code = ("import gymnasium; e = gymnasium.make('tr_forest:tr_forest/MapA-v0', map_seeds=1); "
+            "o, _ = e.reset(seed=0); print(o['pixels'].shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert "(120, 160, 3)" in out.stdout
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec(mode):
+    envs = gymnasium.make_vec(GYM_IDS["A"], num_envs=2, vectorization_mode=mode, **SHORT)
+    obs, info = envs.reset(seed=0)
+    assert obs["pixels"].shape == (2, 120, 160, 3) and obs["lidar"].dtype == np.float32
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = envs.step(np.tile([0.6, 0.1], (2, 1)).astype(np.float32))
+    assert reward.shape == (2,) and terminated.dtype == bool
+    envs.close()
+
+
+def test_record_video_camera_and_top_down(tmp_path):
+    from gymnasium.wrappers import RecordVideo
+
+    for view in ("camera", "top_down"):
+        env = gymnasium.make(GYM_IDS["B"], render_mode="rgb_array", render_view=view, map_seeds=3, max_episode_s=1.0)
+        env = RecordVideo(env, str(tmp_path / view), episode_trigger=lambda i: True, disable_logger=True)
+        env.reset(seed=0)
+        done = False
+        while not done:
+            _, _, terminated, truncated, _ = env.step(np.array([0.6, 0.0], np.float32))
+            done = terminated or truncated
+        frame = env.render()
+        assert frame.dtype == np.uint8 and frame.ndim == 3
+        env.close()
+        assert list((tmp_path / view).glob("*.mp4")), view
