@@ -61,10 +61,10 @@ def test_string_id_with_module_prefix_needs_no_import():
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_make_vec(mode):
     envs = gymnasium.make_vec(GYM_IDS["A"], num_envs=2, vectorization_mode=mode, **SHORT)
-    obs, info = envs.reset(seed=0)
+    obs, _ = envs.reset(seed=0)
     assert obs["pixels"].shape == (2, 120, 160, 3) and obs["lidar"].dtype == np.float32
     for _ in range(3):
-        obs, reward, terminated, truncated, info = envs.step(np.tile([0.6, 0.1], (2, 1)).astype(np.float32))
+        obs, reward, terminated, _, _ = envs.step(np.tile([0.6, 0.1], (2, 1)).astype(np.float32))
     assert reward.shape == (2,) and terminated.dtype == bool
     envs.close()
 

@@ -35,6 +35,7 @@ for the perception family ``perception`` (the ``perception`` block of ``configs/
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import ClassVar
 
 import gymnasium
 import numpy as np
@@ -74,7 +75,7 @@ class ForestGymEnv(gymnasium.Env):
         **env_kwargs: ``ForestTrailEnv`` keyword arguments.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, map="A", *, perception: bool = False, render_mode: str | None = None,
                  render_view: str = "camera", reward_kwargs: Mapping | None = None,
@@ -113,7 +114,7 @@ class ForestGymEnv(gymnasium.Env):
             self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
         else:
             h, w = base.camera.height_px, base.camera.width_px
-            inf = lambda n: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)  # noqa: E731
+            inf = lambda n: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
             self.observation_space = spaces.Dict({
                 "pixels": spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
                 "lidar": spaces.Box(0.0, base.lidar_max_range_m, shape=(len(base.lidar_angles_rad),),
@@ -197,7 +198,7 @@ class ForestGymEnv(gymnasium.Env):
         status = int(priv["status"][0])
         info = {
             "privileged": priv,
-            "reward_terms": _td_to_dict(td["reward_terms"]) if "reward_terms" in td.keys() else {},
+            "reward_terms": _td_to_dict(td["reward_terms"]) if "reward_terms" in td else {},
             "trail_mask_gt": _np(td["trail_mask_gt"]),
             "status": STATUS_NAMES[status],
             "map_seed": int(priv["map_seed"][0]),

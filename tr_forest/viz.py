@@ -111,7 +111,7 @@ class TopDownRenderer:
         lo, hi = world.bounds(margin_m)
         span = hi - lo
         if height_px is None:
-            height_px = max(16, int(round(width_px * span[1] / span[0])))
+            height_px = max(16, round(width_px * span[1] / span[0]))
         self.width_px, self.height_px = int(width_px), int(height_px)
         self.scale = min(self.width_px / span[0], self.height_px / span[1])  # px per metre
         self._offset = np.array([(self.width_px - span[0] * self.scale) / 2, (self.height_px - span[1] * self.scale) / 2])
