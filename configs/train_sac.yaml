@@ -164,7 +164,10 @@ logger:
   log_dir: logs
   eval_every_frames: 10000
   eval_episodes: 5
-  video: false
+  # true: the first episode of every evaluation as an overlay video (camera + predicted mask, centerline, fork
+  # branches, Pure Pursuit lookahead, lambda and (v, omega) of SAC / PP / blend, top-down inset with the path),
+  # written to ${checkpoint.dir}/eval_<frames>.mp4 and logged as eval/video
+  video: true
 
 checkpoint:
   dir: runs/sac/${logger.exp_name}

@@ -5,13 +5,15 @@
     python recipes/rollout.py policy.name=rule_based                      # the "without SAC" stand-in
 
 Prints success rate, time to goal, lateral deviation, collisions and reward per episode (the paper's Table 1
-metrics, see ``tr_forest.evaluation``); writes ``metrics.json``, trajectory plots and an episode video.
+metrics, see ``tr_forest.evaluation``); writes ``metrics.json``, trajectory plots and episode videos (camera with
+the predicted mask, centerline, fork branches and Pure Pursuit lookahead; lambda and (v, omega) of SAC, PP and the
+blend; a top-down inset with the robot's path). With ``logger.backend=wandb`` the summary, per-episode metrics,
+videos and trajectory plots also go to wandb (offline by default).
 """
 
 import json
 from pathlib import Path
 
-import cv2
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
@@ -19,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest import factories as F
 from tr_forest.evaluation import evaluate, records_to_json
+from tr_forest.media import episode_video, log_image, log_video
 from tr_forest.viz import trajectory_figure
 
 
@@ -47,14 +50,6 @@ def with_training_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
     return merged
 
 
-def write_video(frames, path: Path, fps: int) -> None:
-    h, w = frames[0].shape[:2]
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w * 2, h * 2))
-    for f in frames:
-        out.write(cv2.cvtColor(cv2.resize(f, (w * 2, h * 2), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2BGR))
-    out.release()
-
-
 @hydra.main(config_path="../configs", config_name="rollout", version_base=None)
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads)
@@ -75,27 +70,38 @@ def main(cfg: DictConfig) -> None:
         raise ValueError("rollout.checkpoint is required when SAC drives (policy.name=sac and blend lambda > 0); "
                          "for Pure Pursuit alone pass blend.mode=static blend.lambda_static=0.0")
 
-    summary, records = evaluate(env, policy, r.episodes, deterministic=r.deterministic)
     out = Path(hydra.utils.to_absolute_path(r.out_dir))
     out.mkdir(parents=True, exist_ok=True)
+    fps = round(1.0 / env.base_env.control_dt_s)
+    videos = []
+
+    def keep_video(i, record, td):  # while the episode's world is loaded; frames are not kept for the others
+        if i < r.video_episodes:
+            videos.append(episode_video(env, td, out / f"episode_{i}.mp4", fps))
+
+    summary, records = evaluate(env, policy, r.episodes, deterministic=r.deterministic, progress=True,
+                                on_episode=keep_video, desc="rollout episodes")
     result = {"summary": summary, "episodes": records_to_json(records), "map": cfg.env.map,
               "map_seeds": seeds, "checkpoint": r.checkpoint, "config": OmegaConf.to_container(cfg, resolve=True)}
     (out / "metrics.json").write_text(json.dumps(result, indent=1))
+    plots = []
     for i, rec in enumerate(records[: r.trajectory_plots]):
         env.base_env.load_world(rec.map_seed)
-        trajectory_figure(env.base_env.world, [rec.trajectory], str(out / f"trajectory_{i}_seed{rec.map_seed}.png"),
+        plots.append(out / f"trajectory_{i}_seed{rec.map_seed}.png")
+        trajectory_figure(env.base_env.world, [rec.trajectory], str(plots[-1]),
                           title=f"Map {cfg.env.map} seed {rec.map_seed}: {rec.status}, {rec.collisions} collisions")
-    if r.video_episodes:
-        # Re-run the first episodes with frames kept (the metrics run does not hold images in memory).
-        from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-        from tr_forest.evaluation import run_episode
-
-        env.base_env.set_map_seeds(seeds[: r.video_episodes], "cycle")
-        for i in range(r.video_episodes):
-            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-                _, td = run_episode(env, policy)
-            write_video(list(td["next", "pixels"].numpy()), out / f"episode_{i}.mp4", int(env.base_env.control_dt_s ** -1))
+    logger = F.make_logger(cfg.logger, cfg.logger.exp_name, result["config"])
+    if logger is not None:
+        logger.log_metrics({f"rollout/{k}": v for k, v in summary.items() if isinstance(v, float)}, step=0)
+        for i, rec in enumerate(records):
+            logger.log_metrics({"rollout/episode_reward": rec.reward, "rollout/episode_length": rec.steps,
+                                "rollout/success": float(rec.success)}, step=i)
+        for i, frames in enumerate(videos):
+            log_video(logger, f"rollout/video_{i}", frames, step=i, fps=fps)
+        for i, path in enumerate(plots):
+            log_image(logger, f"rollout/trajectory_{i}", path, step=i)
+        if hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+            logger.experiment.finish()
     print(json.dumps({"map": cfg.env.map, **summary}))
     print(f"wrote {out}")
     env.close()

@@ -10,19 +10,20 @@ update → log → evaluate → checkpoint). Factories live in ``tr_forest.facto
 """
 
 import json
-import time
 from pathlib import Path
 
 import hydra
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torchrl._utils import timeit
 from tqdm import tqdm
 
 from tr_forest import factories as F
 from tr_forest.curves import plot_training_curve
 from tr_forest.envs.forest_env import STATUS_GOAL
 from tr_forest.evaluation import evaluate
+from tr_forest.media import episode_video, log_image, log_video
 from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, sac_update
 
 
@@ -85,14 +86,19 @@ def main(cfg: DictConfig) -> None:
     collector = F.make_collector(OmegaConf.merge(cfg, {"collector": {"total_frames": remaining}}), policy,
                                  make_train_env)
 
-    # ---- loop
-    timings = {"collect": 0.0, "update": 0.0, "eval": 0.0}
+    # ---- loop (timeit, as TorchRL's sota recipes: time/collect, time/rb_extend, time/rb_sample, time/update,
+    # time/eval are per-call seconds; the totals go to history.json)
+    timeit.erase()
+    fps = round(1.0 / eval_env.base_env.control_dt_s)
     next_eval = (frames // cfg.logger.eval_every_frames + 1) * cfg.logger.eval_every_frames
     next_ckpt = (frames // cfg.checkpoint.every_frames + 1) * cfg.checkpoint.every_frames
     bar = tqdm(total=cfg.collector.total_frames, initial=frames, desc="frames")
-    t0 = time.perf_counter()
-    for data in collector:
-        timings["collect"] += time.perf_counter() - t0
+    c_iter = iter(collector)
+    while True:
+        with timeit("collect"):
+            data = next(c_iter, None)
+        if data is None:
+            break
         data = data.reshape(-1)
         frames += data.numel()
         bar.update(data.numel())
@@ -104,32 +110,52 @@ def main(cfg: DictConfig) -> None:
             history["frames"] += [frames] * len(ep_r)
             history["episode_reward"] += ep_r
             history["success"] += [bool(s) for s in succ]
+            if ("next", "step_count") in data.keys(True):
+                history.setdefault("episode_length", [])
+                history["episode_length"] += data["next", "step_count"][done].squeeze(-1).tolist()
         metrics = {"train/frames": frames}
         if history["episode_reward"]:
             metrics["train/episode_reward"] = float(np.mean(history["episode_reward"][-20:]))
             metrics["train/success_rate_last20"] = float(np.mean(history["success"][-20:]))
+        if history.get("episode_length"):
+            metrics["train/episode_length"] = float(np.mean(history["episode_length"][-20:]))
+        if ("next", "reward_terms") in data.keys(True):  # the paper's five terms, unweighted, per step
+            metrics.update({f"reward_terms/{k}": float(v.float().mean())
+                            for k, v in data["next", "reward_terms"].items()})
         if trainable:
-            t = time.perf_counter()
-            rb.extend(data.select(*loss.in_keys))
+            with timeit("rb_extend"):
+                rb.extend(data.select(*loss.in_keys))
             n_updates = int(data.numel() * cfg.optim.utd_ratio)
             train_actor = frames > cfg.optim.actor_delay_frames
-            losses = [sac_update(loss, optimizer, updater, rb.sample(), train_actor) for _ in range(n_updates)]
+            losses = []
+            for _ in range(n_updates):
+                with timeit("rb_sample"):
+                    batch = rb.sample()
+                with timeit("update"):
+                    losses.append(sac_update(loss, optimizer, updater, batch, train_actor))
             stacked = torch.stack(losses).mean()
             metrics.update({f"train/{k}": float(v) for k, v in stacked.items()})
             collector.update_policy_weights_()
-            timings["update"] += time.perf_counter() - t
         if frames >= next_eval:
-            t = time.perf_counter()
-            summary, _ = evaluate(eval_env, policy, cfg.logger.eval_episodes)
+            videos = []
+
+            def keep_video(i, record, td, videos=videos, frames=frames):  # the first eval episode, overlaid
+                if cfg.logger.video and i == 0:
+                    videos.append(episode_video(eval_env, td, ckpt_dir / f"eval_{frames}.mp4", fps))
+
+            with timeit("eval"):
+                summary, _ = evaluate(eval_env, policy, cfg.logger.eval_episodes, progress=True,
+                                      on_episode=keep_video)
             history["eval"].append({"frames": frames, **summary})
             if trainable and cfg.checkpoint.get("actor_snapshots", False):
                 torch.save(actor.state_dict(), ckpt_dir / f"actor_{frames}.pt")  # ~0.6 MB: re-evaluate later
             metrics.update({f"eval/{k}": v for k, v in summary.items() if isinstance(v, float)})
-            timings["eval"] += time.perf_counter() - t
+            for v in videos:
+                log_video(logger, "eval/video", v, step=frames, fps=fps)
             next_eval += cfg.logger.eval_every_frames
             bar.write(f"[{frames}] eval: success {summary['success_rate']:.2f}, "
                       f"collisions {summary['collisions_per_episode']:.2f}, reward {summary['reward_per_episode']:.1f}")
-        metrics.update({f"time/{k}_s": v for k, v in timings.items()})
+        metrics.update(timeit.todict(prefix="time"))
         if logger is not None:
             logger.log_metrics(metrics, step=frames)
         if frames >= next_ckpt:
@@ -137,7 +163,6 @@ def main(cfg: DictConfig) -> None:
             next_ckpt += cfg.checkpoint.every_frames
         bar.set_postfix({k.split("/")[-1]: round(v, 3) for k, v in metrics.items()
                          if k in ("train/episode_reward", "train/success_rate_last20", "train/alpha")})
-        t0 = time.perf_counter()
     bar.close()
     collector.shutdown()
 
@@ -150,7 +175,11 @@ def main(cfg: DictConfig) -> None:
         c = cfg.get("curve", {})
         tc = plot_training_curve(history["frames"], history["episode_reward"], str(ckpt_dir / "training_curve.png"),
                                  ma_window=c.get("ma_window", 20), k=c.get("k", 20), epsilon=c.get("epsilon", 0.05),
-                                 sigma2=c.get("sigma2", 4.0), title=cfg.logger.exp_name)
+                                 sigma2=c.get("sigma2", 4.0), title=cfg.logger.exp_name,
+                                 eval_frames=[e["frames"] for e in history["eval"]],
+                                 eval_success=[e["success_rate"] for e in history["eval"]])
+        log_image(logger, "train/training_curve", ckpt_dir / "training_curve.png", step=frames)
+    timings = timeit.todict(percall=False)
     (ckpt_dir / "history.json").write_text(json.dumps({**history, "converged_at_frames": tc,
                                                        "timings_s": timings}, indent=1))
     if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):

@@ -35,8 +35,9 @@ def convergence_index(avg, k: int, epsilon: float, sigma2: float) -> int | None:
 
 
 def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int = 20, epsilon: float = 0.05,
-                        sigma2: float = 4.0, title: str = "") -> int | None:
-    """Episode rewards against env frames, their moving average, and t_c marked. Returns the frame of t_c."""
+                        sigma2: float = 4.0, title: str = "", eval_frames=None, eval_success=None) -> int | None:
+    """Episode rewards against env frames, their moving average, and t_c marked; with ``eval_frames`` and
+    ``eval_success`` (rates in [0, 1]) the evaluation success rate on a second axis. Returns the frame of t_c."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -56,7 +57,15 @@ def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int 
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode reward")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    if eval_frames is not None and len(eval_frames):
+        ax2 = ax.twinx()
+        ax2.plot(eval_frames, eval_success, "s-", color="tab:green", ms=5, lw=1.5, label="eval success rate")
+        ax2.set_ylim(-0.05, 1.05)
+        ax2.set_ylabel("eval success rate")
+        h2, l2 = ax2.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    ax.legend(handles, labels, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

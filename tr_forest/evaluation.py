@@ -85,17 +85,35 @@ def summarize(records: list[EpisodeRecord]) -> dict:
 
 
 @torch.no_grad()
-def evaluate(env, policy, episodes: int, deterministic: bool = True) -> tuple[dict, list[EpisodeRecord]]:
+def evaluate(env, policy, episodes: int, deterministic: bool = True, *, progress: bool = False,
+             on_episode=None, desc: str = "eval episodes") -> tuple[dict, list[EpisodeRecord]]:
     """Run ``episodes`` episodes (the env's ``map_seeds``/``seed_mode`` decide the worlds) and summarise them.
 
-    ``time_to_goal_s`` is NaN when no episode succeeded (there is no time to average), never 0."""
+    ``time_to_goal_s`` is NaN when no episode succeeded (there is no time to average), never 0.
+    ``progress``: a tqdm bar over episodes (success so far in its postfix). ``on_episode(i, record, td)``: called
+    after each episode with its rollout tensordict while the episode's world is still loaded (videos, plots);
+    the tensordict is dropped afterwards, so a long evaluation never holds all frames."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     records = []
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=desc, unit="ep", leave=False)
     with set_exploration_type(mode):
-        for _ in range(episodes):
-            records.append(run_episode(env, policy)[0])
+        for i in range(episodes):
+            record, td = run_episode(env, policy)
+            records.append(record)
+            if on_episode is not None:
+                on_episode(i, record, td)
+            del td
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(success=f"{sum(r.success for r in records)}/{len(records)}", last=record.status)
+    if bar is not None:
+        bar.close()
     return summarize(records), records
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
+from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from tr_forest.envs import ForestTrailEnv
@@ -58,7 +58,8 @@ def make_segmenter(perception_cfg: Mapping):
 
 def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
     """ForestTrailEnv + the perception chain (segmentation → centerline → carry-over → features → reward) +
-    episode bookkeeping (InitTracker, RewardSum → ``episode_reward``).
+    episode bookkeeping (InitTracker, StepCounter → ``step_count`` (no limit: the env truncates itself),
+    RewardSum → ``episode_reward``).
 
     ``perception_cfg``: ``segmenter`` ("gt" | "hsv" | "maskrcnn") with its options under the block of that
     name, and ``centerline``, ``carry_over`` (bool), ``carry_over_kwargs``, ``features`` blocks of keyword
@@ -77,7 +78,7 @@ def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | No
         features_kwargs=pcfg.get("features", {}),
         reward_kwargs=_plain(reward_cfg),
     )
-    return TransformedEnv(base, Compose(InitTracker(), *chain, RewardSum()))
+    return TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum()))
 
 
 def env_factory(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None):
