@@ -52,18 +52,34 @@ def _drive(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tr-forest", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    pv = sub.add_parser("preview", help="write a PNG of one map: top-down, camera, mask, LiDAR")
-    pv.add_argument("--map", default="A", choices=["A", "B", "C", "a", "b", "c"])
-    pv.add_argument("--seed", type=int, default=0)
-    pv.add_argument("--out", default=None)
-    dr = sub.add_parser("drive", help="drive the privileged route follower and print episode metrics")
-    dr.add_argument("--map", default="A", choices=["A", "B", "C", "a", "b", "c"])
-    dr.add_argument("--seed", type=int, default=0)
-    dr.add_argument("--episodes", type=int, default=1)
+    maps = ["A", "B", "C", "a", "b", "c"]
+    map_help = "map family: A narrow winding trail, B rugged terrain, C forks and dead ends (default: %(default)s)"
+    pv = sub.add_parser("preview", help="write a PNG of one map: top-down, camera, mask, LiDAR",
+                        description="Write a PNG of one world: the top-down map (trails, obstacles, start, goal), "
+                                    "the robot's first camera frame, the ground-truth trail mask and the LiDAR scan.")
+    pv.add_argument("--map", default="A", choices=maps, help=map_help)
+    pv.add_argument("--seed", type=int, default=0,
+                    help="map seed: the world's layout (>= 0; 0-9999 is the training pool, >= 100000 the held-out "
+                         "evaluation worlds) (default: %(default)s)")
+    pv.add_argument("--out", default=None,
+                    help="output PNG path (default: preview_map<MAP>_seed<SEED>.png in the current directory)")
+    dr = sub.add_parser("drive", help="drive the privileged route follower and print episode metrics",
+                        description="Drive a pure-pursuit follower of the true route (simulator truth, not a "
+                                    "policy) on consecutive map seeds and print each episode's outcome: a quick "
+                                    "check that a world is drivable.")
+    dr.add_argument("--map", default="A", choices=maps, help=map_help)
+    dr.add_argument("--seed", type=int, default=0,
+                    help="first map seed; episode i drives seed SEED + i (>= 0) (default: %(default)s)")
+    dr.add_argument("--episodes", type=int, default=1, help="number of episodes (worlds) (default: %(default)s)")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "seed", 0) < 0:
         parser.error("--seed must be >= 0")

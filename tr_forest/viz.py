@@ -52,33 +52,52 @@ def draw_map(ax, world, trajectories=None) -> None:
 
 
 def preview_figure(env, td, path: str) -> None:
-    """One PNG: top-down map, camera image, ground-truth mask over it, LiDAR scan."""
+    """One PNG: top-down map, camera image, ground-truth mask over it, LiDAR scan.
+
+    The layout follows the map's aspect ratio: a wide map (Map B's long trail) takes the full top row with the
+    three small panels below it; a squarer one sits on the left with the panels on the right. The legend goes
+    outside the map's axes, so it never covers the trail."""
     world = env.world
-    fig = plt.figure(figsize=(13, 7))
-    ax_map = fig.add_subplot(1, 2, 1)
+    lo, hi = world.bounds(3.0)
+    aspect = float((hi - lo)[0] / (hi - lo)[1])  # width / height of the map
+    wide = aspect > 1.6
+    if wide:
+        map_w = 15.0
+        map_h = map_w / aspect
+        fig = plt.figure(figsize=(map_w, map_h + 4.6))
+        gs = fig.add_gridspec(2, 3, height_ratios=[map_h, 3.6], hspace=0.35)
+        ax_map = fig.add_subplot(gs[0, :])
+        ax_cam, ax_mask = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
+        ax_lidar = fig.add_subplot(gs[1, 2], projection="polar")
+    else:
+        map_h = 7.0
+        map_w = min(max(map_h * aspect, 5.0), 10.0)
+        fig = plt.figure(figsize=(map_w + 7.0, map_h + 0.8))
+        gs = fig.add_gridspec(2, 3, width_ratios=[map_w, 3.5, 3.5])
+        ax_map = fig.add_subplot(gs[:, 0])
+        ax_cam, ax_mask = fig.add_subplot(gs[0, 1]), fig.add_subplot(gs[0, 2])
+        ax_lidar = fig.add_subplot(gs[1, 1:], projection="polar")
     draw_map(ax_map, world)
+    ax_map.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0) if not wide else (0.0, -0.12), fontsize=8,
+                  ncol=1 if not wide else 3, frameon=False)
     ax_map.set_title(f"Map {world.spec.name}, seed {world.seed}: {len(world.branches)} side trails, "
                      f"{len(world.trees)} trees, {len(world.logs)} logs")
     rgb = td["pixels"].numpy()
     mask = td["trail_mask_gt"].numpy()
-    ax_cam = fig.add_subplot(2, 4, 3)
     ax_cam.imshow(rgb)
     ax_cam.set_title("camera")
     ax_cam.axis("off")
-    ax_mask = fig.add_subplot(2, 4, 4)
     overlay = rgb.astype(float) / 255
     overlay[mask] = 0.45 * overlay[mask] + 0.55 * np.array([1.0, 0.1, 0.8])
     ax_mask.imshow(overlay)
     ax_mask.set_title("ground-truth trail mask")
     ax_mask.axis("off")
-    ax_lidar = fig.add_subplot(2, 2, 4, projection="polar")
     ax_lidar.plot(np.r_[env.lidar_angles_rad, env.lidar_angles_rad[:1]],
                   np.r_[td["lidar"].numpy(), td["lidar"].numpy()[:1]], ".-", ms=3)
     ax_lidar.set_theta_zero_location("N")
     ax_lidar.set_rmax(env.lidar_max_range_m)
     ax_lidar.set_title("LiDAR (m), forward up")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
