@@ -13,7 +13,7 @@ SLOW_MARK = "<!-- slow snippet -->"  # a block right after this comment runs onl
 def python_blocks(path: Path, slow: bool) -> list[str]:
     text = path.read_text()
     blocks = []
-    for m in re.finditer(r"(<!-- slow snippet -->\s*)?```python\n(.*?)```", text, re.S):
+    for m in re.finditer(r"(<!-- slow snippet -->\s*)?```python\n(.*?)```", text, re.DOTALL):
         if bool(m.group(1)) == slow:
             blocks.append(m.group(2))
     return blocks
@@ -24,7 +24,7 @@ def run_blocks(path: Path, blocks: list[str], monkeypatch, tmp_path) -> None:
     namespace = {"__name__": "__snippet__"}
     for i, code in enumerate(blocks):
         try:
-            exec(compile(code, f"{path.name} block {i}", "exec"), namespace)
+            exec(compile(code, f"{path.name} block {i}", "exec"), namespace)  # noqa: S102 (our own docs)
         except Exception as err:
             raise AssertionError(f"{path.name}, python block {i} failed:\n{code}") from err
 
