@@ -45,8 +45,9 @@ def run(map_name: str, camera_period: int, steps: int) -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=150)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--steps", type=int, default=150,
+                    help="env steps timed per map and camera rate (default: %(default)s)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     out = {"benchmark": "env_speed", "resolution": "160x120", "steps": args.steps}

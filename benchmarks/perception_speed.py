@@ -111,7 +111,7 @@ def _ms_per_frame(transform, inputs: list[TensorDict], prepare=None) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--frames", type=int, default=40, help="frames timed per configuration (default: %(default)s)")
     args = ap.parse_args()
     torch.set_num_threads(1)
 

@@ -92,12 +92,13 @@ def time_updates(update: Callable, rb, warmup: int, iters: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--obs-dim", type=int, default=40)
-    parser.add_argument("--batch-size", type=int, default=128)
-    parser.add_argument("--iters", type=int, default=200)
-    parser.add_argument("--warmup", type=int, default=20)
-    parser.add_argument("--no-compile", action="store_true")
-    parser.add_argument("--controller-prior", action="store_true")
+    parser.add_argument("--obs-dim", type=int, default=40, help="observation size of the MLPs (default: %(default)s)")
+    parser.add_argument("--batch-size", type=int, default=128, help="SAC batch size (default: %(default)s)")
+    parser.add_argument("--iters", type=int, default=200, help="timed updates (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=20, help="untimed warm-up updates (default: %(default)s)")
+    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile timing")
+    parser.add_argument("--controller-prior", action="store_true",
+                        help="time the residual actor centred on Pure Pursuit instead of the plain MLP actor")
     args = parser.parse_args()
     torch.set_num_threads(1)
 

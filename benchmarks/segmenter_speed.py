@@ -54,9 +54,10 @@ def _fp16_megabytes(model) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--realtime-ckpt", default=None)
-    ap.add_argument("--paper-ckpt", default=None)
-    ap.add_argument("--iters", type=int, default=10)
+    ap.add_argument("--realtime-ckpt", default=None,
+                    help="a trained realtime best.pt (default: randomly initialised weights; same speed)")
+    ap.add_argument("--paper-ckpt", default=None, help="a trained paper-config best.pt (default: random weights)")
+    ap.add_argument("--iters", type=int, default=10, help="timed forward passes per model (default: %(default)s)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
 

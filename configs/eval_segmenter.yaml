@@ -4,19 +4,26 @@ defaults:
   - segmenter: realtime
   - _self_
 
-threads: 1
-device: cpu
-checkpoint: runs/segmenter/${segmenter.config}/best.pt
+threads: 1              # torch intra-op threads
+device: cpu             # cpu | cuda
+checkpoint: runs/segmenter/${segmenter.config}/best.pt  # best.pt or last.pt from recipes/train_segmenter.py
 
 data:
-  root: data/trailseg
-  split: test
+  root: data/trailseg   # dataset root (recipes/make_dataset.py)
+  split: test           # train | val | test
   maps: null          # null = all maps (metrics are reported per map and overall)
 
-batch_size: 16
+batch_size: 16          # images per inference batch
 num_examples: 6       # rows of the image / ground truth / prediction figure
 out_dir: runs/segmenter/${segmenter.config}/eval_${data.split}   # metrics.json, examples.png
 
 hydra:
+  help:                 # what --help prints above and below the resolved config
+    header: |-
+      recipes/eval_segmenter.py: score a trained segmenter on a dataset split (IoU, accuracy, F1, Dice per map).
+      Every key is commented in configs/eval_segmenter.yaml.
+    footer: |-
+      Example: python recipes/eval_segmenter.py data.split=test
+      Hydra's own options: --hydra-help
   run:
-    dir: outputs/eval_segmenter/${segmenter.config}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/eval_segmenter/${segmenter.config}/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder

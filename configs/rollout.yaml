@@ -7,10 +7,10 @@ defaults:
 
 rollout:
   checkpoint: null          # actor.pt or last.pt from recipes/train_sac.py; null only when SAC has no say (lambda 0, rule_based)
-  episodes: 30
+  episodes: 30          # episodes (one world each)
   map_seeds_first: 100000   # held-out worlds: seeds first .. first + episodes - 1, in order
   deterministic: true       # tanh(loc) of the actor (evaluation), not a sample
-  out_dir: runs/rollout/${logger.exp_name}
+  out_dir: runs/rollout/${logger.exp_name}  # metrics.json, trajectory_*.png, episode_*.mp4
   video_episodes: 1         # record the camera of the first n episodes to mp4 (0: none)
   trajectory_plots: 3       # top-down plots of the first n episodes
 
@@ -18,5 +18,15 @@ logger:
   backend: ""               # rollouts print and write JSON; set wandb to log there too
 
 hydra:
+  help:                 # what --help prints above and below the resolved config
+    header: |-
+      recipes/rollout.py: run a policy on held-out worlds and print the paper's metrics; writes metrics.json,
+      trajectory plots and overlay videos. Every key is commented in configs/rollout.yaml (rollout block) and
+      configs/train_sac.yaml (the rest).
+    footer: |-
+      Examples:
+        python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt
+        python recipes/rollout.py blend.mode=static blend.lambda_static=0.0   # Pure Pursuit alone
+      Hydra's own options: --hydra-help
   run:
-    dir: outputs/rollout/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/rollout/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder

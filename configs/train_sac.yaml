@@ -17,49 +17,49 @@
 defaults:
   - _self_
 
-seed: 0
+seed: 0                 # torch / numpy seed; the eval env gets seed + 1
 threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy)
-device: cpu
+device: cpu             # torch device of the networks (the simulator is CPU-only)
 
 env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
   map: A                # A narrow winding | B rugged | C forks and dead ends
   map_seeds: null       # null: a fresh map per episode from the training pool; int or list: fixed worlds
   seed_mode: random     # random | cycle (for a list of map_seeds)
   max_episode_s: 60.0   # truncation; = 600 control steps at control_hz
-  control_hz: 10.0
+  control_hz: 10.0      # control ticks per second (policy rate)
   camera_period: 1      # render every n-th control tick (2 = 5 Hz camera, the paper's policy rate)
-  v_limits_mps: [-0.3, 1.2]
-  omega_limit_rps: 2.0
-  action_out_of_range: raise
-  start_noise: true
-  shadow_probability: 0.0
+  v_limits_mps: [-0.3, 1.2]  # linear speed command bounds (action_spec), m/s
+  omega_limit_rps: 2.0  # angular speed command bound, rad/s
+  action_out_of_range: raise  # raise | clip: what the env does with an action outside action_spec
+  start_noise: true     # start pose jitter: ±0.1 m lateral, ±0.15 rad heading
+  shadow_probability: 0.0  # chance an episode renders with shadows (~ +50 % render time)
 
 eval_env:               # overrides of env for evaluation: held-out worlds (seeds >= 100000), in order
-  map_seeds: [100000, 100001, 100002, 100003, 100004]
-  seed_mode: cycle
+  map_seeds: [100000, 100001, 100002, 100003, 100004]  # the evaluation worlds
+  seed_mode: cycle      # cycle: the same worlds in the same order at every evaluation
 
 perception:
   segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
-    score_threshold: 0.5
-    mask_threshold: 0.5
-    morph_kernel_px: 3
+    score_threshold: 0.5  # instances scoring below are ignored
+    mask_threshold: 0.5  # mask probability at which a pixel is trail
+    morph_kernel_px: 3  # open + close kernel side, px; 0 = no morphology
   hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
   centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
-    num_points: 20
-    max_range_m: 5.0
+    num_points: 20      # K points of the centerline (and of each fork branch)
+    max_range_m: 5.0    # how far ahead the centerline reaches, m
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   carry_over: true      # CenterlineCarryOver: odometry carries the centerline over camera gaps / short losses
   carry_over_kwargs: {} # e.g. {max_age_steps: 10}
   features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
 
 reward:                 # tr_forest.transforms.TrailReward keyword arguments (paper weights w1..w5)
-  w_trail: 1.0
-  w_progress: 0.5
-  w_goal: 5.0
-  w_collision: 1.0
-  w_deviation: 0.75
+  w_trail: 1.0          # w1: on-trail bonus
+  w_progress: 0.5       # w2: speed along the trail (v cos heading error)
+  w_goal: 5.0           # w3: goal reached
+  w_collision: 1.0      # w4: a LiDAR ray below d_min_m (penalty)
+  w_deviation: 0.75     # w5: (lateral offset / d_max_m)^2 (penalty)
   source: privileged    # privileged (simulator truth) | perception (from the segmented trail, as the paper)
   d_min_m: 0.45         # LiDAR collision threshold (rays start 0.34 m from the chassis centre)
   d_max_m: 1.0          # maximum allowed deviation
@@ -83,7 +83,7 @@ policy:
 
 network:                # tr_forest.modules.make_sac_actor / make_qvalue
   hidden: [256, 256, 256]   # paper: 3 fully connected layers of 256 ReLU (actor and both critics)
-  scale_lb: 0.1
+  scale_lb: 0.1         # lower bound of the actor's TanhNormal scale (keeps exploration alive)
   # true: the actor runs the controller first and centres its TanhNormal on the controller's command
   # (residual policy, zero-initialised last layer: at step 0 the deterministic action is Pure Pursuit's), and
   # the critics also read pp_action. false: the paper's actor, an MLP of the observation alone.
@@ -92,24 +92,24 @@ network:                # tr_forest.modules.make_sac_actor / make_qvalue
 controller:
   name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
   pure_pursuit:         # tr_forest.modules.PurePursuit (defaults = the paper's eqs. 8-13; RPP options opt-in)
-    lookahead_m: 1.0
-    desired_speed_mps: 0.8
-    max_linear_speed_mps: 1.2
-    max_angular_speed_radps: 2.0
-    use_velocity_scaled_lookahead: false
-    lookahead_time_s: 1.25
-    min_lookahead_m: 0.6
-    max_lookahead_m: 1.5
-    use_curvature_regulation: false
-    curvature_min_radius_m: 1.0
-    regulated_min_speed_mps: 0.25
+    lookahead_m: 1.0    # L_d, the lookahead distance (paper)
+    desired_speed_mps: 0.8  # cruise speed on a straight trail
+    max_linear_speed_mps: 1.2  # v clip
+    max_angular_speed_radps: 2.0  # omega clip
+    use_velocity_scaled_lookahead: false  # RPP: L_d = clamp(|v| * lookahead_time_s, min, max)
+    lookahead_time_s: 1.25  # s, for the velocity-scaled lookahead
+    min_lookahead_m: 0.6  # floor of the scaled L_d
+    max_lookahead_m: 1.5  # cap of the scaled L_d
+    use_curvature_regulation: false  # RPP: slow down on tight curves
+    curvature_min_radius_m: 1.0  # below this turning radius the speed is regulated
+    regulated_min_speed_mps: 0.25  # speed floor of the regulation
     use_proximity_regulation: false   # needs lidar_angles_rad from the env
-    proximity_slow_m: 1.0
-    proximity_stop_m: 0.3
-    proximity_sector_rad: 0.35
+    proximity_slow_m: 1.0  # RPP proximity: start slowing at this LiDAR range ahead
+    proximity_stop_m: 0.3  # stop at this range
+    proximity_sector_rad: 0.35  # half-angle of the sector ahead that counts
     invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
-    creep_speed_mps: 0.2
-    goal_heading_gain: 1.0
+    creep_speed_mps: 0.2  # v of the creep behaviours
+    goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s
   naive_waypoint:       # tr_forest.modules.NaiveWaypointController
     speed_mps: 0.8
     heading_gain: 1.5
@@ -123,9 +123,9 @@ controller:
 blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1 - lambda) * a_PP, eq. 13)
   mode: confidence      # static | confidence | curvature (confidence: lambda_min while the trail is seen clearly)
   lambda_static: 0.5    # the paper gives no value
-  lambda_min: 0.2
-  lambda_max: 1.0
-  curvature_ref_inv_m: 1.0
+  lambda_min: 0.2       # confidence / curvature modes: lambda when perception is sure / the trail straight
+  lambda_max: 1.0       # ... and when it is not / the trail bends
+  curvature_ref_inv_m: 1.0  # curvature mode: curvature (1/m) at which lambda reaches lambda_max
   sac_dim_weights: [1.0, 1.0]  # (v, omega) scale of lambda; [1, 1] = the paper's scalar blend
   clip_to_action_spec: false   # recipe passes action_spec=env.action_spec when true
 
@@ -145,25 +145,25 @@ replay_buffer:          # tr_forest.modules.make_replay_buffer
   scratch_dir: null     # a path: memory-mapped storage on disk (sparse files); null: in RAM
 
 collector:
-  total_frames: 50000
-  frames_per_batch: 1000
+  total_frames: 50000   # env steps of the whole run (a resumed run continues up to this)
+  frames_per_batch: 1000  # env steps per collector batch (between update phases)
   # Random warm-up frames bypass the policy chain: the collector's RandomPolicy writes `action` only, so
   # `sac_action` is missing/zero and the buffer would teach SAC the wrong action. Keep 0: the blended policy
   # (SAC's own exploration plus Pure Pursuit) collects from the first frame.
   init_random_frames: 0
   num_workers: 1        # >1: MultiSyncCollector over spawned workers (each builds its own pybullet client)
-  envs_per_worker: 1
-  device: cpu
+  envs_per_worker: 1    # envs each worker steps
+  device: cpu           # device the collector writes batches to
 
 logger:
   backend: wandb        # wandb | csv | "" (none)
   mode: offline         # wandb mode; sync later with `wandb sync logs/wandb/offline-run-*`
-  project: tr-forest
-  group: sac
-  exp_name: sac_map${env.map}_${controller.name}_${policy.name}_${blend.mode}
-  log_dir: logs
-  eval_every_frames: 10000
-  eval_episodes: 5
+  project: tr-forest    # wandb project
+  group: sac            # wandb group
+  exp_name: sac_map${env.map}_${controller.name}_${policy.name}_${blend.mode}  # run name (wandb, CSV folder, checkpoint folder)
+  log_dir: logs         # wandb / CSV files go here
+  eval_every_frames: 10000  # evaluate (eval_env worlds, deterministic) every this many frames
+  eval_episodes: 5      # episodes per evaluation
   # true: the first episode of every evaluation as an overlay video (camera + predicted mask, centerline, fork
   # branches, Pure Pursuit lookahead, lambda and (v, omega) of SAC / PP / blend, top-down inset with the path),
   # written to ${checkpoint.dir}/eval_<frames>.mp4 and logged as eval/video
@@ -179,5 +179,15 @@ compile:
   compile: false        # torch.compile the update; on 1 CPU thread it is not faster (benchmarks/sac_speed.py)
 
 hydra:
+  help:                 # what --help prints above and below the resolved config
+    header: |-
+      recipes/train_sac.py: train SAC with Pure Pursuit blended after the actor, on a forest map.
+      Override any key below as group.key=value. Every key is commented (meaning, unit, choices) in
+      configs/train_sac.yaml; the keys of a sub-block are keyword arguments of the class named beside it.
+    footer: |-
+      Examples:
+        python recipes/train_sac.py env.map=C perception.segmenter=hsv collector.total_frames=100000
+        python recipes/train_sac.py checkpoint.resume=true
+      Hydra's own options: --hydra-help
   run:
-    dir: outputs/train_sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/train_sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder (the run's config and log)

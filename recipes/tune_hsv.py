@@ -18,10 +18,10 @@ from tr_forest.segmenters.train import evaluate_segmenter
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("root")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("root", help="dataset root written by recipes/make_dataset.py (e.g. data/trailseg)")
     ap.add_argument("--frames", type=int, default=600, help="training frames used for the search (evenly spaced)")
-    ap.add_argument("--out", default="runs/hsv_tuning.json")
+    ap.add_argument("--out", default="runs/hsv_tuning.json", help="JSON with the tuned range and scores (default: %(default)s)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     train = TrailSegDataset(args.root, "train")

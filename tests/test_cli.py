@@ -25,3 +25,27 @@ def test_preview_for_every_map(map_name, tmp_path):
     assert main(["preview", "--map", map_name, "--seed", "3", "--out", str(out)]) == 0
     w, h = Image.open(out).size
     assert 1.2 < w / h < 2.6  # neither squashed nor a strip, whatever the map's own aspect ratio
+
+
+def test_every_argparse_option_of_the_scripts_has_help():
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for path in [*root.glob("benchmarks/*.py"), *root.glob("recipes/*.py"), root / "tr_forest/cli.py"]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument":
+                assert any(k.arg == "help" for k in node.keywords), f"{path.name}:{node.lineno} has no help="
+
+
+@pytest.mark.parametrize("recipe", ["train_sac", "rollout", "make_dataset", "train_segmenter", "eval_segmenter"])
+def test_recipe_help_header_points_to_the_commented_config(recipe):
+    """``python recipes/<recipe>.py --help`` prints ``hydra.help.header`` above the resolved config."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = OmegaConf.load(root / f"configs/{recipe}.yaml")
+    header = cfg.hydra.help.header
+    assert header.startswith(f"recipes/{recipe}.py:") and "configs/" in header and cfg.hydra.help.footer
