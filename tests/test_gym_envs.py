@@ -84,3 +84,30 @@ def test_record_video_camera_and_top_down(tmp_path):
         assert frame.dtype == np.uint8 and frame.ndim == 3
         env.close()
         assert list((tmp_path / view).glob("*.mp4")), view
+
+
+@pytest.mark.slow
+def test_sb3_multi_input_policy_learns_on_the_sensor_id():
+    """The issue's first try: PPO("MultiInputPolicy", gymnasium.make("tr_forest/MapA-v0")) (no nested spaces)."""
+    from stable_baselines3 import PPO
+
+    env = gymnasium.make(GYM_IDS["A"], **SHORT)
+    model = PPO("MultiInputPolicy", env, n_steps=8, batch_size=8, n_epochs=1, device="cpu", seed=0)
+    model.learn(total_timesteps=8)
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
+    env.close()
+
+
+def test_envs_package_does_not_import_perception_or_gymnasium_registration():
+    import ast
+    from pathlib import Path
+
+    for path in (Path(__file__).resolve().parents[1] / "tr_forest/envs").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+                for name in names:
+                    assert not name.startswith(("tr_forest.transforms", "tr_forest.segmenters", "tr_forest.gym_envs",
+                                                "gymnasium")), f"{path.name} imports {name}"
