@@ -1,0 +1,51 @@
+"""tr-forest console script: every option documented in --help; preview lays out every map's aspect ratio."""
+
+import argparse
+
+import pytest
+
+from tr_forest.cli import build_parser, main
+
+
+def test_every_option_has_help_text():
+    parser = build_parser()
+    subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(subparsers.choices) == {"preview", "drive"}
+    for name, sub in subparsers.choices.items():
+        assert sub.description, name
+        for action in sub._actions:
+            assert action.help and len(action.help) > 10, (name, action.dest)
+
+
+@pytest.mark.parametrize("map_name", ["A", "B", "C"])
+def test_preview_for_every_map(map_name, tmp_path):
+    from PIL import Image
+
+    out = tmp_path / f"p{map_name}.png"
+    assert main(["preview", "--map", map_name, "--seed", "3", "--out", str(out)]) == 0
+    w, h = Image.open(out).size
+    assert 1.2 < w / h < 2.6  # neither squashed nor a strip, whatever the map's own aspect ratio
+
+
+def test_every_argparse_option_of_the_scripts_has_help():
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for path in [*root.glob("benchmarks/*.py"), *root.glob("recipes/*.py"), root / "tr_forest/cli.py"]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument":
+                assert any(k.arg == "help" for k in node.keywords), f"{path.name}:{node.lineno} has no help="
+
+
+@pytest.mark.parametrize("recipe", ["train_sac", "rollout", "make_dataset", "train_segmenter", "eval_segmenter"])
+def test_recipe_help_header_points_to_the_commented_config(recipe):
+    """``python recipes/<recipe>.py --help`` prints ``hydra.help.header`` above the resolved config."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = OmegaConf.load(root / f"configs/{recipe}.yaml")
+    header = cfg.hydra.help.header
+    assert header.startswith(f"recipes/{recipe}.py:") and "configs/" in header and cfg.hydra.help.footer
