@@ -13,6 +13,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
 from tr_forest.transforms import (
     CenterlineCarryOver,
+    ForkChoice,
     TrailCenterline,
     TrailFeatures,
     TrailReward,
@@ -23,7 +24,7 @@ from tr_forest.transforms import (
 envs = pytest.importorskip("tr_forest.envs")
 torch.set_num_threads(1)
 
-CHAIN_TYPES = [TrailSegmentation, TrailCenterline, CenterlineCarryOver, TrailFeatures, TrailReward]
+CHAIN_TYPES = [TrailSegmentation, TrailCenterline, CenterlineCarryOver, ForkChoice, TrailFeatures, TrailReward]
 
 
 def make_base(map_name="A", **kwargs):
@@ -33,7 +34,7 @@ def make_base(map_name="A", **kwargs):
 def test_chain_order():
     chain = make_perception_chain(GroundTruthSegmenter())
     assert [type(t) for t in chain] == CHAIN_TYPES
-    no_memory = make_perception_chain(GroundTruthSegmenter(), carry_over=False, reward=False)
+    no_memory = make_perception_chain(GroundTruthSegmenter(), carry_over=False, fork=False, reward=False)
     assert [type(t) for t in no_memory] == [TrailSegmentation, TrailCenterline, TrailFeatures]
     with pytest.raises(ValueError, match="segmenter"):
         make_perception_chain("gt")  # a name is not a segmenter: tr_forest.factories.make_segmenter builds one

@@ -206,13 +206,19 @@ class PurePursuit(TensorDictModuleBase):
     ``creep_speed_mps``                 0.2              m/s      v of the creep behaviours.
     ``goal_heading_gain``               1.0              1/s      omega = gain * goal bearing (rad) in the
                                                                   "*_to_goal" behaviours, clipped.
+    ``turn_back_rotate_rad``            0.6              rad      dead-end fallback (``fork_turn_back`` True,
+                                                                  written by ``ForkChoice``): rotate in place
+                                                                  while the goal point's bearing is larger,
+                                                                  then follow the path back to the fork.
+    ``rotate_gain``                     1.5              1/s      omega = gain * bearing while rotating.
     ``out_key``                         "pp_action"      -        where (v, omega) is written.
     ==================================  ===============  =======  ==========================================
 
     Keys read (only those the configuration needs): ``centerline`` [..., K, 2] float (robot frame, metres,
     ordered from the robot outward), ``centerline_valid`` [..., 1] bool, ``velocity`` [..., 2] (with
     velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation), ``goal_rel`` [..., 2] (with
-    the "*_to_goal" behaviours). Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of
+    the "*_to_goal" behaviours), ``fork_turn_back`` [..., 1] (optional, read when present: the dead-end fallback; not
+    in ``in_keys``, so envs without ``ForkChoice`` need not have it). Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of
     the trail, 1/m, left positive, 0 when the centerline is invalid; read by ``ActionBlend(mode="curvature")``)
     and ``pp_lookahead_m`` [..., 1] (for logging). Any leading batch dims; non-finite centerline points mark the centerline
     invalid, non-finite LiDAR ranges count as "no return", so the output never holds NaN.
@@ -239,6 +245,8 @@ class PurePursuit(TensorDictModuleBase):
         invalid_behavior: str = "creep_to_goal",
         creep_speed_mps: float = 0.2,
         goal_heading_gain: float = 1.0,
+        turn_back_rotate_rad: float = 0.6,
+        rotate_gain: float = 1.5,
         out_key: str = "pp_action",
     ) -> None:
         super().__init__()
@@ -253,6 +261,8 @@ class PurePursuit(TensorDictModuleBase):
             proximity_slow_m=proximity_slow_m,
             proximity_sector_rad=proximity_sector_rad,
             goal_heading_gain=goal_heading_gain,
+            turn_back_rotate_rad=turn_back_rotate_rad,
+            rotate_gain=rotate_gain,
         )
         if not 0.0 <= desired_speed_mps <= max_linear_speed_mps:
             raise ValueError(
@@ -291,6 +301,8 @@ class PurePursuit(TensorDictModuleBase):
         self.invalid_behavior = invalid_behavior
         self.creep_speed_mps = float(creep_speed_mps)
         self.goal_heading_gain = float(goal_heading_gain)
+        self.turn_back_rotate_rad = float(turn_back_rotate_rad)
+        self.rotate_gain = float(rotate_gain)
         if lidar_angles_rad is None:
             self.lidar_angles_rad = None
         else:
@@ -340,8 +352,13 @@ class PurePursuit(TensorDictModuleBase):
         velocity: torch.Tensor | None = None,
         lidar: torch.Tensor | None = None,
         goal_rel: torch.Tensor | None = None,
+        turn_back: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1])."""
+        """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1]).
+
+        ``turn_back`` [..., 1] bool (``fork_turn_back``): the centerline is a path back to the last fork (it starts
+        behind the robot); while the goal point's bearing exceeds ``turn_back_rotate_rad`` the robot rotates in
+        place towards it (v = 0, omega = ``rotate_gain`` * bearing, clipped), then Pure Pursuit follows the path."""
         points, valid = clean_centerline(centerline, centerline_valid)
         like = valid.to(points.dtype)
 
@@ -350,6 +367,7 @@ class PurePursuit(TensorDictModuleBase):
 
         if points.shape[-2] == 0:
             kappa = torch.zeros_like(like)
+            goal = torch.zeros((*like.shape[:-1], 2), dtype=like.dtype, device=like.device)
         else:
             goal = lookahead_point(points, lookahead)
             dist_sq = (goal * goal).sum(-1, keepdim=True)
@@ -375,6 +393,11 @@ class PurePursuit(TensorDictModuleBase):
         )
         v = torch.where(valid, speed, v_fb).clamp(0.0, self.max_linear_speed_mps)
         omega = torch.where(valid, omega, omega_fb)
+        if turn_back is not None:
+            bearing = torch.atan2(goal[..., 1:2], goal[..., 0:1])
+            rotate = turn_back.to(torch.bool).reshape(valid.shape) & valid & (bearing.abs() > self.turn_back_rotate_rad)
+            v = torch.where(rotate, torch.zeros_like(v), v)
+            omega = torch.where(rotate, self.rotate_gain * bearing, omega)
         omega = omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
         kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
         return torch.cat([v, omega], dim=-1), kappa, lookahead
@@ -386,6 +409,7 @@ class PurePursuit(TensorDictModuleBase):
             velocity=tensordict.get("velocity", None),
             lidar=tensordict.get("lidar", None),
             goal_rel=tensordict.get("goal_rel", None),
+            turn_back=tensordict.get("fork_turn_back", None),
         )
         out_key, curvature_key, lookahead_key = self.out_keys
         tensordict.set(out_key, action)

@@ -1,7 +1,8 @@
 """TorchRL transforms of the paper's perception pipeline, one step each, each replaceable:
 
 ``TrailSegmentation`` (pixels → ``trail_mask``) → ``TrailCenterline`` (mask → ``centerline`` + fork branches, robot
-frame) → ``CenterlineCarryOver`` (bridges camera gaps and short trail losses with odometry) → ``TrailFeatures``
+frame) → ``CenterlineCarryOver`` (bridges camera gaps and short trail losses with odometry) → ``ForkChoice`` (the
+branch toward the goal, held through forks; turn-back from dead ends) → ``TrailFeatures``
 (→ ``observation``, paper eq. 3 plus goal, speed, visibility) → ``TrailReward`` (the paper's five terms → ``reward``).
 
 :func:`make_perception_chain` builds them in that order from plain config values.
@@ -18,11 +19,13 @@ from tr_forest.segmenters.base import Segmenter
 from tr_forest.transforms.carry_over import CenterlineCarryOver
 from tr_forest.transforms.centerline import TrailCenterline
 from tr_forest.transforms.features import TrailFeatures
+from tr_forest.transforms.fork import ForkChoice
 from tr_forest.transforms.reward import TrailReward
 from tr_forest.transforms.segmentation import TrailSegmentation
 
 __all__ = [
     "CenterlineCarryOver",
+    "ForkChoice",
     "TrailCenterline",
     "TrailFeatures",
     "TrailReward",
@@ -39,6 +42,8 @@ def make_perception_chain(
     centerline_kwargs: Mapping | None = None,
     carry_over: bool = True,
     carry_over_kwargs: Mapping | None = None,
+    fork: bool = True,
+    fork_kwargs: Mapping | None = None,
     features_kwargs: Mapping | None = None,
     reward: bool = True,
     reward_kwargs: Mapping | None = None,
@@ -53,6 +58,8 @@ def make_perception_chain(
         centerline_kwargs: ``TrailCenterline`` keyword arguments (``num_points``, ``max_range_m``, ...).
         carry_over: False leaves ``CenterlineCarryOver`` out (the "no memory" ablation).
         carry_over_kwargs: ``CenterlineCarryOver`` keyword arguments (``max_age_steps``).
+        fork: False leaves ``ForkChoice`` out (the extractor's per-frame goal choice, no hysteresis, no turn-back).
+        fork_kwargs: ``ForkChoice`` keyword arguments (``switch_margin``, ``dead_end_range_m``, ...).
         features_kwargs: ``TrailFeatures`` keyword arguments. Its ``max_age_steps`` defaults to the carry-over's.
         reward: False leaves ``TrailReward`` out (the env's reward stays 0).
         reward_kwargs: ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ``d_min_m``, ...).
@@ -67,6 +74,10 @@ def make_perception_chain(
     ]
     if carry_over:
         transforms.append(CenterlineCarryOver(**carry_kw))
+    if fork:
+        fork_kw = dict(fork_kwargs or {})
+        fork_kw.setdefault("max_range_m", dict(centerline_kwargs or {}).get("max_range_m", 5.0))
+        transforms.append(ForkChoice(camera, **fork_kw))
     transforms.append(TrailFeatures(**features_kw))
     if reward:
         transforms.append(TrailReward(**dict(reward_kwargs or {})))

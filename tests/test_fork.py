@@ -1,0 +1,134 @@
+"""ForkChoice: branch choice at synthetic forks, hysteresis, dead-end turn-back, in a closed kinematic loop.
+
+No simulator: each step the trails (world frame) are moved into the robot frame, rendered to a mask through the
+camera model (``render_trail_mask``), and go through TrailCenterline → CenterlineCarryOver → ForkChoice →
+PurePursuit; the command drives a unicycle with exact odometry.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+from tensordict import TensorDict
+
+from tr_forest.camera import CameraModel
+from tr_forest.modules import PurePursuit
+from tr_forest.transforms import CenterlineCarryOver, ForkChoice, TrailCenterline
+from tr_forest.transforms.carry_over import move_points
+from tr_forest.transforms.centerline import render_trail_mask
+
+torch.set_num_threads(1)
+CAM = CameraModel()
+HALF_WIDTH = 0.5
+DT = 0.1
+
+
+def arc(start, heading, length_m, radius_m=np.inf, step=0.05):
+    s = np.arange(0.0, length_m, step)
+    if np.isinf(radius_m):
+        local = np.column_stack([s, np.zeros_like(s)])
+    else:
+        local = np.column_stack([radius_m * np.sin(s / radius_m), radius_m * (1 - np.cos(s / radius_m))])
+    c, sn = np.cos(heading), np.sin(heading)
+    return local @ np.array([[c, sn], [-sn, c]]) + np.asarray(start)
+
+
+def fork_world(left_len=12.0, right_len=12.0):
+    """A stem along +x to (4, 0), then a left and a right arm leaving at +-40 degrees."""
+    stem = arc((-2.0, 0.0), 0.0, 6.0)
+    left = arc((4.0, 0.0), np.deg2rad(40), left_len)
+    right = arc((4.0, 0.0), np.deg2rad(-40), right_len)
+    return stem, left, right
+
+
+def drive(trails, goal_xy, steps, hide=None, hide_trail=None):
+    """Closed loop; ``hide(t)`` True hides ``hide_trail`` from the mask at step t. Returns the poses and outputs."""
+    chain = [TrailCenterline(CAM), CenterlineCarryOver(), ForkChoice(CAM)]
+    pp = PurePursuit()
+    pose = np.zeros(3)
+    poses, outs = [], []
+    for t in range(steps):
+        visible = [tr for tr in trails if not (hide is not None and hide(t) and tr is hide_trail)]
+        local = [move_points(tr, np.zeros(3), pose) for tr in visible]
+        mask = render_trail_mask(CAM, local, HALF_WIDTH)
+        goal_rel = move_points(np.asarray(goal_xy, float), np.zeros(3), pose)
+        td = TensorDict({"trail_mask": torch.as_tensor(mask), "camera_fresh": torch.tensor([True]),
+                         "odom": torch.as_tensor(pose, dtype=torch.float32),
+                         "goal_rel": torch.as_tensor(goal_rel, dtype=torch.float32)}, batch_size=[])
+        for tr in chain:
+            td = tr._reset(TensorDict({}, batch_size=[]), td) if t == 0 else tr._call(td)
+        td = pp(td)
+        v, w = td["pp_action"].tolist()
+        pose = pose + np.array([v * np.cos(pose[2]) * DT, v * np.sin(pose[2]) * DT, w * DT])
+        poses.append(pose.copy())
+        outs.append({k: td[k].clone() for k in ("fork_choice", "fork_dead_end", "fork_turn_back", "centerline",
+                                                "fork_num_candidates")})
+    return np.array(poses), outs
+
+
+def dist_to(points, line):
+    return cKDTree(line).query(points)[0]
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_fork_taken_toward_the_goal_and_held_while_the_other_arm_flickers(side):
+    stem, left, right = fork_world()
+    arm, other = (left, right) if side == "left" else (right, left)
+    goal = arm[-1] + (arm[-1] - arm[-40]) * 0.5  # beyond the end of the goal's arm
+    # the other arm disappears from the mask on 2 of every 4 frames (occluders, a poor view)
+    poses, outs = drive([stem, left, right], goal, 110, hide=lambda t: t % 4 >= 2, hide_trail=other)
+    past_fork = poses[:, 0] > 6.0
+    assert past_fork.sum() > 10
+    assert dist_to(poses[past_fork, :2], arm).max() < 0.3
+    assert dist_to(poses[past_fork, :2], other).min() > 1.0
+    # held: every chosen centerline ends on the goal's side of the stem once the arms are apart in view
+    sign = 1.0 if side == "left" else -1.0
+    for p, o in zip(poses, outs):
+        end = move_points(o["centerline"][-1].double().numpy(), p, np.zeros(3))  # approx: pose after the step
+        if o["fork_num_candidates"].item() >= 1 and end[0] > 6.0:
+            assert sign * end[1] > 0.5
+
+
+def test_fork_choice_holds_against_a_small_score_change():
+    """Hysteresis on the rule itself: a better-scoring arm must win by the margin on several frames to switch."""
+    from tr_forest.transforms.fork import ForkDecider
+
+    dec = ForkDecider(None, switch_margin=0.3, switch_frames=3)
+    k = 20
+    left = np.linspace([0.0, 0.0], [4.0, 2.0], k)
+    right = np.linspace([0.0, 0.0], [4.0, -2.0], k)
+    branches, valid = np.stack([left, right]), np.array([True, True])
+    out = dec.step(branches, valid, True, True, np.array([10.0, 3.0]), np.zeros(3))
+    assert out["choice"] == 0
+    # the goal swings slightly right: not enough to switch
+    for _ in range(5):
+        assert dec.step(branches, valid, True, True, np.array([10.0, -0.5]), np.zeros(3))["choice"] == 0
+    # clearly right, but for two frames only, then back: held
+    for _ in range(2):
+        assert dec.step(branches, valid, True, True, np.array([10.0, -8.0]), np.zeros(3))["choice"] == 0
+    assert dec.step(branches, valid, True, True, np.array([10.0, 3.0]), np.zeros(3))["choice"] == 0
+    # clearly right on three consecutive fresh frames: switch
+    choices = [dec.step(branches, valid, True, True, np.array([10.0, -8.0]), np.zeros(3))["choice"]
+               for _ in range(3)]
+    assert choices == [0, 0, 1]
+
+
+def test_dead_end_recognised_and_turn_back_reaches_the_other_branch():
+    stem, left, right = fork_world(left_len=5.0, right_len=14.0)
+    # the goal lies ahead-left, so the short left arm (a dead end 5 m after the fork) is taken first
+    goal = np.array([12.0, 4.0])
+    poses, outs = drive([stem, left, right], goal, 190)
+    dead = [t for t, o in enumerate(outs) if o["fork_dead_end"].item()]
+    back = [t for t, o in enumerate(outs) if o["fork_turn_back"].item()]
+    assert dead, "the dead end was never recognised"
+    assert back and back[0] >= dead[0]
+    # it went up the left arm first
+    assert dist_to(poses[: dead[0], :2], left).min() < 0.2
+    # and ends on the right arm, well past the fork
+    end = poses[-1, :2]
+    assert dist_to(end[None], right)[0] < 0.3
+    assert np.linalg.norm(end - np.array([4.0, 0.0])) > 2.0
+    # the turn-back is over: following the right arm again
+    assert not outs[-1]["fork_turn_back"].item()

@@ -1,0 +1,481 @@
+"""Fork decision and dead-end turn-back from what the robot may observe: :class:`ForkChoice`.
+
+Inputs, and only these: the branch candidates of :class:`~tr_forest.transforms.TrailCenterline` (carried over by
+:class:`~tr_forest.transforms.CenterlineCarryOver`), the odometry goal direction ``goal_rel`` and the odometry
+pose ``odom``. Nothing privileged.
+
+**Why a transform of its own** (and not inside ``TrailCenterline`` or ``PurePursuit``): the choice needs memory
+over many frames in the odometry frame (the held branch, the last fork and the branches not taken), which is
+perception state like the carry-over's, not geometry of one image (``TrailCenterline``) nor a stateless control
+law (``PurePursuit``, which also runs inside SAC's loss on replayed states, where no such memory exists). As a
+transform its result is part of the observation: it overwrites ``centerline`` with the chosen branch, so Pure
+Pursuit, ``TrailFeatures``, SAC and the critics all follow the same choice, and it writes the choice and the
+candidates to keys of their own, so an ablation replaces the rule by replacing (or disabling) this one transform.
+
+Per env, each step:
+
+1. **Candidates** are the valid slots of ``centerline_branches``; each gets a goal score in [-1, 1]: the mean of
+   the cosines between the goal direction and (a) the robot → branch-end direction, (b) the direction the branch
+   leaves its far end in (the goal seen from there).
+2. **Hysteresis.** The chosen branch is kept in the odometry frame and moved with the robot. Each frame the
+   candidate nearest to it (mean distance of its far half to the held polyline, extended straight on) is the held
+   candidate; another candidate replaces it only when its score beats the held one's by ``switch_margin`` on
+   ``switch_frames`` consecutive fresh frames. While the view is poor (no candidate matches the held branch: arms
+   merged, cut or occluded in this frame) the held branch itself, moved by odometry, is followed for up to
+   ``hold_frames`` frames: the choice does not flip back and forth.
+3. **Fork memory.** Whenever two or more candidates are in view, the point where the chosen branch and the others
+   part and the branches not chosen are stored in the odometry frame (the last fork).
+4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
+   ``dead_end_range_m`` and nearer than the goal by ``dead_end_goal_margin_m``, and the end lies well inside the
+   camera image (not at its border, where a trail merely leaves the view in a bend), on ``dead_end_frames``
+   consecutive fresh frames.
+5. **Turn back.** With a remembered fork, the written ``centerline`` becomes the path robot → fork point → the
+   remembered other branch (odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and
+   the dead-end branch is marked rejected (a candidate matching it is never chosen again). Pure Pursuit rotates in
+   place towards that path (its ``turn_back_rotate_rad``), then follows it. The turn-back ends when the robot is
+   within ``fork_reached_m`` of the fork point: the other branch becomes the held one. Without a remembered fork a
+   dead end is only flagged.
+
+Keys read: ``centerline_branches`` [*B, N, K, 2], ``centerline_branches_valid`` [*B, N], ``centerline_valid``
+[*B, 1], ``centerline_age`` [*B, 1], ``goal_rel`` [*B, 2], ``odom`` [*B, 3]. Keys written:
+
+========================== ================= ==================================================================
+key                        shape / dtype     meaning
+========================== ================= ==================================================================
+``centerline``             [*B, K, 2] f32    overwritten: the chosen branch (or the turn-back path)
+``centerline_valid``       [*B, 1] bool      overwritten: True also while a turn-back path is followed
+``fork_choice``            [*B, 1] int64     slot of ``centerline_branches`` chosen, -1 when none (no trail, or
+                                             the turn-back path, which is not a slot)
+``fork_scores``            [*B, N] f32       goal score of each candidate slot in [-1, 1], -2 for empty slots
+``fork_num_candidates``    [*B, 1] int64     valid candidate slots this step
+``fork_dead_end``          [*B, 1] bool      a dead end is recognised on this step
+``fork_turn_back``         [*B, 1] bool      the turn-back to the last fork is being driven
+``fork_known``             [*B, 1] bool      a fork (with a branch not taken) is remembered
+========================== ================= ==================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import Transform
+
+from tr_forest.camera import CameraModel
+from tr_forest.transforms.carry_over import base_env_attribute, batch_reset_mask, move_points
+
+__all__ = ["FORK_KEYS", "ForkChoice", "ForkDecider"]
+
+FORK_KEYS = (
+    "fork_choice",
+    "fork_scores",
+    "fork_num_candidates",
+    "fork_dead_end",
+    "fork_turn_back",
+    "fork_known",
+)
+
+
+def _to_odom(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Robot-frame points (..., 2) at odometry pose → odometry (start) frame."""
+    return move_points(points, pose, np.zeros(3))
+
+
+def _to_robot(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    return move_points(points, np.zeros(3), pose)
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance (n,) from each point to a polyline (m >= 2, 2)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    l2 = np.maximum((ab * ab).sum(-1), 1e-12)
+    ap = points[:, None, :] - a[None]
+    t = np.clip((ap * ab[None]).sum(-1) / l2[None], 0.0, 1.0)
+    d = ap - t[..., None] * ab[None]
+    return np.sqrt((d * d).sum(-1)).min(axis=1)
+
+
+def _extend(line: np.ndarray, length_m: float) -> np.ndarray:
+    """The polyline with a straight continuation of its last segment."""
+    tail = line[-1] - line[-2] if len(line) >= 2 else np.zeros(2)
+    n = np.linalg.norm(tail)
+    if n < 1e-9:
+        return line
+    return np.vstack([line, line[-1] + tail / n * length_m])
+
+
+def _length(line: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+
+
+def _resample(points: np.ndarray, k: int) -> np.ndarray:
+    from tr_forest.transforms.centerline import resample_polyline  # circular import otherwise
+
+    return resample_polyline(points, k)
+
+
+@dataclass
+class _State:
+    held: np.ndarray | None = None  # chosen branch, odometry frame (K, 2)
+    pending: int = -1  # slot proposed for a switch
+    pending_count: int = 0
+    lost_count: int = 0  # fresh frames on which the held branch was not among the candidates
+    dead_count: int = 0
+    fork_point: np.ndarray | None = None  # odometry frame (2,)
+    others: list = field(default_factory=list)  # branches not taken at the last fork, odometry frame
+    rejected: list = field(default_factory=list)  # dead-end branches, odometry frame
+    turn_back: np.ndarray | None = None  # path being driven back, odometry frame
+    turn_back_branch: np.ndarray | None = None  # the branch taken after the turn-back, odometry frame
+
+
+class ForkDecider:
+    """The per-env rule of :class:`ForkChoice` on numpy arrays (one env; parameters as there)."""
+
+    def __init__(
+        self,
+        camera: CameraModel | None = None,
+        *,
+        switch_margin: float = 0.3,
+        switch_frames: int = 3,
+        hold_frames: int = 8,
+        match_max_m: float = 1.0,
+        dead_end_range_m: float = 4.0,
+        dead_end_goal_margin_m: float = 1.5,
+        dead_end_frames: int = 4,
+        dead_end_border_px: float = 12.0,
+        fork_reached_m: float = 0.6,
+        stitch_m: float = 0.4,
+        max_range_m: float = 5.0,
+    ):
+        if not 0.0 <= switch_margin <= 2.0:
+            raise ValueError(f"switch_margin must be in [0, 2], got {switch_margin!r}")
+        for name, value in (("switch_frames", switch_frames), ("hold_frames", hold_frames),
+                            ("dead_end_frames", dead_end_frames)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        for name, value in (("match_max_m", match_max_m), ("dead_end_range_m", dead_end_range_m),
+                            ("fork_reached_m", fork_reached_m), ("max_range_m", max_range_m)):
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        self.camera = camera
+        self.switch_margin, self.switch_frames = float(switch_margin), int(switch_frames)
+        self.hold_frames = int(hold_frames)
+        self.match_max_m = float(match_max_m)
+        self.dead_end_range_m, self.dead_end_goal_margin_m = float(dead_end_range_m), float(dead_end_goal_margin_m)
+        self.dead_end_frames, self.dead_end_border_px = int(dead_end_frames), float(dead_end_border_px)
+        self.fork_reached_m, self.max_range_m = float(fork_reached_m), float(max_range_m)
+        self.stitch_m = float(stitch_m)
+        self.state = _State()
+
+    def reset(self) -> None:
+        self.state = _State()
+
+    # -------------------------------------------------------------- pieces
+    @staticmethod
+    def scores(branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+        out = np.full(len(branches), -2.0)
+        gn = np.linalg.norm(goal_rel)
+        for b in np.nonzero(valid)[0]:
+            line = branches[b]
+            end = line[-1]
+            if gn < 1e-6:
+                out[b] = 0.0
+                continue
+            g = goal_rel / gn
+            c1 = float(end @ g / max(np.linalg.norm(end), 1e-9))
+            tail = line[-1] - line[max(len(line) - 5, 0)]
+            to_goal = goal_rel - end
+            c2 = float(tail @ to_goal / max(np.linalg.norm(tail) * np.linalg.norm(to_goal), 1e-9))
+            out[b] = 0.5 * (c1 + c2)
+        return out
+
+    def _match(self, branches_odom: list[np.ndarray], reference: np.ndarray) -> tuple[int, float]:
+        """Index of the candidate nearest ``reference`` (odometry frame) and its distance."""
+        ref = _extend(reference, 3.0)
+        best, best_d = -1, np.inf
+        for i, line in enumerate(branches_odom):
+            far = line[len(line) // 2 :]
+            d = float(_polyline_distance(far, ref).mean())
+            if d < best_d:
+                best, best_d = i, d
+        return best, best_d
+
+    def _stitch(self, line: np.ndarray, held_robot: np.ndarray) -> np.ndarray:
+        """A candidate whose near end starts away from the robot (at a fork the stem between the robot and the
+        junction is often not measured, and the arm's near end is extrapolated the wrong way) gets the held
+        branch's near part up to where the candidate joins it."""
+        from tr_forest.transforms.centerline import trim_to_foot
+
+        k = len(line)
+        if np.linalg.norm(line[0]) < self.stitch_m:
+            return line
+        held = trim_to_foot(held_robot)
+        if len(held) < 2 or np.linalg.norm(held[0]) > self.stitch_m:
+            return line
+        d = _polyline_distance(line, held)
+        joins = np.nonzero(d < 0.5 * self.stitch_m)[0]
+        if len(joins) == 0:
+            return line
+        # the start of the last run of points on the held branch: where the candidate joins it (and, for the
+        # held branch itself, stays on it)
+        j = int(joins[-1])
+        while j > 0 and d[j - 1] < 0.5 * self.stitch_m:
+            j -= 1
+        j = min(j, k - 2)
+        stem = held[: int(np.argmin(np.linalg.norm(held - line[j], axis=1))) + 1]
+        return _resample(np.vstack([stem, line[j:]]), k)
+
+    def _end_inside_image(self, end: np.ndarray) -> bool:
+        if self.camera is None:
+            return True
+        uv, in_front = self.camera.project(np.array([[end[0], end[1], 0.0]]))
+        if not in_front[0]:
+            return False
+        u, v = uv[0]
+        m = self.dead_end_border_px
+        return m <= u <= self.camera.width_px - m and m <= v <= self.camera.height_px - m
+
+    # -------------------------------------------------------------- step
+    def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
+             goal_rel: np.ndarray, odom: np.ndarray) -> dict:
+        """One control step. ``branches`` (N, K, 2) robot frame, ``valid`` (N,). Returns the outputs as a dict."""
+        st = self.state
+        k = branches.shape[1]
+        valid = valid.copy() & bool(centerline_valid)
+        if st.held is not None and st.turn_back is None:
+            branches = branches.copy()
+            held_robot = _to_robot(st.held, odom)
+            for b in np.nonzero(valid)[0]:
+                branches[b] = self._stitch(branches[b].astype(np.float64), held_robot)
+        scores = self.scores(branches, valid, goal_rel)
+        slots = [int(b) for b in np.nonzero(valid)[0]]
+        odom_lines = {b: _to_odom(branches[b].astype(np.float64), odom) for b in slots}
+        # drop candidates that match a rejected (dead-end) branch
+        for rej in st.rejected:
+            for b in list(slots):
+                far = odom_lines[b][k // 2 :]
+                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5 * self.match_max_m:
+                    slots.remove(b)
+        out = {"choice": -1, "scores": scores, "num": len(slots), "dead_end": False, "turn_back": False,
+               "centerline": None, "valid": False}
+
+        # ---- driving back to the last fork
+        if st.turn_back is not None:
+            if np.linalg.norm(odom[:2] - st.fork_point) < self.fork_reached_m:
+                st.held = _resample(st.turn_back_branch, k)
+                st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+            else:
+                path = _to_robot(st.turn_back, odom)
+                from tr_forest.transforms.centerline import trim_to_foot
+
+                # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
+                out.update(centerline=_resample(trim_to_foot(path), k), valid=True, turn_back=True)
+                return out
+
+        if not slots:
+            st.pending_count = 0
+            if st.held is not None:
+                held_robot = _to_robot(st.held, odom)
+                if held_robot[:, 0].max() > 0.3:  # something of it still ahead: keep following it
+                    out.update(centerline=held_robot.astype(np.float32), valid=bool(centerline_valid))
+            return out
+
+        # ---- hysteresis
+        lines = [odom_lines[b] for b in slots]
+        best = slots[int(np.argmax([scores[b] for b in slots]))]
+        held_slot = -1
+        if st.held is not None:
+            i, d = self._match(lines, st.held)
+            if d <= self.match_max_m:
+                held_slot = slots[i]
+        if held_slot < 0 and st.held is not None and st.lost_count < self.hold_frames:
+            held_robot = _to_robot(st.held, odom)
+            if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0:
+                # the held branch is not among the candidates (a poor view: merged, cut, occluded): keep it,
+                # moved by odometry, for a few frames rather than jump to whatever is in view
+                if fresh:
+                    st.lost_count += 1
+                out.update(centerline=held_robot.astype(np.float32), valid=True)
+                return out
+        st.lost_count = 0
+        if held_slot < 0:
+            chosen = best
+            st.pending, st.pending_count = -1, 0
+        elif best != held_slot and scores[best] > scores[held_slot] + self.switch_margin:
+            if fresh:
+                st.pending_count = st.pending_count + 1 if st.pending == best else 1
+                st.pending = best
+            chosen = best if st.pending_count >= self.switch_frames else held_slot
+            if chosen == best:
+                st.pending, st.pending_count = -1, 0
+        else:
+            chosen = held_slot
+            st.pending, st.pending_count = -1, 0
+        st.held = odom_lines[chosen]
+        out.update(choice=chosen, centerline=branches[chosen].astype(np.float32), valid=True)
+
+        # ---- fork memory
+        if len(slots) >= 2:
+            chosen_line = odom_lines[chosen]
+            others = [odom_lines[b] for b in slots if b != chosen]
+            # the fork point: the last point of the chosen branch still within a trail width of every other one
+            near = np.min([_polyline_distance(chosen_line, o) for o in others], axis=0)
+            parted = np.nonzero(near > 0.5)[0]
+            j = max(int(parted[0]) - 1, 0) if len(parted) else len(chosen_line) - 1
+            st.fork_point = chosen_line[j].copy()
+            st.others = [o[np.argmin(np.linalg.norm(o - chosen_line[j], axis=1)) :] for o in others]
+            st.dead_count = 0
+            return out
+
+        # ---- dead end: one candidate, ending short of the goal, its end well inside the image
+        line = branches[chosen].astype(np.float64)
+        end = line[-1]
+        end_range = float(np.linalg.norm(end))
+        goal_dist = float(np.linalg.norm(goal_rel))
+        ends_short = (end_range < min(self.dead_end_range_m, self.max_range_m - 0.5)
+                      and goal_dist > end_range + self.dead_end_goal_margin_m and self._end_inside_image(end))
+        if not ends_short:
+            st.dead_count = 0
+            return out
+        if fresh:
+            st.dead_count += 1
+        if st.dead_count < self.dead_end_frames:
+            return out
+        out["dead_end"] = True
+        st.dead_count = 0
+        if st.fork_point is None or not st.others:
+            return out
+        st.rejected.append(odom_lines[chosen])
+        other = st.others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
+                                         for o in st.others]))]
+        here = odom[:2][None]
+        back = np.vstack([here, st.fork_point[None], other])
+        st.turn_back = _resample(back, max(4 * k, 40))
+        st.turn_back_branch = other
+        st.held = None
+        path = _to_robot(st.turn_back, odom)
+        out.update(centerline=_resample(path, k).astype(np.float32), valid=True, turn_back=True, choice=-1)
+        return out
+
+
+class ForkChoice(Transform):
+    """Choose the branch at forks, hold it through the fork, turn back from dead ends (see the module doc).
+
+    Place it after :class:`~tr_forest.transforms.CenterlineCarryOver` (or ``TrailCenterline``) and before
+    ``TrailFeatures``. Parameters (default, unit: effect):
+
+    * ``camera`` (None → ``parent.base_env.camera``): to tell a trail that ends from one that leaves the image.
+    * ``switch_margin`` (0.3): how much better (goal score) another candidate must be to replace the held one.
+    * ``switch_frames`` (3 fresh frames): on how many consecutive frames it must be, for the switch to happen.
+    * ``hold_frames`` (8 fresh frames): while no candidate matches the held branch (a merged, cut or occluded
+      view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate
+      is taken instead.
+    * ``match_max_m`` (1.0 m): a candidate farther than this from the held branch is not the held branch.
+    * ``dead_end_range_m`` (4.0 m): a centerline whose far end is nearer than this may be a dead end ...
+    * ``dead_end_goal_margin_m`` (1.5 m): ... when the goal is at least this much farther than that end ...
+    * ``dead_end_border_px`` (12 px): ... and the end lies this far inside the image border ...
+    * ``dead_end_frames`` (4 fresh frames): ... on this many consecutive frames.
+    * ``fork_reached_m`` (0.6 m): the turn-back ends this close to the fork point.
+    * ``stitch_m`` (0.4 m): a candidate starting farther than this from the robot (at a fork, the stem before the
+      junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held
+      branch's near part where it meets it.
+    * ``max_range_m`` (5.0 m): ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end).
+    * ``enabled`` (True): False passes everything through (the extractor's per-frame goal choice, no memory).
+    """
+
+    OUT_KEYS = ("centerline", "centerline_valid", *FORK_KEYS)
+
+    def __init__(self, camera: CameraModel | None = None, *, enabled: bool = True, odom_key: str = "odom",
+                 goal_key: str = "goal_rel", **decider_kwargs):
+        if not isinstance(enabled, bool):
+            raise ValueError(f"enabled must be a bool, got {enabled!r}")  # noqa: TRY004
+        super().__init__(in_keys=["centerline_branches", "centerline_branches_valid", "centerline_valid",
+                                  odom_key, goal_key], out_keys=list(self.OUT_KEYS))
+        ForkDecider(camera, **decider_kwargs)  # validate now
+        self._camera, self._kwargs = camera, dict(decider_kwargs)
+        self.enabled, self.odom_key, self.goal_key = enabled, odom_key, goal_key
+        self._deciders: list[ForkDecider] = []
+
+    def _new_decider(self) -> ForkDecider:
+        camera = self._camera
+        if camera is None:
+            camera = base_env_attribute(self, "camera")
+        return ForkDecider(camera if isinstance(camera, CameraModel) else None, **self._kwargs)
+
+    def _process(self, td: TensorDictBase, reset: np.ndarray | None) -> TensorDictBase:
+        branches_t = td.get("centerline_branches")
+        batch_shape = branches_t.shape[:-3]
+        nb, k = branches_t.shape[-3], branches_t.shape[-2]
+        n = int(np.prod(tuple(batch_shape))) if len(batch_shape) else 1
+        if len(self._deciders) != n:
+            self._deciders = [self._new_decider() for _ in range(n)]
+        branches = branches_t.reshape(n, nb, k, 2).cpu().numpy()
+        bvalid = td.get("centerline_branches_valid").reshape(n, nb).cpu().numpy()
+        cvalid = td.get("centerline_valid").reshape(n).cpu().numpy()
+        centerline = td.get("centerline").reshape(n, k, 2).cpu().numpy().copy()
+        age = td.get("centerline_age", None)
+        fresh = (age.reshape(n).cpu().numpy() == 0) if age is not None else np.ones(n, bool)
+        goal = td.get(self.goal_key).reshape(n, 2).cpu().numpy().astype(np.float64)
+        odom = td.get(self.odom_key).reshape(n, 3).cpu().numpy().astype(np.float64)
+        choice = np.full(n, -1, np.int64)
+        scores = np.full((n, nb), -2.0, np.float32)
+        num = np.zeros(n, np.int64)
+        dead, back, known = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        valid = cvalid.copy()
+        for e in range(n):
+            dec = self._deciders[e]
+            if reset is not None:
+                if not reset[e]:
+                    continue
+                dec.reset()
+            if not self.enabled:
+                choice[e] = 0 if cvalid[e] else -1
+                scores[e] = dec.scores(branches[e], bvalid[e] & cvalid[e], goal[e])
+                num[e] = int((bvalid[e] & cvalid[e]).sum())
+                continue
+            o = dec.step(branches[e], bvalid[e], bool(cvalid[e]), bool(fresh[e]), goal[e], odom[e])
+            choice[e], scores[e], num[e] = o["choice"], o["scores"], o["num"]
+            dead[e], back[e] = o["dead_end"], o["turn_back"]
+            known[e] = dec.state.fork_point is not None and bool(dec.state.others)
+            if o["centerline"] is not None:
+                centerline[e], valid[e] = o["centerline"], o["valid"]
+        dev = branches_t.device
+
+        def put(key, value, dtype, shape):
+            td.set(key, torch.as_tensor(value, dtype=dtype, device=dev).reshape(*batch_shape, *shape))
+
+        put("centerline", centerline, torch.float32, (k, 2))
+        put("centerline_valid", valid, torch.bool, (1,))
+        put("fork_choice", choice, torch.int64, (1,))
+        put("fork_scores", scores, torch.float32, (nb,))
+        put("fork_num_candidates", num, torch.int64, (1,))
+        put("fork_dead_end", dead, torch.bool, (1,))
+        put("fork_turn_back", back, torch.bool, (1,))
+        put("fork_known", known, torch.bool, (1,))
+        return td
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._process(next_tensordict, reset=None)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch_shape = tensordict_reset.get("centerline_branches").shape[:-3]
+        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, batch_shape))
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        need = ["centerline_branches", "centerline_branches_valid", "centerline_valid", self.odom_key, self.goal_key]
+        missing = [key for key in need if key not in observation_spec.keys(True)]
+        if missing:
+            raise KeyError(f"ForkChoice needs {missing} in the observation spec (put it after TrailCenterline)")
+        b, dev = observation_spec.shape, observation_spec.device
+        nb = observation_spec["centerline_branches"].shape[-3]
+        observation_spec["fork_choice"] = Bounded(low=-1, high=nb - 1, shape=(*b, 1), dtype=torch.int64, device=dev)
+        observation_spec["fork_scores"] = Unbounded(shape=(*b, nb), dtype=torch.float32, device=dev)
+        observation_spec["fork_num_candidates"] = Bounded(low=0, high=nb, shape=(*b, 1), dtype=torch.int64,
+                                                          device=dev)
+        for key in ("fork_dead_end", "fork_turn_back", "fork_known"):
+            observation_spec[key] = Binary(n=1, shape=(*b, 1), dtype=torch.bool, device=dev)
+        return observation_spec
