@@ -254,3 +254,70 @@ def test_move_points_is_the_inverse_odometry_delta():
     pts = np.array([[1.0, 0.0], [2.0, 1.0]])
     moved = move_points(pts, np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, np.pi / 2]))
     np.testing.assert_allclose(moved, [[0.0, 0.0], [1.0, -1.0]], atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------------- rugged trails
+def _ground_of_pixels():
+    h, w = CAM.height_px, CAM.width_px
+    v, u = np.mgrid[0:h, 0:w]
+    ground, valid = CAM.pixels_to_ground(np.column_stack([u.ravel() + 0.5, v.ravel() + 0.5]))
+    return ground.reshape(h, w, 2), valid.reshape(h, w)
+
+
+def _within(points: np.ndarray, truth: np.ndarray, max_range_m: float = 4.0) -> float:
+    near = np.linalg.norm(points, axis=1) <= max_range_m
+    return float(errors_m(points[near], truth).max())
+
+
+def test_bite_out_of_one_edge_stays_within_10cm(extractor):
+    """A notch (a rock or a log end) eats 40 % of the trail width out of its left edge, 2.5 m ahead."""
+    truth = trail(radius_m=6.0)
+    half = 0.6
+    mask = render_trail_mask(CAM, [truth], half)
+    ground, valid = _ground_of_pixels()
+    at = truth[np.argmin(np.abs(truth[:, 0] - 2.5))]
+    centre = at + np.array([0.0, half])  # on the left edge
+    mask &= ~(valid & (np.linalg.norm(ground - centre, axis=-1) < 0.5 * half / 0.6 * 0.8))
+    r = extractor(mask)
+    assert r.valid
+    assert _within(r.centerline, truth) < 0.10
+    _, lateral, _, _ = trail_geometry(r.centerline, (1.0,), 1.0)
+    assert abs(lateral) < 0.10
+
+
+def test_one_edge_out_of_view_stays_within_10cm():
+    """A wide trail (2.2 m) offset to the left: its left edge stays out of view near the robot; the centerline is
+    the seen right edge plus the half width measured where both edges are in view (and in earlier frames)."""
+    truth = trail(offset_m=0.7)
+    half = 1.1
+    mask = render_trail_mask(CAM, [truth], half)
+    t = TrailCenterline(CAM)
+    zeros = np.zeros(3)
+    td = t._reset(TensorDict({}, batch_size=[]), _frame(mask, True, zeros))
+    for _ in range(3):
+        td = t._call(_frame(mask, True, zeros))
+    line = td["centerline"].numpy()
+    assert td["centerline_valid"].item()
+    assert _within(line, truth) < 0.10
+    _, lateral, _, _ = trail_geometry(line, (1.0,), 1.0)
+    assert abs(lateral + 0.7) < 0.10
+
+
+def test_trunk_across_the_trail_stays_within_10cm():
+    """A fallen trunk lies across the trail 2 m ahead and hides 0.6 m of it (a band across the image); the frame
+    before it (no trunk) gives the trail's width."""
+    truth = trail(radius_m=-8.0)
+    half = 0.6
+    clean = render_trail_mask(CAM, [truth], half)
+    ground, valid = _ground_of_pixels()
+    occluded = clean & ~(valid & (ground[..., 0] > 2.0) & (ground[..., 0] < 2.6))
+    t = TrailCenterline(CAM)
+    zeros = np.zeros(3)
+    td = t._reset(TensorDict({}, batch_size=[]), _frame(clean, True, zeros))
+    td = t._call(_frame(occluded, True, zeros))
+    line = td["centerline"].numpy()
+    assert td["centerline_valid"].item()
+    assert np.linalg.norm(line[-1]) > 1.8  # it reaches the trunk
+    assert _within(line, truth) < 0.10
+    _, lateral, _, _ = trail_geometry(line, (1.0,), 1.0)
+    assert abs(lateral) < 0.10

@@ -97,7 +97,8 @@ class CenterlineCarryOver(Transform):
     Placed right after :class:`~tr_forest.transforms.TrailCenterline`. On each step, per env:
 
     * a **fresh measurement** (``centerline_valid`` and ``centerline_age == 0``) is stored with the current
-      ``odom`` pose and passed through unchanged;
+      ``odom`` pose and passed through, its near part (``smoothing_m``) smoothed with the previous measurement
+      moved by odometry;
     * otherwise (a stale camera frame, or a fresh frame where no trail was found) the stored centerline and
       branches are moved into the current robot frame by the odometry delta, cut at the robot's foot and resampled
       (so point 0 stays the foot), and written with ``centerline_valid`` True and ``centerline_age`` = steps since the
@@ -109,6 +110,9 @@ class CenterlineCarryOver(Transform):
 
     * ``max_age_steps`` (10 control steps, 1 s at 10 Hz): oldest centerline still trusted. Longer bridges longer
       occlusions but lets odometry drift and trail changes (a fork appearing) go unseen longer.
+    * ``smoothing_m`` (1.5 m) / ``smoothing_gain`` (0.4) / ``outlier_m`` (0.4 m): temporal smoothing of a fresh
+      measurement's near part with the previous one moved by odometry (see ``_smooth``); ``smoothing_m=0``
+      turns it off (a fresh measurement then passes through unchanged).
     * ``enabled`` (True): False passes everything through (the "no memory" ablation), leaving the age written by
       ``TrailCenterline`` (steps since its camera frame).
     * ``odom_key`` ("odom"): odometry pose (x, y, theta) in the start frame.
@@ -120,13 +124,20 @@ class CenterlineCarryOver(Transform):
 
     KEYS = CENTERLINE_KEYS
 
-    def __init__(self, max_age_steps: int = 10, *, enabled: bool = True, odom_key: str = "odom"):
+    def __init__(self, max_age_steps: int = 10, *, enabled: bool = True, odom_key: str = "odom",
+                 smoothing_m: float = 1.5, smoothing_gain: float = 0.4, outlier_m: float = 0.4):
         if isinstance(max_age_steps, bool) or not isinstance(max_age_steps, (int, np.integer)) or max_age_steps < 0:
             raise ValueError(f"max_age_steps must be an integer >= 0, got {max_age_steps!r}")
         if not isinstance(enabled, bool):
             raise ValueError(f"enabled must be a bool, got {enabled!r}")  # noqa: TRY004 - config errors are ValueErrors
         super().__init__(in_keys=[*self.KEYS, odom_key], out_keys=list(self.KEYS))
+        for name, value in (("smoothing_m", smoothing_m), ("outlier_m", outlier_m)):
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not (isinstance(smoothing_gain, (int, float)) and 0.0 < smoothing_gain <= 1.0):
+            raise ValueError(f"smoothing_gain must be in (0, 1], got {smoothing_gain!r}")
         self.max_age_steps = int(max_age_steps)
+        self.smoothing_m, self.smoothing_gain, self.outlier_m = float(smoothing_m), float(smoothing_gain), float(outlier_m)
         self.enabled = enabled
         self.odom_key = odom_key
         self._memory: list[_Memory | None] = []
@@ -159,6 +170,9 @@ class CenterlineCarryOver(Transform):
                     continue  # TorchRL keeps this env's current values
                 self._memory[k], self._since_valid[k] = None, 0.0
             if valid[k] and age[k] == 0:
+                memory = self._memory[k]
+                if self.smoothing_m > 0 and memory is not None and memory.age + 1 <= self.max_age_steps:
+                    branches[k] = self._smooth(branches[k], branches_valid[k], memory, odom[k])
                 self._memory[k] = _Memory(branches[k].copy(), branches_valid[k].copy(), float(half_width[k]), odom[k])
                 self._since_valid[k] = 0.0
                 continue
@@ -201,6 +215,37 @@ class CenterlineCarryOver(Transform):
         )
         td.set("centerline_age", torch.as_tensor(age, dtype=torch.float32, device=device).reshape(*batch_shape, 1))
         return td
+
+    def _smooth(self, branches: np.ndarray, branches_valid: np.ndarray, memory: _Memory, pose: np.ndarray):
+        """Temporal smoothing of the near part of a fresh measurement with the previous one, moved by odometry.
+
+        Near the robot the trail is seen worst (the first ~0.5 m never, and on wide trails both edges leave the
+        view): there the centerline is extrapolated, or measured from one edge and a half width, while the previous
+        frame saw the same ground from farther back. Points within ``smoothing_m`` of arc length from the robot are
+        blended: ``new + (1 - a) * (old - new)`` with ``a`` ramping from ``smoothing_gain`` at the robot to 1 at
+        ``smoothing_m``; where the two differ by more than ``outlier_m`` the old point is trusted more (``a``
+        halved), since a one-frame jump of the near trail is a perception error, not motion."""
+        from tr_forest.transforms.centerline import arc_length, resample_polyline, trim_to_foot
+
+        old_line = trim_to_foot(move_points(memory.branches[0].astype(np.float64), memory.pose, pose))
+        if len(old_line) < 2 or arc_length(old_line)[-1] < self.smoothing_m:
+            return branches
+        num_points = branches.shape[1]
+        s_old = arc_length(old_line)
+        out = branches.copy()
+        for b in np.nonzero(branches_valid)[0]:
+            new = branches[b].astype(np.float64)
+            s = arc_length(new)
+            near = s < self.smoothing_m
+            if near.sum() < 2:
+                continue
+            old = np.column_stack([np.interp(s[near], s_old, old_line[:, 0]), np.interp(s[near], s_old, old_line[:, 1])])
+            a = self.smoothing_gain + (1.0 - self.smoothing_gain) * s[near] / self.smoothing_m
+            jump = np.linalg.norm(old - new[near], axis=1) > self.outlier_m
+            a = np.where(jump, 0.5 * a, a)
+            new[near] = a[:, None] * new[near] + (1.0 - a[:, None]) * old
+            out[b] = resample_polyline(trim_to_foot(new), num_points)
+        return out
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._process(next_tensordict, reset=None)

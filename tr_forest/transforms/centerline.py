@@ -278,6 +278,14 @@ _NEIGHBOURS = ((0, 1, 1.0), (1, -1, np.sqrt(2.0)), (1, 0, 1.0), (1, 1, np.sqrt(2
 # The trimmed skeleton stops about a half width short of where the trail enters the view; probing goes on this far
 # towards the robot along its tangent, so the measured centerline reaches the bottom of the image.
 _NEAR_PROBE_M = 1.0
+# RMS smoothing of the spline through the first-pass centres whose normals the second pass probes along.
+_REFIT_RMS_M = 0.15
+# The second pass runs when at least this fraction of the first pass's centres came from one seen edge (the
+# case a tilted normal spoils; two-edge midpoints hardly depend on it).
+_SECOND_PASS_ONE_EDGE = 0.25
+# A bite must take at least this much (m) off the local half width: smaller dents are measurement noise (far image
+# rows are tens of centimetres deep on the ground).
+_MIN_BITE_M = 0.08
 # Edges farther than this from the probe point are not looked for (wider than any trail of the maps).
 _MAX_PROBE_M = 3.0
 
@@ -303,6 +311,11 @@ class CenterlineExtractor:
         max_extension_m: float = 1.5,
         near_curvature_window_m: float = 1.5,
         max_abs_curvature: float = 0.5,
+        narrow_ratio: float = 0.7,
+        outlier_m: float = 0.05,
+        bite_window_m: float = 0.75,
+        bite_ratio: float = 0.9,
+        second_pass: bool = True,
     ):
         _check_int("num_points", num_points, 2)
         _check_int("max_branches", max_branches, 1)
@@ -324,6 +337,10 @@ class CenterlineExtractor:
             ("spline_rms_m", spline_rms_m),
             ("max_extension_m", max_extension_m),
             ("max_abs_curvature", max_abs_curvature),
+            ("narrow_ratio", narrow_ratio),
+            ("outlier_m", outlier_m),
+            ("bite_window_m", bite_window_m),
+            ("bite_ratio", bite_ratio),
         ):
             _check_non_negative(name, value)
         _check_positive("near_curvature_window_m", near_curvature_window_m)
@@ -341,6 +358,10 @@ class CenterlineExtractor:
         self.max_extension_m = float(max_extension_m)
         self.near_curvature_window_m = float(near_curvature_window_m)
         self.max_abs_curvature = float(max_abs_curvature)
+        self.narrow_ratio = float(narrow_ratio)
+        self.outlier_m = float(outlier_m)
+        self.bite_window_m, self.bite_ratio = float(bite_window_m), float(bite_ratio)
+        self.second_pass = bool(second_pass)
         self._probe_steps = int(np.ceil(_MAX_PROBE_M / (0.5 * resolution_m)))
 
     # -------------------------------------------------------------- steps
@@ -462,26 +483,15 @@ class CenterlineExtractor:
         edge_seen = exits & seen[rows, first_out]
         return dist, edge_seen
 
-    def fit(
-        self, path: np.ndarray, region: np.ndarray, half_width_guess: float
-    ) -> tuple[np.ndarray, float, bool] | None:
-        """Skeleton path (robot outwards) → smooth polyline from the robot's foot to the far end, or None.
-
-        Step 4 and 5 of the module doc: probe the edges from a stiff spline of the skeleton path, fit the measured
-        centres, extend the near end back to the robot. Returns (curve, half width, whether the half width was
-        measured between two seen edges)."""
-        path = _cut_near_kink(path)
-        s = arc_length(path)
-        keep = np.concatenate([[True], np.diff(s) > 1e-9])
-        path, s = path[keep], s[keep]
-        if s[-1] < self.min_length_m or len(path) < 4:
-            return None
+    def _centres(self, tck, length: float, region: np.ndarray, half_width_guess: float,
+                 half_width_prior: float | None, near_probe_m: float = _NEAR_PROBE_M):
+        """Probe the edges along the normals of the spline ``tck`` (arc length 0 .. ``length``) and return the
+        measured centres, their arc lengths, the half width and whether it was measured: (centres, sc, w,
+        measured), or None."""
         res = self.grid.resolution_m
-        # first guess: a stiff spline through the skeleton (skeleton cells wobble by a cell or two)
-        tck, _ = splprep(path.T, u=s, k=3, s=len(path) * (2 * res) ** 2, quiet=1)
         spacing = 2 * res
-        u = np.arange(-_NEAR_PROBE_M, s[-1] + 1e-9, spacing)
-        inner = np.clip(u, 0.0, s[-1])
+        u = np.arange(-near_probe_m, length + 1e-9, spacing)
+        inner = np.clip(u, 0.0, length)
         pts = np.column_stack(splev(inner, tck))
         tang = np.column_stack(splev(inner, tck, der=1))
         tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
@@ -500,6 +510,10 @@ class CenterlineExtractor:
         two_sided = 0.5 * (d_left + d_right)
         measured = both.sum() >= 3
         w = float(np.median(two_sided[both])) if measured else half_width_guess
+        if measured and half_width_prior is not None and w < self.narrow_ratio * half_width_prior:
+            # Much narrower than the trail was measured in earlier frames: an occluder (a log, a trunk, a rock)
+            # cuts the region and its boundary looks like a trail edge. Keep the earlier width.
+            w, measured = half_width_prior, False
         if w <= 0.0:
             return None
         # Consistency with the width: where the edges are farther apart than 1.5 half widths from the centre (a
@@ -507,12 +521,29 @@ class CenterlineExtractor:
         # to where the other side leaves the view; if that makes it much wider than 2 w, the region there is not
         # this trail (a wide patch whose other edges are out of view) and the point is not used either.
         regular = both & (two_sided < 1.5 * w)
+        # Much narrower than the trail here: one of the two "edges" is a bite out of the trail or the boundary of an
+        # occluder (a log, a rock, a trunk's shadow in the view). Both only ever make the trail look narrower, so
+        # the farther edge is the real one: the centre is one half width inside it.
+        # Compared with the local width (a high percentile over a window along the trail, so a bite shorter than
+        # the window does not lower it; natural width changes are slow), not only the median.
+        w_local = np.full(len(pts), w)
+        if regular.sum() >= 3:
+            idx = np.nonzero(regular)[0]  # forks and widenings (already not regular) must not inflate it
+            window = max(3, int(round(2 * self.bite_window_m / spacing)) | 1)
+            w_local[idx] = ndimage.percentile_filter(two_sided[idx], 80, size=window, mode="nearest")
+            w_local = np.minimum(w_local, 1.15 * w)  # junctions, where arms part, are wider still
+        narrow = regular & ((two_sided < self.narrow_ratio * w) | (two_sided < np.minimum(self.bite_ratio * w_local, w_local - _MIN_BITE_M)))
+        regular &= ~narrow
         left_only = seen_left & ~seen_right & (d_left + d_right < 2.5 * w)
         right_only = seen_right & ~seen_left & (d_left + d_right < 2.5 * w)
         offset = np.full(len(pts), np.nan)
         offset[regular] = 0.5 * (d_left[regular] - d_right[regular])
         offset[left_only] = d_left[left_only] - w
         offset[right_only] = w - d_right[right_only]
+        far_left = narrow & (d_left >= d_right)
+        far_right = narrow & (d_left < d_right)
+        offset[far_left] = d_left[far_left] - w_local[far_left]
+        offset[far_right] = w_local[far_right] - d_right[far_right]
         use = np.isfinite(offset)
         if use.sum() < 4:
             return None
@@ -522,6 +553,56 @@ class CenterlineExtractor:
         centres, sc = centres[keep], sc[keep]
         if len(centres) < 4 or sc[-1] < self.min_length_m:
             return None
+        if self.outlier_m > 0:
+            # Robust to holes and bites: measured centres beside a notch, a log end or an occluder's shadow are
+            # displaced sideways over a short stretch. A stiff spline through all of them hardly follows such a
+            # stretch; centres farther than outlier_m from it are dropped before the final fit.
+            stiff, _ = splprep(centres.T, u=sc, k=3, s=len(centres) * (2.0 * self.outlier_m) ** 2, quiet=1)
+            resid = np.linalg.norm(centres - np.column_stack(splev(sc, stiff)), axis=1)
+            inlier = resid <= max(self.outlier_m, 2.5 * float(np.median(resid)))
+            if inlier.sum() >= max(4, len(centres) // 2):
+                centres = centres[inlier]
+                sc = arc_length(centres)
+                keep = np.concatenate([[True], np.diff(sc) > 1e-6])
+                centres, sc = centres[keep], sc[keep]
+        return centres, sc, w, measured, float((left_only | right_only)[use].mean())
+
+    def fit(
+        self, path: np.ndarray, region: np.ndarray, half_width_guess: float, half_width_prior: float | None = None
+    ) -> tuple[np.ndarray, float, bool] | None:
+        """Skeleton path (robot outwards) → smooth polyline from the robot's foot to the far end, or None.
+
+        Step 4 and 5 of the module doc: probe the edges from a stiff spline of the skeleton path, fit the measured
+        centres, extend the near end back to the robot. Returns (curve, half width, whether the half width was
+        measured between two seen edges)."""
+        path = _cut_near_kink(path)
+        s = arc_length(path)
+        keep = np.concatenate([[True], np.diff(s) > 1e-9])
+        path, s = path[keep], s[keep]
+        if s[-1] < self.min_length_m or len(path) < 4:
+            return None
+        res = self.grid.resolution_m
+        # first guess: a stiff spline through the skeleton (skeleton cells wobble by a cell or two)
+        tck, _ = splprep(path.T, u=s, k=3, s=len(path) * (2 * res) ** 2, quiet=1)
+        found = self._centres(tck, float(s[-1]), region, half_width_guess, half_width_prior)
+        if found is None:
+            return None
+        # Second pass: probe again along the normals of a spline through the measured centres. The skeleton's
+        # normals are tilted where the skeleton bends (a wide trail cut by the edge of the view, a bite), and a
+        # tilted probe measures the edges too far away.
+        centres, sc, w, measured, one_edge = found
+        if not self.second_pass or one_edge < _SECOND_PASS_ONE_EDGE:
+            return self._finish(centres, sc, w, measured)
+        tck2, _ = splprep(centres.T, u=sc, k=3, s=len(centres) * _REFIT_RMS_M**2, quiet=1)
+        # (the first pass already reached towards the robot: no further extension)
+        again = self._centres(tck2, float(sc[-1]), region, half_width_guess, half_width_prior)
+        if again is not None:
+            centres, sc, w, measured = again[:4]
+        return self._finish(centres, sc, w, measured)
+
+    def _finish(self, centres: np.ndarray, sc: np.ndarray, w: float, measured: bool):
+        """Measured centres → the final smooth curve, extended back to the robot (step 5 of the module doc)."""
+        res = self.grid.resolution_m
         # Smoothing budget: the squared residuals may add up to n * rms^2, i.e. an RMS error of spline_rms_m,
         # about the quantisation of the grid.
         tck, _ = splprep(centres.T, u=sc, k=3, s=len(centres) * self.spline_rms_m**2, quiet=1)
@@ -552,7 +633,8 @@ class CenterlineExtractor:
         paths, half_width_guess = self.skeleton_paths(region)
         if half_width_prior_m is not None and half_width_prior_m > 0:
             half_width_guess = float(half_width_prior_m)
-        fits = [f for f in (self.fit(p, region, half_width_guess) for p in paths) if f is not None]
+        prior = float(half_width_prior_m) if half_width_prior_m is not None and half_width_prior_m > 0 else None
+        fits = [f for f in (self.fit(p, region, half_width_guess, prior) for p in paths) if f is not None]
         if not fits:
             return result
         curves = [f[0] for f in fits]
@@ -617,11 +699,23 @@ class TrailCenterline(Transform):
     * ``max_extension_m`` (1.5 m): longest extrapolation of the near end back to the robot.
     * ``near_curvature_window_m`` (1.5 m) / ``max_abs_curvature`` (0.5 1/m): the extrapolation follows the
       curvature of the first ``near_curvature_window_m`` of the fit, clipped to ``max_abs_curvature``.
+    * ``narrow_ratio`` (0.7): a two-edge half width below this fraction of the one measured in earlier frames is
+      taken for an occluder cutting the trail (a log, a trunk): the earlier width is used instead.
+    * ``bite_window_m`` (0.75 m) / ``bite_ratio`` (0.9): a two-edge width below ``bite_ratio`` times the local
+      width (80th percentile over +-``bite_window_m`` along the trail) is a bite or a notch: the centre is taken
+      one local half width inside the farther edge.
+    * ``second_pass`` (True): probe the edges a second time along the normals of a spline through the first
+      pass's centres (the skeleton's normals are tilted where it bends: wide trails cut by the view, bites).
+    * ``outlier_m`` (0.05 m): measured centres farther than this from a stiff spline through them (beside a bite,
+      a notch or an occluder) are dropped before the final fit; 0 keeps them all.
+    * ``width_smoothing`` (0.3): weight of a new two-edge half width in the running (exponential) average kept
+      across frames, the prior for one-edge frames and for ``narrow_ratio``; 1 keeps only the last measurement.
     * ``reuse_stale`` (True): when ``camera_fresh`` is False, reuse the last result instead of recomputing it from
       the same (stale) mask; ``centerline_age`` counts those steps either way.
 
     The transform keeps per-env state, cleared on reset for the envs being reset: the last result and its age, and
-    the last half width measured between two seen edges (the prior for frames where only one edge is in view).
+    the running average of the half widths measured between two seen edges (the prior for frames where only one
+    edge is in view, or where an occluder narrows the trail).
     Batched envs with leading dims are handled by looping over the envs.
     """
 
@@ -630,6 +724,7 @@ class TrailCenterline(Transform):
         camera: CameraModel | None = None,
         *,
         reuse_stale: bool = True,
+        width_smoothing: float = 0.3,
         mask_key: str = "trail_mask",
         goal_key: str = "goal_rel",
         camera_fresh_key: str = "camera_fresh",
@@ -646,6 +741,9 @@ class TrailCenterline(Transform):
         self.num_points = probe.num_points
         self.max_branches = probe.max_branches
         self.reuse_stale = bool(reuse_stale)
+        if not (isinstance(width_smoothing, (int, float)) and 0.0 < width_smoothing <= 1.0):
+            raise ValueError(f"width_smoothing must be in (0, 1], got {width_smoothing!r}")
+        self.width_smoothing = float(width_smoothing)
         self.mask_key, self.goal_key, self.camera_fresh_key = mask_key, goal_key, camera_fresh_key
         self._camera = camera
         self._extractor: CenterlineExtractor | None = None
@@ -698,7 +796,10 @@ class TrailCenterline(Transform):
                     masks[k], goals[k] if goals is not None else None, half_width_prior_m=self._width[k] or None
                 )
                 if result.half_width_measured:
-                    self._width[k] = result.half_width_m
+                    # smoothed over frames (the "known trail width" of one-edge frames and of narrowing occluders)
+                    w_old = self._width[k]
+                    self._width[k] = result.half_width_m if w_old <= 0 else (
+                        (1.0 - self.width_smoothing) * w_old + self.width_smoothing * result.half_width_m)
                 self._last[k] = result
                 self._age[k] = 0.0 if (fresh[k] or reset is not None) else self._age[k] + 1.0
             results.append(self._last[k])

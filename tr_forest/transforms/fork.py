@@ -28,16 +28,19 @@ Per env, each step:
 4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
    ``dead_end_range_m`` and nearer than the goal by ``dead_end_goal_margin_m``, and the end lies well inside the
    camera image (not at its border, where a trail merely leaves the view in a bend), on ``dead_end_frames``
-   consecutive fresh frames.
+   consecutive fresh frames, and the ground 0.4-1 m beyond the end is in view and not trail in ``trail_mask`` (at
+   a junction seen poorly the region goes on).
 5. **Turn back.** With a remembered fork, the written ``centerline`` becomes the path robot → fork point → the
    remembered other branch (odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and
    the dead-end branch is marked rejected (a candidate matching it is never chosen again). Pure Pursuit rotates in
    place towards that path (its ``turn_back_rotate_rad``), then follows it. The turn-back ends when the robot is
-   within ``fork_reached_m`` of the fork point: the other branch becomes the held one. Without a remembered fork a
-   dead end is only flagged.
+   ``fork_reached_m`` past the fork point along that path: the other branch becomes the held one (it is abandoned
+   after ``max_turn_back_steps`` or when the robot gets farther from the fork). Without a remembered fork a dead
+   end is only flagged.
 
 Keys read: ``centerline_branches`` [*B, N, K, 2], ``centerline_branches_valid`` [*B, N], ``centerline_valid``
-[*B, 1], ``centerline_age`` [*B, 1], ``goal_rel`` [*B, 2], ``odom`` [*B, 3]. Keys written:
+[*B, 1], ``centerline_age`` [*B, 1], ``goal_rel`` [*B, 2], ``odom`` [*B, 3], ``trail_mask`` [*B, H, W] (optional:
+the dead-end check). Keys written:
 
 ========================== ================= ==================================================================
 key                        shape / dtype     meaning
@@ -130,6 +133,9 @@ class _State:
     rejected: list = field(default_factory=list)  # dead-end branches, odometry frame
     turn_back: np.ndarray | None = None  # path being driven back, odometry frame
     turn_back_branch: np.ndarray | None = None  # the branch taken after the turn-back, odometry frame
+    turn_back_steps: int = 0
+    turn_back_fork_s: float = 0.0  # arc length of the fork point along the turn-back path
+    turn_back_best: float = np.inf  # nearest the robot came to the fork point during the turn-back
 
 
 class ForkDecider:
@@ -141,7 +147,7 @@ class ForkDecider:
         *,
         switch_margin: float = 0.3,
         switch_frames: int = 3,
-        hold_frames: int = 8,
+        hold_frames: int = 20,
         match_max_m: float = 1.0,
         dead_end_range_m: float = 4.0,
         dead_end_goal_margin_m: float = 1.5,
@@ -149,6 +155,7 @@ class ForkDecider:
         dead_end_border_px: float = 12.0,
         fork_reached_m: float = 0.6,
         stitch_m: float = 0.4,
+        max_turn_back_steps: int = 150,
         max_range_m: float = 5.0,
     ):
         if not 0.0 <= switch_margin <= 2.0:
@@ -169,6 +176,7 @@ class ForkDecider:
         self.dead_end_frames, self.dead_end_border_px = int(dead_end_frames), float(dead_end_border_px)
         self.fork_reached_m, self.max_range_m = float(fork_reached_m), float(max_range_m)
         self.stitch_m = float(stitch_m)
+        self.max_turn_back_steps = int(max_turn_back_steps)
         self.state = _State()
 
     def reset(self) -> None:
@@ -229,6 +237,25 @@ class ForkDecider:
         stem = held[: int(np.argmin(np.linalg.norm(held - line[j], axis=1))) + 1]
         return _resample(np.vstack([stem, line[j:]]), k)
 
+    def _nothing_beyond(self, line: np.ndarray, mask: np.ndarray | None) -> bool:
+        """The ground 0.4-1.0 m beyond the end of ``line`` (robot frame), straight on, is in view and not trail: the
+        trail really ends (at a junction seen poorly the region goes on)."""
+        if mask is None or self.camera is None:
+            return True
+        tail = line[-1] - line[max(len(line) - 4, 0)]
+        n = np.linalg.norm(tail)
+        if n < 1e-6:
+            return True
+        beyond = line[-1] + np.outer([0.4, 0.7, 1.0], tail / n)
+        uv, in_front = self.camera.project(np.column_stack([beyond, np.zeros(3)]))
+        h, w = mask.shape
+        if not in_front.all():
+            return False
+        u, v = uv[:, 0].astype(int), uv[:, 1].astype(int)
+        if (u < 1).any() or (u >= w - 1).any() or (v < 1).any() or (v >= h - 1).any():
+            return False
+        return not any(mask[vi - 1 : vi + 2, ui - 1 : ui + 2].any() for ui, vi in zip(u, v))
+
     def _end_inside_image(self, end: np.ndarray) -> bool:
         if self.camera is None:
             return True
@@ -241,7 +268,7 @@ class ForkDecider:
 
     # -------------------------------------------------------------- step
     def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
-             goal_rel: np.ndarray, odom: np.ndarray) -> dict:
+             goal_rel: np.ndarray, odom: np.ndarray, mask: np.ndarray | None = None) -> dict:
         """One control step. ``branches`` (N, K, 2) robot frame, ``valid`` (N,). Returns the outputs as a dict."""
         st = self.state
         k = branches.shape[1]
@@ -265,23 +292,37 @@ class ForkDecider:
 
         # ---- driving back to the last fork
         if st.turn_back is not None:
-            if np.linalg.norm(odom[:2] - st.fork_point) < self.fork_reached_m:
-                st.held = _resample(st.turn_back_branch, k)
+            st.turn_back_steps += 1
+            gap = float(np.linalg.norm(odom[:2] - st.fork_point))
+            st.turn_back_best = min(st.turn_back_best, gap)
+            if st.turn_back_steps > self.max_turn_back_steps or gap > st.turn_back_best + 1.0:
+                # not getting there (blocked, or the "fork" was not one): give up, follow what is in view
                 st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+                st.held = None
             else:
-                path = _to_robot(st.turn_back, odom)
-                from tr_forest.transforms.centerline import trim_to_foot
+                from tr_forest.transforms.centerline import arc_length, nearest_on_polyline, trim_to_foot
 
-                # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
-                out.update(centerline=_resample(trim_to_foot(path), k), valid=True, turn_back=True)
-                return out
+                path = _to_robot(st.turn_back, odom)
+                foot = nearest_on_polyline(path)
+                s_path = arc_length(path)
+                s_foot = s_path[foot[0]] + foot[1] * (s_path[foot[0] + 1] - s_path[foot[0]]) if foot else 0.0
+                if s_foot > st.turn_back_fork_s + self.fork_reached_m:
+                    # past the fork, on the other branch: follow it as the held branch
+                    st.held = _resample(st.turn_back_branch, k)
+                    st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+                else:
+                    # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
+                    out.update(centerline=_resample(trim_to_foot(path), k), valid=True, turn_back=True)
+                    return out
 
         if not slots:
             st.pending_count = 0
-            if st.held is not None:
+            if st.held is not None and st.lost_count < self.hold_frames:
                 held_robot = _to_robot(st.held, odom)
-                if held_robot[:, 0].max() > 0.3:  # something of it still ahead: keep following it
-                    out.update(centerline=held_robot.astype(np.float32), valid=bool(centerline_valid))
+                if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0:  # still ahead: keep following it
+                    if fresh:
+                        st.lost_count += 1
+                    out.update(centerline=held_robot.astype(np.float32), valid=True)
             return out
 
         # ---- hysteresis
@@ -337,7 +378,8 @@ class ForkDecider:
         end_range = float(np.linalg.norm(end))
         goal_dist = float(np.linalg.norm(goal_rel))
         ends_short = (end_range < min(self.dead_end_range_m, self.max_range_m - 0.5)
-                      and goal_dist > end_range + self.dead_end_goal_margin_m and self._end_inside_image(end))
+                      and goal_dist > end_range + self.dead_end_goal_margin_m and self._end_inside_image(end)
+                      and self._nothing_beyond(line, mask))
         if not ends_short:
             st.dead_count = 0
             return out
@@ -355,6 +397,8 @@ class ForkDecider:
         here = odom[:2][None]
         back = np.vstack([here, st.fork_point[None], other])
         st.turn_back = _resample(back, max(4 * k, 40))
+        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
+        st.turn_back_fork_s = float(np.linalg.norm(st.fork_point - odom[:2]))  # the first leg runs straight to it
         st.turn_back_branch = other
         st.held = None
         path = _to_robot(st.turn_back, odom)
@@ -371,7 +415,7 @@ class ForkChoice(Transform):
     * ``camera`` (None → ``parent.base_env.camera``): to tell a trail that ends from one that leaves the image.
     * ``switch_margin`` (0.3): how much better (goal score) another candidate must be to replace the held one.
     * ``switch_frames`` (3 fresh frames): on how many consecutive frames it must be, for the switch to happen.
-    * ``hold_frames`` (8 fresh frames): while no candidate matches the held branch (a merged, cut or occluded
+    * ``hold_frames`` (20 fresh frames): while no candidate matches the held branch (a merged, cut or occluded
       view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate
       is taken instead.
     * ``match_max_m`` (1.0 m): a candidate farther than this from the held branch is not the held branch.
@@ -379,10 +423,12 @@ class ForkChoice(Transform):
     * ``dead_end_goal_margin_m`` (1.5 m): ... when the goal is at least this much farther than that end ...
     * ``dead_end_border_px`` (12 px): ... and the end lies this far inside the image border ...
     * ``dead_end_frames`` (4 fresh frames): ... on this many consecutive frames.
-    * ``fork_reached_m`` (0.6 m): the turn-back ends this close to the fork point.
+    * ``fork_reached_m`` (0.6 m): the turn-back ends this far past the fork point, on the other branch.
     * ``stitch_m`` (0.4 m): a candidate starting farther than this from the robot (at a fork, the stem before the
       junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held
       branch's near part where it meets it.
+    * ``max_turn_back_steps`` (150 control steps): a turn-back that has not reached the fork by then, or that
+      has moved more than 1 m away from it again, is abandoned.
     * ``max_range_m`` (5.0 m): ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end).
     * ``enabled`` (True): False passes everything through (the extractor's per-frame goal choice, no memory).
     """
@@ -390,14 +436,14 @@ class ForkChoice(Transform):
     OUT_KEYS = ("centerline", "centerline_valid", *FORK_KEYS)
 
     def __init__(self, camera: CameraModel | None = None, *, enabled: bool = True, odom_key: str = "odom",
-                 goal_key: str = "goal_rel", **decider_kwargs):
+                 goal_key: str = "goal_rel", mask_key: str = "trail_mask", **decider_kwargs):
         if not isinstance(enabled, bool):
             raise ValueError(f"enabled must be a bool, got {enabled!r}")  # noqa: TRY004
         super().__init__(in_keys=["centerline_branches", "centerline_branches_valid", "centerline_valid",
                                   odom_key, goal_key], out_keys=list(self.OUT_KEYS))
         ForkDecider(camera, **decider_kwargs)  # validate now
         self._camera, self._kwargs = camera, dict(decider_kwargs)
-        self.enabled, self.odom_key, self.goal_key = enabled, odom_key, goal_key
+        self.enabled, self.odom_key, self.goal_key, self.mask_key = enabled, odom_key, goal_key, mask_key
         self._deciders: list[ForkDecider] = []
 
     def _new_decider(self) -> ForkDecider:
@@ -421,6 +467,8 @@ class ForkChoice(Transform):
         fresh = (age.reshape(n).cpu().numpy() == 0) if age is not None else np.ones(n, bool)
         goal = td.get(self.goal_key).reshape(n, 2).cpu().numpy().astype(np.float64)
         odom = td.get(self.odom_key).reshape(n, 3).cpu().numpy().astype(np.float64)
+        mask_t = td.get(self.mask_key, None)
+        masks = mask_t.reshape(n, *mask_t.shape[-2:]).cpu().numpy() if mask_t is not None else [None] * n
         choice = np.full(n, -1, np.int64)
         scores = np.full((n, nb), -2.0, np.float32)
         num = np.zeros(n, np.int64)
@@ -437,7 +485,7 @@ class ForkChoice(Transform):
                 scores[e] = dec.scores(branches[e], bvalid[e] & cvalid[e], goal[e])
                 num[e] = int((bvalid[e] & cvalid[e]).sum())
                 continue
-            o = dec.step(branches[e], bvalid[e], bool(cvalid[e]), bool(fresh[e]), goal[e], odom[e])
+            o = dec.step(branches[e], bvalid[e], bool(cvalid[e]), bool(fresh[e]), goal[e], odom[e], masks[e])
             choice[e], scores[e], num[e] = o["choice"], o["scores"], o["num"]
             dead[e], back[e] = o["dead_end"], o["turn_back"]
             known[e] = dec.state.fork_point is not None and bool(dec.state.others)
