@@ -21,7 +21,13 @@ Pipeline, one image at a time (numpy, OpenCV, scikit-image, scipy):
    along the normal on both sides. Two seen edges give their midpoint (and the half width); one seen edge, the
    other side leaving the view, gives the point one half width inside it (half width from this image, else from
    an earlier frame, else from the distance transform); points where the edges are too far apart (a fork, a
-   widening) are not used.
+   widening) are not used. Rugged trails: where the two edges are much closer than the local width (a bite out
+   of an edge, a notch from a log or a rock, an occluder's boundary: all only ever make the trail look narrower)
+   the centre is one local half width inside the *farther* edge; centres far from a stiff spline through them are
+   dropped; where many centres came from one edge (wide trails, an edge out of view) the edges are probed a second
+   time along the normals of a spline through the first centres (the skeleton's normals are tilted there). The
+   half width is averaged over frames (``TrailCenterline``), and ``CenterlineCarryOver`` smooths the near part of
+   each fresh centerline with the previous one moved by odometry.
 5. **Spline fit** of the measured centres (``scipy.interpolate.splprep``, smoothing from ``spline_rms_m``). The
    near end is extended back to the robot (the first ~0.5 m under the camera are never in view) along the circle
    fitted to the first ``near_curvature_window_m`` of the fit, then the curve is resampled to ``num_points``
