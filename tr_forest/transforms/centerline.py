@@ -535,7 +535,7 @@ class CenterlineExtractor:
         w_local = np.full(len(pts), w)
         if regular.sum() >= 3:
             idx = np.nonzero(regular)[0]  # forks and widenings (already not regular) must not inflate it
-            window = max(3, int(round(2 * self.bite_window_m / spacing)) | 1)
+            window = max(3, round(2 * self.bite_window_m / spacing) | 1)
             w_local[idx] = ndimage.percentile_filter(two_sided[idx], 80, size=window, mode="nearest")
             w_local = np.minimum(w_local, 1.15 * w)  # junctions, where arms part, are wider still
         narrow = regular & ((two_sided < self.narrow_ratio * w) | (two_sided < np.minimum(self.bite_ratio * w_local, w_local - _MIN_BITE_M)))
