@@ -52,7 +52,7 @@ perception:
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   carry_over: true      # CenterlineCarryOver: odometry carries the centerline over camera gaps / short losses
   carry_over_kwargs: {} # e.g. {max_age_steps: 10}
-  fork: true            # ForkChoice: branch toward the goal held through forks, turn-back from dead ends
+  fork: false           # ForkChoice: branch toward the goal held through forks, turn-back from dead ends (opt-in until measured on the simulator)
   fork_kwargs: {}       # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}
   features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
 

@@ -24,7 +24,7 @@ from tr_forest.transforms import (
 envs = pytest.importorskip("tr_forest.envs")
 torch.set_num_threads(1)
 
-CHAIN_TYPES = [TrailSegmentation, TrailCenterline, CenterlineCarryOver, ForkChoice, TrailFeatures, TrailReward]
+CHAIN_TYPES = [TrailSegmentation, TrailCenterline, CenterlineCarryOver, TrailFeatures, TrailReward]
 
 
 def make_base(map_name="A", **kwargs):
@@ -34,6 +34,8 @@ def make_base(map_name="A", **kwargs):
 def test_chain_order():
     chain = make_perception_chain(GroundTruthSegmenter())
     assert [type(t) for t in chain] == CHAIN_TYPES
+    with_fork = make_perception_chain(GroundTruthSegmenter(), fork=True)  # opt-in until measured on the simulator
+    assert [type(t) for t in with_fork] == [*CHAIN_TYPES[:3], ForkChoice, *CHAIN_TYPES[3:]]
     no_memory = make_perception_chain(GroundTruthSegmenter(), carry_over=False, fork=False, reward=False)
     assert [type(t) for t in no_memory] == [TrailSegmentation, TrailCenterline, TrailFeatures]
     with pytest.raises(ValueError, match="segmenter"):

@@ -77,7 +77,7 @@ def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | No
         centerline_kwargs=pcfg.get("centerline", {}),
         carry_over=pcfg.get("carry_over", True),
         carry_over_kwargs=pcfg.get("carry_over_kwargs", {}),
-        fork=pcfg.get("fork", True),
+        fork=pcfg.get("fork", False),
         fork_kwargs=pcfg.get("fork_kwargs", {}),
         features_kwargs=pcfg.get("features", {}),
         reward_kwargs=_plain(reward_cfg),

@@ -42,7 +42,7 @@ def make_perception_chain(
     centerline_kwargs: Mapping | None = None,
     carry_over: bool = True,
     carry_over_kwargs: Mapping | None = None,
-    fork: bool = True,
+    fork: bool = False,
     fork_kwargs: Mapping | None = None,
     features_kwargs: Mapping | None = None,
     reward: bool = True,
