@@ -16,7 +16,7 @@ Every field has a unit; ranges are ``(low, high)`` sampled uniformly per world (
 | ``roots_per_10m`` | 0.0 | 4.0 | 0.0 | 1/10 m | low roots across the trail, 2.7–4 cm high (under the measured 4.7 cm limit on an 11° uphill), driven over |
 | ``dirt_patches_per_m2`` | 0.08 | 0.06 | 0.08 | 1/m² | bare-earth patches off the trail with the trail's texture and colour (look-alike distractors; not trail in the mask) |
 | ``terrain_amplitude_m`` | 0.0 | 1.6 | 0.0 | m | height bound of the rolling heightfield (the slope cap below usually binds first) |
-| ``terrain_max_slope_deg`` | – | 11 | – | ° | steepest ground gradient anywhere: under the robot's cross-slope limit (15°) and descent limit with a margin |
+| ``terrain_max_slope_deg`` | – | 8 | – | ° | steepest ground gradient anywhere: half the robot's cross-slope limit (15.9° driving straight); at 11° the oracle failed to turn on cross-slopes (1 world in 100) |
 | ``num_false_branches`` | 0 | 0 | 3 | – | side trails off the route: false paths and dead ends, same look as the route |
 | ``false_branch_length_m`` | – | – | 5–14 | m | length of each side trail |
 | ``corridor_half_width_m`` | 7 | 8 | 8 | m | how far from the trail the forest is built (beyond it nothing is rendered) |
@@ -45,7 +45,7 @@ class MapSpec:
     roots_per_10m: float
     terrain_amplitude_m: float
     num_false_branches: int
-    terrain_max_slope_deg: float = 11.0
+    terrain_max_slope_deg: float = 8.0
     false_branch_length_m: tuple[float, float] = (5.0, 14.0)
     dirt_patches_per_m2: float = 0.08
     corridor_half_width_m: float = 7.0
