@@ -12,7 +12,7 @@ and just over each limit. Re-measure with ``python -m tr_forest.envs.limits`` af
 | probe | passes when | measured limit (defaults of `ForestSim`) |
 |---|---|---|
 | `climb_step` | the chassis centre gets 1 m past a full-width box step (a curb) of ``height_m`` at 0.6 m/s on flat ground | 0.11 m |
-| `climb_root` | the same over a round root, sunk as the generator lays roots, on an 11° uphill (Map B's steepest) at 0.45 m/s | radius 0.035-0.04 m (top 4.7-5.4 cm) |
+| `climb_root` | the same over a round root, sunk as the generator lays roots, on an 11° uphill (steeper than Map B's 8° cap) at 0.45 m/s | radius 0.04 m (top 5.4 cm); fails at 0.045 m |
 | `drive_slope` up | on a slope of ``deg`` it makes ≥ 60 % of the flat-ground distance at 0.6 m/s | 33° |
 | `drive_slope` down | it stays upright and its speed stays ≤ 1.5 × the command | 36° |
 | `drive_slope` across | it stays upright, slides sideways < 0.5 m and makes ≥ 50 % of the flat distance in 6 s at 0.6 m/s | 15.9° |
@@ -83,7 +83,7 @@ def climb_step(height_m: float, speed_mps: float = 0.6, uphill_deg: float = 0.0)
 
 def climb_root(radius_m: float, speed_mps: float = 0.45, uphill_deg: float = 11.0, omega_rps: float = 0.2) -> bool:
     """A round root of ``radius_m`` across the path, sunk as the map generator lays them (top at 1.35 × radius),
-    1 m ahead, on an uphill of ``uphill_deg`` (Map B's steepest) at the oracle's slow speed, steering gently
+    1 m ahead, on an uphill of ``uphill_deg`` (steeper than Map B) at the oracle's slow speed, steering gently
     (``omega_rps``) as a path follower does: a skidding turn takes traction from the climb."""
     if not 0.0 < radius_m < 0.3:
         raise ValueError(f"radius_m must be within (0, 0.3) m, got {radius_m}")

@@ -13,7 +13,7 @@ Every field has a unit; ranges are ``(low, high)`` sampled uniformly per world (
 | ``low_branches_per_10m`` | 3.0 | 0.5 | 1.0 | 1/10 m | thin branches across the trail above the robot (camera occluders, no collision) |
 | ``rocks_per_10m`` | 1.0 | 3.0 | 1.0 | 1/10 m | rocks beside (and in B on) the trail |
 | ``logs_per_10m`` | 0.0 | 1.2 | 0.0 | 1/10 m | fallen logs reaching into the trail from one edge (obstacles to steer around) |
-| ``roots_per_10m`` | 0.0 | 4.0 | 0.0 | 1/10 m | low roots across the trail, 2.7–4 cm high (under the measured 4.7 cm limit on an 11° uphill), driven over |
+| ``roots_per_10m`` | 0.0 | 4.0 | 0.0 | 1/10 m | low roots across the trail, 2.7–4 cm high (under the measured 5.4 cm limit on an 11° uphill, steering), driven over |
 | ``dirt_patches_per_m2`` | 0.08 | 0.06 | 0.08 | 1/m² | bare-earth patches off the trail with the trail's texture and colour (look-alike distractors; not trail in the mask) |
 | ``terrain_amplitude_m`` | 0.0 | 1.6 | 0.0 | m | height bound of the rolling heightfield (the slope cap below usually binds first) |
 | ``terrain_max_slope_deg`` | – | 8 | – | ° | steepest ground gradient anywhere: half the robot's cross-slope limit (15.9° driving straight); at 11° the oracle failed to turn on cross-slopes (1 world in 100) |
