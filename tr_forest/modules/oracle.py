@@ -39,7 +39,14 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from tr_forest.envs.difficulty import EDGE_ALLOWANCE_M, clearance, log_segments, obstacle_discs, route_stations
+from tr_forest import validation as V
+from tr_forest.envs.difficulty import (
+    EDGE_ALLOWANCE_M,
+    clearance,
+    log_segments,
+    obstacle_discs,
+    route_stations,
+)
 from tr_forest.envs.maps import MapSpec
 from tr_forest.envs.world import World, generate_world
 
@@ -68,18 +75,16 @@ class OraclePlanner(TensorDictModuleBase):
         super().__init__()
         if not isinstance(map_spec, MapSpec):
             raise TypeError(f"map_spec must be a MapSpec, got {type(map_spec).__name__}")
-        for name, val in (("station_step_m", station_step_m), ("lateral_step_m", lateral_step_m),
-                          ("robot_radius_m", robot_radius_m), ("lookahead_m", lookahead_m),
-                          ("cruise_speed_mps", cruise_speed_mps), ("slow_speed_mps", slow_speed_mps),
-                          ("max_lateral_accel_mps2", max_lateral_accel_mps2), ("omega_limit_rps", omega_limit_rps),
-                          ("max_lateral_slope", max_lateral_slope)):
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {val!r}")
-        for name, val in (("disc_offset_m", disc_offset_m), ("margin_m", margin_m),
-                          ("comfort_clearance_m", comfort_clearance_m), ("w_center", w_center),
-                          ("w_clearance", w_clearance), ("w_smooth", w_smooth)):
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
+        positive = dict(station_step_m=station_step_m, lateral_step_m=lateral_step_m, robot_radius_m=robot_radius_m,
+                        lookahead_m=lookahead_m, cruise_speed_mps=cruise_speed_mps, slow_speed_mps=slow_speed_mps,
+                        max_lateral_accel_mps2=max_lateral_accel_mps2, omega_limit_rps=omega_limit_rps,
+                        max_lateral_slope=max_lateral_slope)
+        non_negative = dict(disc_offset_m=disc_offset_m, margin_m=margin_m, comfort_clearance_m=comfort_clearance_m,
+                            w_center=w_center, w_clearance=w_clearance, w_smooth=w_smooth)
+        for name, val in positive.items():
+            V.check_float(name, val, low=0.0, low_open=True)
+        for name, val in non_negative.items():
+            V.check_float(name, val, low=0.0)
         if slow_speed_mps > cruise_speed_mps:
             raise ValueError(f"slow_speed_mps ({slow_speed_mps}) must be <= cruise_speed_mps ({cruise_speed_mps})")
         self.map_spec = map_spec
