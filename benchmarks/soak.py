@@ -54,10 +54,10 @@ def soak_map(map_name: str, steps: int, window: int, episode_s: float, seed: int
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=10_000, help="steps per map")
-    ap.add_argument("--maps", default="A,B,C")
+    ap.add_argument("--maps", default="A,B,C", help="comma-separated map families to soak")
     ap.add_argument("--window", type=int, default=200, help="steps averaged at the start and at the end")
     ap.add_argument("--episode-s", type=float, default=20.0, help="episode time limit (s): shorter = more resets")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="env seed (map seeds are drawn from it)")
     args = ap.parse_args()
     if args.steps < 1 or args.window < 1:
         ap.error("--steps and --window must be >= 1")

@@ -60,14 +60,14 @@ def true_lateral(xy: np.ndarray, yaw: float, trails, trees) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--map", default="B")
-    ap.add_argument("--first-seed", type=int, default=200000)
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--segmenter", default="gt")
+    ap.add_argument("--map", default="B", help="map family A, B or C")
+    ap.add_argument("--first-seed", type=int, default=200000, help="first held-out map seed (>= 100000)")
+    ap.add_argument("--episodes", type=int, default=100, help="episodes, one world each")
+    ap.add_argument("--segmenter", default="gt", help="gt, hsv or maskrcnn")
     ap.add_argument("--range", type=float, default=3.0, help="arc length (m) of the centerline scored by points_m")
-    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--max-steps", type=int, default=None, help="step cap per episode (default: the env's)")
     ap.add_argument("--set", nargs="*", default=[], help="OmegaConf dotlist overrides of configs/train_sac.yaml")
-    ap.add_argument("--out", default=None)
+    ap.add_argument("--out", default=None, help="JSON file for the per-map errors (default: print only)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
 

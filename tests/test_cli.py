@@ -10,7 +10,7 @@ from tr_forest.cli import build_parser, main
 def test_every_option_has_help_text():
     parser = build_parser()
     subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    assert set(subparsers.choices) == {"preview", "drive"}
+    assert set(subparsers.choices) == {"preview", "drive", "difficulty"}
     for name, sub in subparsers.choices.items():
         assert sub.description, name
         for action in sub._actions:
