@@ -144,7 +144,7 @@ def open_blocked_passages(world: World, max_removals: int = 50) -> int:
     until every gap is passable. Trunks and bushes are kept clear of the trail by ``trail_clearance_m`` already.
     Returns how many obstacles were removed (``world`` is changed in place)."""
     removed = 0
-    st, xy, _, _ = route_stations(world)
+    _, xy, _, _ = route_stations(world)
     for _ in range(max_removals):
         widths = free_widths(world)
         if widths.min() >= MIN_PASSAGE_M:

@@ -201,6 +201,10 @@ class ForestSim:
                                     deterministicOverlappingPairs=1, **self._p)
         self.textures = TextureLibrary(self.client)
         self.lighting = LightingLayer(enabled=lighting_effects)
+        cx, cy = self.camera.principal_point
+        u, v = np.meshgrid(np.arange(self.camera.width_px) + 0.5, np.arange(self.camera.height_px) + 0.5)
+        f = self.camera.focal_px
+        self._pixel_rays = np.stack([(u - cx) / f, (v - cy) / f, np.ones_like(u)], -1)  # camera frame, z = 1
         self._shape_cache: dict[tuple, int] = {}
         self._pool: dict[tuple, list[int]] = {}
         self._in_use: dict[tuple, int] = {}
@@ -597,10 +601,6 @@ class ForestSim:
         cam = self.camera
         near, far = cam.near_m, cam.far_m
         z = far * near / (far - (far - near) * depth_buffer)  # linear depth along the optical axis
-        if not hasattr(self, "_pixel_rays"):
-            cx, cy = cam.principal_point
-            u, v = np.meshgrid(np.arange(cam.width_px) + 0.5, np.arange(cam.height_px) + 0.5)
-            self._pixel_rays = np.stack([(u - cx) / cam.focal_px, (v - cy) / cam.focal_px, np.ones_like(u)], -1)
         axes = rot @ cam.rotation_robot_from_camera
         points = eye + (self._pixel_rays * z[..., None]) @ axes.T
         hit = seg >= 0

@@ -1,4 +1,4 @@
-"""TensorDict modules of the policy chain: SAC actor -> trail controller -> blend (see DESIGN.md).
+"""TensorDict modules of the policy chain: SAC actor -> trail controller -> blend (keys in docs/KEYS.md).
 
 ``make_policy(actor, controller, blend)`` is what a collector runs. Each ablation swaps one element:
 ``RuleBasedPolicy`` for the actor ("without SAC"), ``NaiveWaypointController`` for ``PurePursuit``

@@ -5,7 +5,7 @@ each three fully connected layers of 256 ReLU units; automatic entropy tuning; g
 1M transitions; mini-batches of 128; Adam with lr 3e-4. Every default below is one of those numbers, or
 TorchRL's ``sota-implementations/sac`` choice where the paper says nothing (tau 0.005, scale_lb 0.1).
 
-Key contract (docs/KEYS.md, DESIGN.md): the actor reads ``observation`` and writes ``sac_action`` (not
+Key contract (docs/KEYS.md): the actor reads ``observation`` and writes ``sac_action`` (not
 ``action``), the critics read ``observation`` + ``sac_action``, and the loss is told so with
 ``SACLoss.set_keys(action="sac_action")``. The env executes the *blended* ``action``; SAC learns Q(s, a_SAC)
 of the MDP whose dynamics include the deterministic Pure Pursuit blend (a residual policy), so the actor's
