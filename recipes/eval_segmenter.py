@@ -26,13 +26,7 @@ from tr_forest.segmenters.train import evaluate_segmenter, example_figure
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads)
     model, info = load_maskrcnn_checkpoint(cfg.checkpoint, expected_config=cfg.segmenter.config)
-    segmenter = MaskRCNNSegmenter(
-        model,
-        score_threshold=cfg.segmenter.score_threshold,
-        mask_threshold=cfg.segmenter.mask_threshold,
-        morph_kernel_px=cfg.segmenter.morph_kernel_px,
-        device=cfg.device,
-    )
+    segmenter = MaskRCNNSegmenter(model, device=cfg.device, **cfg.segmenter.inference)
     ds = TrailSegDataset(
         cfg.data.root, cfg.data.split, list(cfg.data.maps) if cfg.data.maps is not None else None
     )

@@ -61,11 +61,7 @@ def main(cfg: DictConfig) -> None:
         train_ds,
         val_ds,
         seed=cfg.seed,
-        segmenter_kwargs={
-            "score_threshold": cfg.segmenter.score_threshold,
-            "mask_threshold": cfg.segmenter.mask_threshold,
-            "morph_kernel_px": cfg.segmenter.morph_kernel_px,
-        },
+        segmenter_kwargs=OmegaConf.to_container(cfg.segmenter.inference),
         logger=logger,
         log_every=cfg.logger.log_every,
         checkpoint_dir=cfg.checkpoint_dir,

@@ -4,10 +4,12 @@
 config: paper
 overrides: {}
 
-# Inference (MaskRCNNSegmenter)
-score_threshold: 0.5   # instances scoring below are ignored
-mask_threshold: 0.5    # mask probability at which a pixel is trail
-morph_kernel_px: 3     # open + close kernel side, px; 0 = no morphology
+# The one place the inference thresholds are set: recipes/eval_segmenter.py, the validation of
+# recipes/train_segmenter.py and perception.maskrcnn of configs/train_sac.yaml all read this block.
+inference:               # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
+  score_threshold: 0.5   # instances scoring below are ignored
+  mask_threshold: 0.5    # mask probability at which a pixel is trail
+  morph_kernel_px: 3     # open + close kernel side, px; 0 = no morphology
 
 # Training (tr_forest.segmenters.train.train_segmenter keyword arguments)
 train:
