@@ -1,6 +1,8 @@
 # python recipes/train_sac.py [group.key=value ...]
-# One group per factory; every key under a named sub-block (controller.pure_pursuit, blend, ...) is a keyword
-# argument of that class or function, so the recipe passes the block as **kwargs. Paper numbers are marked.
+# One group per factory (tr_forest.factories). A block marked "keyword arguments" (env, controller.pure_pursuit,
+# blend, reward, ...) goes to the class named beside it as **kwargs, unchanged; what a part needs from the env
+# (LiDAR angles, the map, the action bounds) the factory adds, and the block's comment says so. Every default
+# of the recipe sits in this file. Paper numbers are marked.
 #
 # The defaults are the configuration of artifacts/sac_mapA_gt_prior_confidence (Map A, ground-truth segmentation,
 # 30/30 held-out worlds): residual actor centred on Pure Pursuit, confidence blend, 5k-frame critic warm-up.
@@ -15,11 +17,11 @@
 #   SAC alone                network.controller_prior=false blend.mode=static blend.lambda_static=1.0
 #   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
+  - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)
   - _self_
 
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
-threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy)
-device: cpu             # torch device of the networks (the simulator is CPU-only)
+threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy); everything runs on the CPU
 
 env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
   map: A                # A narrow winding | B rugged | C forks and dead ends
@@ -40,20 +42,23 @@ eval_env:               # overrides of env for evaluation: held-out worlds (seed
 
 perception:
   segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
-  maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter
+  maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
-    score_threshold: 0.5  # instances scoring below are ignored
-    mask_threshold: 0.5  # mask probability at which a pixel is trail
-    morph_kernel_px: 3  # open + close kernel side, px; 0 = no morphology
+    # the thresholds are set once, in configs/segmenter/<name>.yaml (segmenter=paper for a paper checkpoint)
+    score_threshold: ${segmenter.inference.score_threshold}
+    mask_threshold: ${segmenter.inference.mask_threshold}
+    morph_kernel_px: ${segmenter.inference.morph_kernel_px}
   hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
   centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
     num_points: 20      # K points of the centerline (and of each fork branch)
     max_range_m: 5.0    # how far ahead the centerline reaches, m
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
-  carry_over: true      # CenterlineCarryOver: odometry carries the centerline over camera gaps / short losses
-  carry_over_kwargs: {} # e.g. {max_age_steps: 10}
-  fork: false           # ForkChoice: branch toward the goal held through forks, turn-back from dead ends (opt-in until measured on the simulator)
-  fork_kwargs: {}       # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}
+  # tr_forest.transforms.CenterlineCarryOver keyword arguments, e.g. {max_age_steps: 10}: odometry carries the
+  # centerline over camera gaps / short losses; null leaves it out (the "no memory" ablation)
+  carry_over: {}
+  # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}: branch toward the goal held
+  # through forks, turn-back from dead ends; null leaves it out (opt-in until measured on the simulator)
+  fork: null
   features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
 
 reward:                 # tr_forest.transforms.TrailReward keyword arguments (paper weights w1..w5)
@@ -130,7 +135,7 @@ blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1
   lambda_max: 1.0       # ... and when it is not / the trail bends
   curvature_ref_inv_m: 1.0  # curvature mode: curvature (1/m) at which lambda reaches lambda_max
   sac_dim_weights: [1.0, 1.0]  # (v, omega) scale of lambda; [1, 1] = the paper's scalar blend
-  clip_to_action_spec: false   # recipe passes action_spec=env.action_spec when true
+  # no clipping: a convex blend of in-bounds commands is in bounds; env.action_out_of_range handles the rest
 
 optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer and the update loop
   lr: 3.0e-4            # paper (Adam, actor, critics and alpha)
@@ -143,7 +148,7 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   target_entropy: auto  # -action_dim
   loss_function: l2     # paper's squared soft Bellman residual
 
-replay_buffer:          # tr_forest.modules.make_replay_buffer
+replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: optim.batch_size)
   size: 1000000         # paper
   scratch_dir: null     # a path: memory-mapped storage on disk (sparse files); null: in RAM
 
@@ -154,8 +159,7 @@ collector:
   # `sac_action` is missing/zero and the buffer would teach SAC the wrong action. Keep 0: the blended policy
   # (SAC's own exploration plus Pure Pursuit) collects from the first frame.
   init_random_frames: 0
-  num_workers: 1        # >1: MultiSyncCollector over spawned workers (each builds its own pybullet client)
-  envs_per_worker: 1    # envs each worker steps
+  num_workers: 1        # >1: MultiSyncCollector over spawned workers (each builds its own pybullet client, one env each)
   device: cpu           # device the collector writes batches to
 
 logger:
@@ -184,8 +188,11 @@ checkpoint:
   save_replay_buffer: true
   actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
-compile:
-  compile: false        # torch.compile the update; on 1 CPU thread it is not faster (benchmarks/sac_speed.py)
+curve:                  # tr_forest.curves.plot_training_curve keyword arguments: training_curve.png and t_c
+  ma_window: 20         # episodes in the moving average of the episode reward
+  k: 20                 # t_c: first episode whose last k + 1 moving averages have a mean step below epsilon
+  epsilon: 0.05         # ... (reward per episode)
+  sigma2: 4.0           # ... and a variance below sigma2 (reward^2); the paper's K, epsilon, sigma^2
 
 hydra:
   help:                 # what --help prints above and below the resolved config

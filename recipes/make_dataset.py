@@ -52,7 +52,7 @@ def main(cfg: DictConfig) -> None:
     with DatasetWriter(cfg.out_dir, overwrite=cfg.overwrite, attrs=attrs) as writer:
         for map_name, split, seed in tqdm(jobs, desc="worlds"):
             env = envs[map_name]
-            env.map_seeds, env.seed_mode = [seed], "cycle"
+            env.set_map_seeds([seed], "cycle")
             for image, mask, step in drive_world(env, rng, cfg):
                 writer.add(image, mask, map_name, seed, split, info={"step": step})
     for env in envs.values():

@@ -28,50 +28,25 @@ from tqdm import tqdm
 
 from tr_forest import factories as F
 from tr_forest.curves import plot_training_curve
-from tr_forest.envs.forest_env import STATUS_GOAL
-from tr_forest.evaluation import evaluate
+from tr_forest.envs import base_env
+from tr_forest.evaluation import evaluate, is_success
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
 from tr_forest.media import episode_video, log_image, log_video
-from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, sac_update
-
-
-def rng_states() -> dict:
-    """torch, numpy (global) and Python RNG states as plain tensors/ints/lists (loadable with weights_only)."""
-    np_state = np.random.get_state(legacy=False)
-    np_state["state"]["key"] = np_state["state"]["key"].tolist()
-    return {"torch": torch.get_rng_state(), "numpy": np_state, "python": random.getstate()}
-
-
-def set_rng_states(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np_state = dict(state["numpy"])
-    np_state["state"] = {**np_state["state"], "key": np.asarray(np_state["state"]["key"], dtype=np.uint32)}
-    np.random.set_state(np_state)
-    py = state["python"]
-    random.setstate((py[0], tuple(py[1]), py[2]))
-
-
-def restart_envs(collector, seed: int, frames: int) -> None:
-    """Reseed and reset the training envs: at the start and after every checkpoint. A run resumed from that
-    checkpoint restarts its envs the same way, so it collects exactly what the uninterrupted run collects (an
-    episode in flight at a checkpoint is cut there, in both)."""
-    collector.set_seed(int(np.random.SeedSequence([seed, frames]).generate_state(1)[0]))
-    if hasattr(collector, "reset"):
-        collector.reset()
+from tr_forest.modules import sac_update
 
 
 @hydra.main(config_path="../configs", config_name="train_sac", version_base=None)
 def main(cfg: DictConfig) -> None:
     # ---- checks: nothing is built or written before the config and the run directory pass
     F.validate_run_config(cfg)
-    resume, overwrite = bool(cfg.checkpoint.resume), bool(cfg.checkpoint.get("overwrite", False))
+    resume, overwrite = cfg.checkpoint.resume, cfg.checkpoint.overwrite
     ckpt_dir = check_run_dir(hydra.utils.to_absolute_path(cfg.checkpoint.dir), resume, overwrite)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     config = OmegaConf.to_container(cfg, resolve=True)
-    trainable = cfg.policy.name == "sac"
+    trainable = F.policy_is_trained(cfg)
     notes = []  # recorded in history.json
     untrained = (f"the actor is never trained: collector.total_frames={cfg.collector.total_frames} <= "
                  f"optim.actor_delay_frames={cfg.optim.actor_delay_frames} (critic warm-up), so actor.pt is the "
@@ -81,21 +56,14 @@ def main(cfg: DictConfig) -> None:
         warnings.warn(untrained, stacklevel=1)
 
     # ---- parts
-    make_train_env = F.env_factory(cfg.env, cfg.perception, cfg.get("reward"))
-    eval_env = F.make_env({**config["env"], **config["eval_env"]}, cfg.perception, cfg.get("reward"))
+    make_train_env = F.env_factory(cfg.env, cfg.perception, cfg.reward)
+    eval_env = F.make_env({**config["env"], **config["eval_env"]}, cfg.perception, cfg.reward)
     eval_env.set_seed(cfg.seed + 1)
     actor, policy = F.make_policy_parts(cfg, eval_env)
     policy(eval_env.fake_tensordict())  # initialise shapes
     if trainable:
-        qnet = make_qvalue(eval_env.observation_spec, eval_env.action_spec, hidden=list(cfg.network.hidden),
-                           observe_controller="pp_action" in actor.out_keys)  # a residual actor writes it
-        loss, updater = make_sac_loss(actor, qnet, eval_env.action_spec, gamma=cfg.optim.gamma,
-                                      alpha_init=cfg.optim.alpha_init, target_entropy=cfg.optim.target_entropy,
-                                      loss_function=cfg.optim.loss_function, tau=cfg.optim.tau)
-        optimizer = make_sac_optimizer(loss, lr=cfg.optim.lr)
-        scratch = cfg.replay_buffer.scratch_dir
-        rb = make_replay_buffer(cfg.replay_buffer.size, cfg.optim.batch_size,
-                                hydra.utils.to_absolute_path(scratch) if scratch else None)
+        sac = F.make_sac_parts(cfg, eval_env, actor)
+        loss, updater, optimizer, rb = sac.loss, sac.target_updater, sac.optimizer, sac.replay_buffer
 
     # ---- resume
     frames, episodes, actor_updates = 0, 0, 0
@@ -118,16 +86,16 @@ def main(cfg: DictConfig) -> None:
                              "the buffer restarts empty, so this is not an exact continuation")
                 warnings.warn(notes[-1], stacklevel=1)
         if "eval_env" in state:
-            eval_env.base_env.set_rng_state(state["eval_env"])
+            base_env(eval_env).set_rng_state(state["eval_env"])
         print(f"resumed from {ckpt_dir / 'last.pt'} at {frames} frames")
 
     def checkpoint(name: str) -> None:
         state = {"frames": frames, "episodes": episodes, "actor_updates": actor_updates, "history": history,
-                 "config": config, "rng": rng_states(), "eval_env": eval_env.base_env.rng_state()}
+                 "config": config, "rng": F.rng_states(), "eval_env": base_env(eval_env).rng_state()}
         if trainable:
             state.update(loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                          actor=actor.state_dict())
-            if cfg.checkpoint.get("save_replay_buffer", True):
+            if cfg.checkpoint.save_replay_buffer:
                 state["replay_buffer"] = rb.state_dict()
         F.save_checkpoint(ckpt_dir / name, **state)
         save_json({**history, "frames_total": frames, "episodes_total": episodes, "actor_updates": actor_updates,
@@ -142,8 +110,8 @@ def main(cfg: DictConfig) -> None:
             0, cfg.collector.init_random_frames - frames)}}), policy, make_train_env)
     logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
     if state is not None:
-        set_rng_states(state["rng"])  # last, after everything that draws random numbers while being built
-    restart_envs(collector, cfg.seed, frames)
+        F.set_rng_states(state["rng"])  # last, after everything that draws random numbers while being built
+    F.restart_envs(collector, cfg.seed, frames)
     # ---- the run has started: claim the directory, then record the config that the artifacts come from
     prepare_run_dir(ckpt_dir, resume, overwrite)
     save_yaml(cfg, ckpt_dir / "config.yaml")
@@ -151,7 +119,7 @@ def main(cfg: DictConfig) -> None:
     # ---- loop (timeit, as TorchRL's sota recipes: time/collect, time/rb_extend, time/rb_sample, time/update,
     # time/eval are per-call seconds; the totals go to history.json)
     timeit.erase()
-    fps = round(1.0 / eval_env.base_env.control_dt_s)
+    fps = round(1.0 / base_env(eval_env).control_dt_s)
     next_eval = (frames // cfg.logger.eval_every_frames + 1) * cfg.logger.eval_every_frames
     next_ckpt = (frames // cfg.checkpoint.every_frames + 1) * cfg.checkpoint.every_frames
     bar = tqdm(total=cfg.collector.total_frames, initial=frames, desc="frames")
@@ -167,8 +135,8 @@ def main(cfg: DictConfig) -> None:
         done = data["next", "done"].squeeze(-1)
         if done.any():
             ep_r = data["next", "episode_reward"][done].squeeze(-1).tolist()
-            succ = ((data["next", "privileged", "status"][done].squeeze(-1) == STATUS_GOAL)
-                    & (data["next", "privileged", "collision_count"][done].squeeze(-1) == 0)).tolist()
+            priv = data["next", "privileged"][done]
+            succ = is_success(priv["status"], priv["collision_count"]).squeeze(-1).tolist()
             episodes += len(ep_r)
             history["frames"] += [frames] * len(ep_r)
             history["episode_reward"] += ep_r
@@ -214,7 +182,7 @@ def main(cfg: DictConfig) -> None:
                 summary, _ = evaluate(eval_env, policy, cfg.logger.eval_episodes, progress=True,
                                       on_episode=keep_video)
             history["eval"].append({"frames": frames, **summary})
-            if trainable and cfg.checkpoint.get("actor_snapshots", False):
+            if trainable and cfg.checkpoint.actor_snapshots:
                 save_torch(actor.state_dict(), ckpt_dir / f"actor_{frames}.pt")  # ~0.6 MB: re-evaluate later
             metrics.update({f"eval/{k}": v for k, v in summary.items() if isinstance(v, float)})
             for v in videos:
@@ -229,7 +197,7 @@ def main(cfg: DictConfig) -> None:
             checkpoint("last.pt")
             next_ckpt += cfg.checkpoint.every_frames
             if frames < cfg.collector.total_frames:
-                restart_envs(collector, cfg.seed, frames)
+                F.restart_envs(collector, cfg.seed, frames)
         bar.set_postfix({k.split("/")[-1]: round(v, 3) for k, v in metrics.items()
                          if k in ("train/episode_reward", "train/success_rate_last20", "train/alpha")})
     bar.close()
@@ -244,10 +212,8 @@ def main(cfg: DictConfig) -> None:
         save_torch(actor.state_dict(), ckpt_dir / "actor.pt")
     tc = None
     if history["episode_reward"]:
-        c = cfg.get("curve", {})
         tc = plot_training_curve(history["frames"], history["episode_reward"], str(ckpt_dir / "training_curve.png"),
-                                 ma_window=c.get("ma_window", 20), k=c.get("k", 20), epsilon=c.get("epsilon", 0.05),
-                                 sigma2=c.get("sigma2", 4.0), title=cfg.logger.exp_name,
+                                 **cfg.curve, title=cfg.logger.exp_name,
                                  eval_frames=[e["frames"] for e in history["eval"]],
                                  eval_success=[e["success_rate"] for e in history["eval"]])
         log_image(logger, "train/training_curve", ckpt_dir / "training_curve.png", step=frames)

@@ -36,7 +36,7 @@ def test_ablations_are_config_overrides():
     cfg = config("policy.name=rule_based", "controller.name=naive_waypoint")
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     policy = F.make_policy_chain(F.make_actor(cfg, env), F.make_controller(cfg.controller, env),
-                                 F.make_blend(cfg.blend, env))
+                                 F.make_blend(cfg.blend))
     td = env.rollout(3, policy)
     assert td["action"].abs().max() <= 2.0
     env.close()

@@ -21,7 +21,13 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tr_forest.envs.forest_env import STATUS_GOAL, STATUS_NAMES
+from tr_forest.envs.forest_env import STATUS_GOAL, STATUS_NAMES, base_env
+
+
+def is_success(status, collision_count):
+    """The paper's success: the episode ended at the goal with zero collisions. Works on ints and on tensors
+    (elementwise) of ``privileged/status`` and ``privileged/collision_count``."""
+    return (status == STATUS_GOAL) & (collision_count == 0)
 
 
 @dataclass
@@ -35,14 +41,11 @@ class EpisodeRecord:
     mean_abs_lateral_m: float
     success: bool
     trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y
-
-
-def _base_env(env):
-    return getattr(env, "base_env", env)
+    abs_lateral_m: np.ndarray = field(repr=False)  # (T,) |lateral offset| per step, for the pooled mean
 
 
 def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecord, TensorDictBase]:
-    base = _base_env(env)
+    base = base_env(env)
     max_steps = max_steps or base.max_steps
     td = env.rollout(max_steps, policy=policy, break_when_any_done=True, auto_cast_to_device=False)
     nxt = td["next"]
@@ -59,10 +62,10 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
         collisions=collisions,
         reward=float(nxt["reward"].sum().item()),
         mean_abs_lateral_m=float(lateral.mean().item()),
-        success=status == STATUS_GOAL and collisions == 0,
+        success=bool(is_success(status, collisions)),
         trajectory=priv["pose"][:, :2].numpy().copy(),
+        abs_lateral_m=lateral.numpy().copy(),
     )
-    record._abs_lateral = lateral.numpy()  # per-step values for the pooled mean
     return record, td
 
 
@@ -71,7 +74,7 @@ def summarize(records: list[EpisodeRecord]) -> dict:
     if n == 0:
         raise ValueError("summarize needs at least one episode record")
     succ = [r for r in records if r.success]
-    all_lat = np.concatenate([r._abs_lateral for r in records])
+    all_lat = np.concatenate([r.abs_lateral_m for r in records])
     statuses = {name: sum(r.status == name for r in records) for name in STATUS_NAMES.values()}
     return {
         "episodes": n,
@@ -123,5 +126,6 @@ def records_to_json(records: list[EpisodeRecord]) -> list[dict]:
     for r in records:
         d = asdict(r)
         d.pop("trajectory")
+        d.pop("abs_lateral_m")
         out.append(d)
     return out

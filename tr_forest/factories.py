@@ -1,16 +1,21 @@
 """Factories the recipes call, one concern each (TorchRL sota-implementations style, but importable and tested).
 
 Each takes the matching block of ``configs/train_sac.yaml`` (an OmegaConf node or a plain dict) and returns one
-part: env, segmenter, policy pieces, collector, logger, checkpoint I/O.
+part: env, segmenter, policy pieces, SAC parts (critic, loss, optimiser, replay buffer), collector, logger,
+checkpoint I/O. A sub-block of keyword arguments is passed on as ``**kwargs`` unchanged; what a part needs from
+the env (LiDAR angles, the map, the action bounds) the factory adds itself.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import random
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
@@ -18,8 +23,9 @@ from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, Transform
 from torchrl.envs.utils import ExplorationType
 
 from tr_forest import validation as V
-from tr_forest.envs import ForestTrailEnv
+from tr_forest.envs import ForestTrailEnv, base_env
 from tr_forest.io import load_torch, save_torch
+from tr_forest.modules import actor_runs_controller
 
 
 def _plain(cfg) -> dict:
@@ -50,38 +56,54 @@ def make_segmenter(perception_cfg: Mapping):
     if name == "maskrcnn":
         from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter
 
-        kw = dict(cfg.get("maskrcnn", {}))
+        kw = cfg.get("maskrcnn", {})
         if "model" not in kw:
             raise ValueError("perception.maskrcnn.model must name a checkpoint (recipes/train_segmenter.py best.pt)")
-        path = kw.pop("model")
-        return MaskRCNNSegmenter.from_checkpoint(path, **kw)
+        return MaskRCNNSegmenter(**kw)
     raise ValueError(f"perception.segmenter must be 'gt', 'hsv' or 'maskrcnn', got {name!r}")
 
 
-def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
-    """ForestTrailEnv + the perception chain (segmentation → centerline → carry-over → features → reward) +
-    episode bookkeeping (InitTracker, StepCounter → ``step_count`` (no limit: the env truncates itself),
-    RewardSum → ``episode_reward``).
+def _optional_block(cfg: dict, name: str, default: dict | None) -> dict | None:
+    """A block of keyword arguments that may be switched off: a mapping (on), or null (off)."""
+    block = cfg.get(name, default)
+    if block is not None and not isinstance(block, Mapping):
+        raise ValueError(f"perception.{name} must be a block of keyword arguments ({{}} for the defaults) or null "
+                         f"(leave the transform out), got {block!r}")
+    return None if block is None else dict(block)
+
+
+def make_perception(perception_cfg: Mapping, camera=None, reward_cfg: Mapping | None = None):
+    """The perception chain of the ``perception`` block (segmentation → centerline → carry-over → fork choice →
+    features) and the ``reward`` block (``TrailReward``), as a ``Compose``.
 
     ``perception_cfg``: ``segmenter`` ("gt" | "hsv" | "maskrcnn") with its options under the block of that
-    name, and ``centerline``, ``carry_over`` (bool), ``carry_over_kwargs``, ``features`` blocks of keyword
-    arguments of the matching transforms."""
+    name; ``centerline`` and ``features`` blocks of keyword arguments of the matching transforms; ``carry_over``
+    and ``fork`` blocks of keyword arguments, or null to leave the transform out (carry-over is on and the
+    fork choice off when the block is missing)."""
     from tr_forest.transforms import make_perception_chain
 
-    torch.set_num_threads(1)
-    base = ForestTrailEnv(**_plain(env_cfg))
     pcfg = _plain(perception_cfg)
-    chain = make_perception_chain(
+    carry_over = _optional_block(pcfg, "carry_over", {})
+    fork = _optional_block(pcfg, "fork", None)
+    return make_perception_chain(
         make_segmenter(pcfg),
-        camera=base.camera,
+        camera=camera,
         centerline_kwargs=pcfg.get("centerline", {}),
-        carry_over=pcfg.get("carry_over", True),
-        carry_over_kwargs=pcfg.get("carry_over_kwargs", {}),
-        fork=pcfg.get("fork", False),
-        fork_kwargs=pcfg.get("fork_kwargs", {}),
+        carry_over=carry_over is not None,
+        carry_over_kwargs=carry_over,
+        fork=fork is not None,
+        fork_kwargs=fork,
         features_kwargs=pcfg.get("features", {}),
         reward_kwargs=_plain(reward_cfg),
     )
+
+
+def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
+    """ForestTrailEnv + the perception chain of :func:`make_perception` + episode bookkeeping (InitTracker,
+    StepCounter → ``step_count`` (no limit: the env truncates itself), RewardSum → ``episode_reward``)."""
+    torch.set_num_threads(1)
+    base = ForestTrailEnv(**_plain(env_cfg))
+    chain = make_perception(perception_cfg, base.camera, reward_cfg)
     return TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum()))
 
 
@@ -97,7 +119,7 @@ def make_controller(controller_cfg: Mapping, env) -> TensorDictModule:
 
     cfg = _plain(controller_cfg)
     name = cfg.get("name", "pure_pursuit")
-    base = getattr(env, "base_env", env)
+    base = base_env(env)
     if name == "pure_pursuit":
         kw = dict(cfg.get("pure_pursuit", {}))
         if kw.get("use_proximity_regulation"):
@@ -108,12 +130,17 @@ def make_controller(controller_cfg: Mapping, env) -> TensorDictModule:
     raise ValueError(f"controller.name must be 'pure_pursuit' or 'naive_waypoint', got {name!r}")
 
 
-def make_blend(blend_cfg: Mapping, env):
+def make_blend(blend_cfg: Mapping):
+    """``ActionBlend`` of the ``blend`` block. It does not clip: a convex blend of two in-bounds commands is in
+    bounds, and the env itself clips or refuses the rest (``env.action_out_of_range``)."""
     from tr_forest.modules import ActionBlend
 
-    kw = dict(_plain(blend_cfg))
-    clip = kw.pop("clip_to_action_spec", False)
-    return ActionBlend(**kw, action_spec=env.action_spec if clip else None)
+    return ActionBlend(**_plain(blend_cfg))
+
+
+def policy_is_trained(cfg) -> bool:
+    """Whether ``policy.name`` names a policy that the recipe trains (SAC) rather than one that drives as built."""
+    return cfg.policy.name == "sac"
 
 
 def make_actor(cfg, env, controller=None):
@@ -133,12 +160,12 @@ def make_actor(cfg, env, controller=None):
         return make_sac_actor(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
                               scale_lb=cfg.network.scale_lb, controller=controller if prior else None)
     if name == "rule_based":
-        base = getattr(env, "base_env", env)
+        base = base_env(env)
         return RuleBasedPolicy(lidar_angles_rad=base.lidar_angles_rad.tolist(), **_plain(cfg.policy.rule_based))
     if name == "oracle":
         from tr_forest.modules import OraclePlanner
 
-        base = getattr(env, "base_env", env)
+        base = base_env(env)
         kw = {"omega_limit_rps": float(base.action_high[1]), **_plain(cfg.policy.get("oracle", {}))}
         return OraclePlanner(base.map_spec, **kw)
     raise ValueError(f"policy.name must be 'sac', 'rule_based' or 'oracle', got {name!r}")
@@ -148,7 +175,7 @@ def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
     """actor -> controller -> blend; the controller is left out when the actor already runs it (prior actor)."""
     from tr_forest.modules import make_policy
 
-    return make_policy(actor, None if "pp_action" in actor.out_keys else controller, blend)
+    return make_policy(actor, None if actor_runs_controller(actor) else controller, blend)
 
 
 def make_policy_parts(cfg, env) -> tuple:
@@ -159,10 +186,53 @@ def make_policy_parts(cfg, env) -> tuple:
         return oracle, oracle
     controller = make_controller(cfg.controller, env)
     actor = make_actor(cfg, env, controller)
-    return actor, make_policy_chain(actor, controller, make_blend(cfg.blend, env))
+    return actor, make_policy_chain(actor, controller, make_blend(cfg.blend))
+
+
+# ------------------------------------------------------------------------------------------------- SAC
+@dataclass
+class SACParts:
+    """What SAC trains with, beside the actor: the critic, the loss with its target updater, the optimiser and
+    the replay buffer."""
+
+    qnet: TensorDictModule
+    loss: torch.nn.Module
+    target_updater: object
+    optimizer: torch.optim.Optimizer
+    replay_buffer: object
+
+
+def make_sac_parts(cfg, env, actor) -> SACParts:
+    """The ``network``, ``optim`` and ``replay_buffer`` blocks: twin soft Q-networks (reading ``pp_action`` too
+    when the actor runs the controller), ``SACLoss`` + ``SoftUpdate``, three grouped Adams and a uniform replay
+    buffer sampling ``optim.batch_size`` transitions (a ``replay_buffer.scratch_dir`` path is relative to the
+    directory the recipe was started in)."""
+    import hydra
+
+    from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer
+
+    o = cfg.optim
+    qnet = make_qvalue(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
+                       observe_controller=actor_runs_controller(actor))
+    loss, updater = make_sac_loss(actor, qnet, env.action_spec, gamma=o.gamma, alpha_init=o.alpha_init,
+                                  target_entropy=o.target_entropy, loss_function=o.loss_function, tau=o.tau)
+    optimizer = make_sac_optimizer(loss, lr=o.lr)
+    scratch = cfg.replay_buffer.scratch_dir
+    rb = make_replay_buffer(cfg.replay_buffer.size, o.batch_size,
+                            hydra.utils.to_absolute_path(scratch) if scratch else None)
+    return SACParts(qnet, loss, updater, optimizer, rb)
 
 
 # ------------------------------------------------------------------------------------------------- collector
+def restart_envs(collector, seed: int, frames: int) -> None:
+    """Reseed and reset the training envs: at the start and after every checkpoint. A run resumed from that
+    checkpoint restarts its envs the same way, so it collects exactly what the uninterrupted run collects (an
+    episode in flight at a checkpoint is cut there, in both)."""
+    collector.set_seed(int(np.random.SeedSequence([seed, frames]).generate_state(1)[0]))
+    if hasattr(collector, "reset"):
+        collector.reset()
+
+
 def make_collector(cfg, policy, make_train_env) -> Collector | MultiSyncCollector:
     """One env in-process, or a MultiSyncCollector over ``collector.num_workers`` spawned workers."""
     c = cfg.collector
@@ -204,6 +274,23 @@ def load_checkpoint(path: str | Path) -> dict:
     return load_torch(path, "checkpoint")
 
 
+def rng_states() -> dict:
+    """torch, numpy (global) and Python RNG states as plain tensors/ints/lists (loadable with weights_only)."""
+    np_state = np.random.get_state(legacy=False)
+    np_state["state"]["key"] = np_state["state"]["key"].tolist()
+    return {"torch": torch.get_rng_state(), "numpy": np_state, "python": random.getstate()}
+
+
+def set_rng_states(state: dict) -> None:
+    """Restore what :func:`rng_states` saved."""
+    torch.set_rng_state(state["torch"])
+    np_state = dict(state["numpy"])
+    np_state["state"] = {**np_state["state"], "key": np.asarray(np_state["state"]["key"], dtype=np.uint32)}
+    np.random.set_state(np_state)
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+
+
 # ------------------------------------------------------------------------------------------------- config checks
 def validate_run_config(cfg) -> None:
     """The numbers of a recipe config that nothing else checks before envs are built (collector, optimiser,
@@ -225,7 +312,7 @@ def validate_run_config(cfg) -> None:
     k = cfg.checkpoint
     V.check_int("checkpoint.every_frames", k.every_frames, low=1)
     for key in ("resume", "overwrite", "save_replay_buffer", "actor_snapshots"):
-        if key in k:
-            V.check_bool(f"checkpoint.{key}", k[key])
+        V.check_bool(f"checkpoint.{key}", k[key])
+    V.check_bool("logger.video", cfg.logger.video)
     V.check_int("logger.eval_every_frames", cfg.logger.eval_every_frames, low=1)
     V.check_int("logger.eval_episodes", cfg.logger.eval_episodes, low=1)

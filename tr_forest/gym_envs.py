@@ -94,14 +94,9 @@ class ForestGymEnv(gymnasium.Env):
         base = ForestTrailEnv(map=map, action_out_of_range=action_out_of_range, **env_kwargs)
         reward_kwargs = dict(reward_kwargs or {})
         if self.perception:
-            from tr_forest.factories import make_segmenter
-            from tr_forest.transforms import make_perception_chain
+            from tr_forest.factories import make_perception
 
-            pcfg = dict(perception_cfg or {"segmenter": "gt"})
-            chain = make_perception_chain(
-                make_segmenter(pcfg), camera=base.camera, centerline_kwargs=pcfg.get("centerline", {}),
-                carry_over=pcfg.get("carry_over", True), carry_over_kwargs=pcfg.get("carry_over_kwargs", {}),
-                features_kwargs=pcfg.get("features", {}), reward_kwargs=reward_kwargs)
+            chain = make_perception(perception_cfg or {"segmenter": "gt"}, base.camera, reward_kwargs)
             self._env = TransformedEnv(base, Compose(InitTracker(), *chain))
         else:
             from tr_forest.transforms import TrailReward
@@ -192,7 +187,8 @@ class ForestGymEnv(gymnasium.Env):
         return obs
 
     def _info(self, td, done: bool) -> dict:
-        from tr_forest.envs.forest_env import STATUS_GOAL, STATUS_NAMES
+        from tr_forest.envs.forest_env import STATUS_NAMES
+        from tr_forest.evaluation import is_success
 
         priv = _td_to_dict(td["privileged"])
         status = int(priv["status"][0])
@@ -207,7 +203,7 @@ class ForestGymEnv(gymnasium.Env):
             keys = td.keys()
             info.update({k: _np(td[k]) for k in PERCEPTION_INFO_KEYS if k in keys})
         if done:
-            info["is_success"] = bool(status == STATUS_GOAL and int(priv["collision_count"][0]) == 0)
+            info["is_success"] = bool(is_success(status, int(priv["collision_count"][0])))
         return info
 
 

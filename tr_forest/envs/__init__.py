@@ -1,6 +1,6 @@
 """The forest world, the robot and the TorchRL environment."""
 
-from tr_forest.envs.forest_env import STATUS_NAMES, ForestTrailEnv
+from tr_forest.envs.forest_env import STATUS_NAMES, ForestTrailEnv, base_env
 from tr_forest.envs.maps import MAP_A, MAP_B, MAP_C, MAPS, MapSpec, get_map_spec
 from tr_forest.envs.sim import ForestSim
 from tr_forest.envs.world import World, generate_world
@@ -15,6 +15,7 @@ __all__ = [
     "ForestTrailEnv",
     "MapSpec",
     "World",
+    "base_env",
     "generate_world",
     "get_map_spec",
 ]

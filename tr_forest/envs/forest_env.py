@@ -58,6 +58,11 @@ STATUS_NAMES = {0: "running", 1: "goal", 2: "stuck", 3: "off_trail", 4: "time_li
 TRAIN_SEED_POOL = 10_000  # map seeds below this are for training; evaluation uses seeds >= 100_000
 
 
+def base_env(env) -> ForestTrailEnv:
+    """The `ForestTrailEnv` under ``env``: a ``TransformedEnv``'s ``base_env``, or ``env`` itself."""
+    return getattr(env, "base_env", env)
+
+
 def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -250,9 +255,9 @@ class ForestTrailEnv(EnvBase):
         self._best_progress = float(self._route_s[self._route_i])
         self._best_progress_step = 0
         self._pixels, self._mask = self.sim.render()
-        td = self._observe(new_contacts=0, measured=(0.0, 0.0), fresh=True)
+        td, status = self._observe(new_contacts=0, measured=(0.0, 0.0), fresh=True, episode_start=True)
         del td["reward"]  # TorchRL: no reward at reset
-        td.update(self._done_keys(STATUS_RUNNING))
+        td.update(self._done_keys(status))
         return td
 
     # ------------------------------------------------------------------------------------------------ step
@@ -304,10 +309,10 @@ class ForestTrailEnv(EnvBase):
         fresh = self._step_count % self.camera_period == 0
         if fresh:
             self._pixels, self._mask = self.sim.render()
-        td = self._observe(new_contacts=new_contacts, measured=measured, fresh=fresh)
-        td.update(self._done_keys(self._status(td)))
-        td.set(("privileged", "status"), torch.tensor([self._last_status], dtype=torch.int64))
-        self._episode_done = self._last_status != STATUS_RUNNING
+        td, status = self._observe(new_contacts=new_contacts, measured=measured, fresh=fresh)
+        td.update(self._done_keys(status))
+        self._last_status = status
+        self._episode_done = status != STATUS_RUNNING
         return td
 
     def _update_odometry(self) -> tuple[float, float]:
@@ -332,7 +337,10 @@ class ForestTrailEnv(EnvBase):
         self._route_i = lo + int(np.argmin(d))
         return self._route_i
 
-    def _observe(self, new_contacts: int, measured: tuple[float, float], fresh: bool) -> TensorDict:
+    def _observe(self, new_contacts: int, measured: tuple[float, float], fresh: bool,
+                 episode_start: bool = False) -> tuple[TensorDict, int]:
+        """The observation of the current state, and the episode status it implies (``STATUS_RUNNING`` at the
+        episode start), which the tensordict also holds under ``privileged/status``."""
         world = self.world
         ground, rot, lin, _ = self.sim.base_state()
         xy = ground[:2]
@@ -352,8 +360,7 @@ class ForestTrailEnv(EnvBase):
         goal_rel = np.array([c * dg[0] + s * dg[1], -s * dg[0] + c * dg[1]])
         roll = float(np.arctan2(rot[2, 1], rot[2, 2]))
         pitch = float(-np.arcsin(np.clip(rot[2, 0], -1, 1)))
-        self._upright = float(rot[2, 2])
-        self._edge, self._goal_dist = edge, goal_dist
+        status = STATUS_RUNNING if episode_start else self._status(goal_dist, float(rot[2, 2]), edge)
         f = lambda *v: torch.tensor(v, dtype=torch.float32)
         b = lambda v: torch.tensor([bool(v)])
         return TensorDict(
@@ -379,28 +386,27 @@ class ForestTrailEnv(EnvBase):
                     "goal_distance": f(goal_dist),
                     "goal_reached": b(goal_dist < self.goal_radius_m),
                     "route_progress": f(progress),
-                    "status": torch.tensor([STATUS_RUNNING], dtype=torch.int64),
+                    "status": torch.tensor([status], dtype=torch.int64),
                     "map_seed": torch.tensor([world.seed], dtype=torch.int64),
                 },
             },
             batch_size=self.batch_size,
-        )
+        ), status
 
-    def _status(self, td: TensorDict) -> int:
-        if self._goal_dist < self.goal_radius_m:
-            status = STATUS_GOAL
-        elif self._upright < np.cos(np.deg2rad(60)):
-            status = STATUS_FLIPPED
-        elif self._edge > self.off_trail_limit_m:
-            status = STATUS_OFF_TRAIL
-        elif (self._step_count - self._best_progress_step) * self.control_dt_s > self.stuck_time_s:
-            status = STATUS_STUCK
-        elif self._step_count >= self.max_steps:
-            status = STATUS_TIME_LIMIT
-        else:
-            status = STATUS_RUNNING
-        self._last_status = status
-        return status
+    def _status(self, goal_dist: float, upright: float, edge: float) -> int:
+        """The status after a step: ``goal_dist`` to the goal (m), ``upright`` the z of the body's up axis,
+        ``edge`` the distance outside the nearest trail edge (m, <= 0 on the trail)."""
+        if goal_dist < self.goal_radius_m:
+            return STATUS_GOAL
+        if upright < np.cos(np.deg2rad(60)):
+            return STATUS_FLIPPED
+        if edge > self.off_trail_limit_m:
+            return STATUS_OFF_TRAIL
+        if (self._step_count - self._best_progress_step) * self.control_dt_s > self.stuck_time_s:
+            return STATUS_STUCK
+        if self._step_count >= self.max_steps:
+            return STATUS_TIME_LIMIT
+        return STATUS_RUNNING
 
     @staticmethod
     def _done_keys(status: int) -> dict:

@@ -24,6 +24,12 @@ from tr_forest.modules.sac import (
 )
 
 
+def actor_runs_controller(actor: TensorDictModuleBase) -> bool:
+    """Whether ``actor`` runs the controller itself (a controller-prior actor writes ``pp_action``): the policy
+    chain then leaves the controller out, and the critics read ``pp_action`` too."""
+    return "pp_action" in actor.out_keys
+
+
 def make_policy(
     actor: TensorDictModuleBase,
     controller: TensorDictModuleBase | None,
@@ -39,7 +45,7 @@ def make_policy(
     """
     if "sac_action" not in actor.out_keys:
         raise ValueError(f"actor must write 'sac_action', but its out_keys are {actor.out_keys}")
-    actor_has_controller = "pp_action" in actor.out_keys
+    actor_has_controller = actor_runs_controller(actor)
     if controller is None and not actor_has_controller:
         raise ValueError("controller is None but the actor does not write 'pp_action'; pass the controller")
     if controller is not None and actor_has_controller:
@@ -61,6 +67,7 @@ __all__ = [
     "OraclePlanner",
     "PurePursuit",
     "RuleBasedPolicy",
+    "actor_runs_controller",
     "fallback_command",
     "lookahead_point",
     "make_policy",
