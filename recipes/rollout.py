@@ -34,7 +34,7 @@ from tr_forest.viz import trajectory_figure
 
 
 def sac_has_no_say(cfg) -> bool:
-    return cfg.policy.name != "sac" or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
+    return not F.policy_is_trained(cfg) or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
 
 
 # The blocks that shape the policy a checkpoint was trained with; rollout takes them from the run's config.yaml.

@@ -33,13 +33,24 @@ def test_env_and_policy_from_config(segmenter):
 
 
 def test_ablations_are_config_overrides():
-    cfg = config("policy.name=rule_based", "controller.name=naive_waypoint")
+    from tr_forest.modules import ActionBlend, NaiveWaypointController, RuleBasedPolicy
+    from tr_forest.segmenters import HSVSegmenter
+    from tr_forest.transforms import CenterlineCarryOver
+
+    cfg = config("policy.name=rule_based", "controller.name=naive_waypoint", "perception.segmenter=hsv",
+                 "perception.carry_over=null")
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
-    policy = F.make_policy_chain(F.make_actor(cfg, env), F.make_controller(cfg.controller, env),
-                                 F.make_blend(cfg.blend))
+    transforms = list(env.transform)
+    assert isinstance(transforms[2].segmenter, HSVSegmenter)  # after InitTracker, StepCounter
+    assert not any(isinstance(t, CenterlineCarryOver) for t in transforms)
+    actor, policy = F.make_policy_parts(cfg, env)
+    assert [type(m) for m in policy.module] == [RuleBasedPolicy, NaiveWaypointController, ActionBlend]
+    assert not F.policy_is_trained(cfg)
     td = env.rollout(3, policy)
     assert td["action"].abs().max() <= 2.0
     env.close()
+    full = config()
+    assert F.policy_is_trained(full) and full.controller.name == "pure_pursuit" and full.perception.segmenter == "gt"
     with pytest.raises(ValueError, match="perception.segmenter"):
         F.make_segmenter({"segmenter": "sobel"})
     with pytest.raises(FileNotFoundError):

@@ -186,6 +186,22 @@ def test_privileged_terms_and_reward_by_hand():
     assert td["reward"].shape == (2, 1)
 
 
+def test_goal_absorbing_gamma_pays_the_absorbing_goal_once_on_arrival():
+    td = _reward_td()
+    literal = TrailReward(source="privileged")._call(td.clone())["reward"]
+    absorbing = TrailReward(source="privileged", goal_absorbing_gamma=0.99)._call(td.clone())
+    # env 1 reaches the goal: + (w_trail + w_goal) * gamma / (1 - gamma) = 6 * 99 = 594; env 0 does not: unchanged
+    assert (absorbing["reward"] - literal).squeeze(-1).tolist() == pytest.approx([0.0, 594.0])
+    for name in ("trail", "progress", "goal", "collision", "deviation"):  # the logged terms stay the paper's
+        assert torch.equal(absorbing["reward_terms", name], TrailReward(source="privileged")._call(td.clone())["reward_terms", name])
+    weighted = TrailReward(source="privileged", w_trail=2.0, w_goal=1.0, goal_absorbing_gamma=0.5)._call(td.clone())
+    plain = TrailReward(source="privileged", w_trail=2.0, w_goal=1.0)._call(td.clone())
+    assert (weighted["reward"] - plain["reward"]).squeeze(-1).tolist() == pytest.approx([0.0, 3.0])  # 3 * 0.5 / 0.5
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="goal_absorbing_gamma"):
+            TrailReward(goal_absorbing_gamma=bad)
+
+
 def test_perception_terms_and_reward_by_hand():
     td = TrailReward(source="perception", goal_radius_m=0.75)._call(_reward_td())
     terms = {k: td["reward_terms", k].squeeze(-1).tolist() for k in ("trail", "progress", "goal", "collision", "deviation")}

@@ -74,8 +74,22 @@ def test_hsv_perception_reward_and_stale_camera_frames():
     assert fresh.tolist() == [False, True] * 3
     age = td["next", "centerline_age"].squeeze(-1)
     valid = td["next", "centerline_valid"].squeeze(-1)
+    # HSV sees the trail the robot starts on, on fresh frames and on the frames carried over between them
+    assert (fresh & valid).any() and (~fresh & valid).any()
     assert (age[fresh & valid] == 0).all() and (age[~fresh & valid] >= 1).all()
     assert torch.isfinite(td["next", "observation"]).all()
+    # the reward is the paper's five terms of the perceived trail, recomputed here from the keys they come from
+    nxt = td["next"]
+    visible = nxt["centerline_valid"]
+    lateral = nxt["trail_lateral_offset"]
+    on_trail = (visible & (lateral.abs() <= nxt["centerline_half_width"])).float()
+    progress = (nxt["velocity"][..., :1] * torch.cos(nxt["trail_heading_error"]) * visible).clamp_min(0.0)
+    deviation = (torch.where(visible, lateral.abs(), torch.ones_like(lateral)) / 1.0) ** 2
+    collision = (nxt["lidar"] <= 0.45).any(-1, keepdim=True).float()
+    goal = (nxt["goal_rel"].norm(dim=-1, keepdim=True) < base.goal_radius_m).float()
+    assert (deviation[visible] > 0).all()  # measured from the perceived centerline, not the no-trail default
+    expected = on_trail + 0.5 * progress + 5.0 * goal - collision - 0.75 * deviation
+    torch.testing.assert_close(nxt["reward"], expected)
     env.close()
 
 
