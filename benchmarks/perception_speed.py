@@ -24,6 +24,7 @@ from tensordict import TensorDict
 
 from tr_forest.camera import CameraModel
 from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
+from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import (
     CenterlineCarryOver,
     TrailCenterline,
@@ -32,7 +33,6 @@ from tr_forest.transforms import (
     TrailSegmentation,
     make_perception_chain,
 )
-from tr_forest.transforms.centerline import render_trail_mask
 
 SIZES = ((160, 120), (320, 240))
 

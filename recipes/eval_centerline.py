@@ -29,7 +29,7 @@ from omegaconf import OmegaConf
 from scipy.spatial import cKDTree
 
 from tr_forest import factories as F
-from tr_forest.transforms.centerline import arc_length
+from tr_forest.geometry import arc_length
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "train_sac.yaml"
 

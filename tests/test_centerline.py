@@ -12,15 +12,11 @@ import torch
 from scipy.spatial import cKDTree
 from tensordict import TensorDict
 
-from tr_forest.camera import CameraModel
+from tr_forest.camera import CameraModel, GroundGrid
+from tr_forest.centerline_extractor import CenterlineExtractor
+from tr_forest.geometry import move_points, resample_polyline
+from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import CenterlineCarryOver, TrailCenterline
-from tr_forest.transforms.carry_over import move_points
-from tr_forest.transforms.centerline import (
-    CenterlineExtractor,
-    GroundGrid,
-    render_trail_mask,
-    resample_polyline,
-)
 from tr_forest.transforms.features import trail_geometry
 
 torch.set_num_threads(1)

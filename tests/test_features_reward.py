@@ -11,8 +11,9 @@ from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
 from tr_forest.camera import CameraModel
+from tr_forest.geometry import resample_polyline
+from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import TrailCenterline, TrailFeatures, TrailReward
-from tr_forest.transforms.centerline import render_trail_mask, resample_polyline
 from tr_forest.transforms.features import trail_geometry
 
 torch.set_num_threads(1)

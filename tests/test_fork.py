@@ -14,10 +14,10 @@ from scipy.spatial import cKDTree
 from tensordict import TensorDict
 
 from tr_forest.camera import CameraModel
+from tr_forest.geometry import move_points
 from tr_forest.modules import PurePursuit
+from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import CenterlineCarryOver, ForkChoice, TrailCenterline
-from tr_forest.transforms.carry_over import move_points
-from tr_forest.transforms.centerline import render_trail_mask
 
 torch.set_num_threads(1)
 CAM = CameraModel()

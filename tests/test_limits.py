@@ -1,7 +1,6 @@
 """The robot's physical limits (tr_forest.envs.limits): it passes just under each and fails just over it, and
 Map B's generator keeps its roots and slopes under them."""
 
-import numpy as np
 import pytest
 
 from tr_forest.envs import limits

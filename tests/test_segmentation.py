@@ -11,8 +11,8 @@ from torchrl.data import Bounded, Categorical, Composite
 from tr_forest.camera import CameraModel
 from tr_forest.metrics import iou
 from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter, Segmenter
+from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import TrailSegmentation
-from tr_forest.transforms.centerline import render_trail_mask
 
 torch.set_num_threads(1)
 CAM = CameraModel()

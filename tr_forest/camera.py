@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 
@@ -142,3 +143,64 @@ class CameraModel:
     @property
     def aspect(self) -> float:
         return self.width_px / self.height_px
+
+
+class GroundGrid:
+    """A metric grid on the flat ground in the robot frame, and the warp of camera pixels onto it.
+
+    Cell ``(i, j)`` is centred on ``x = max_range_m - (i + 0.5) * resolution_m`` (row 0 is the farthest) and
+    ``y = lateral_range_m - (j + 0.5) * resolution_m`` (column 0 is the leftmost): a map seen from above with the
+    robot at the bottom centre.
+    """
+
+    def __init__(self, camera: CameraModel, max_range_m: float, lateral_range_m: float, resolution_m: float):
+        self.camera = camera
+        self.max_range_m = float(max_range_m)
+        self.lateral_range_m = float(lateral_range_m)
+        self.resolution_m = float(resolution_m)
+        self.rows = round(self.max_range_m / self.resolution_m)
+        self.cols = round(2 * self.lateral_range_m / self.resolution_m)
+
+        res, xm, ym = self.resolution_m, self.max_range_m, self.lateral_range_m
+        # grid pixel (cv2 convention: integer coordinates are cell centres) -> ground (x, y, 1)
+        grid_to_ground = np.array([[0.0, -res, xm - 0.5 * res], [-res, 0.0, ym - 0.5 * res], [0.0, 0.0, 1.0]])
+        robot_to_cam = camera.rotation_robot_from_camera.T
+        ground_to_cam = np.column_stack(
+            [robot_to_cam[:, 0], robot_to_cam[:, 1], -robot_to_cam @ camera.position_robot]
+        )
+        f = camera.focal_px
+        cx, cy = camera.principal_point
+        # CameraModel puts the centre of pixel column j at j + 0.5, cv2 puts it at j.
+        intrinsics = np.array([[f, 0.0, cx - 0.5], [0.0, f, cy - 0.5], [0.0, 0.0, 1.0]])
+        self.grid_to_image = intrinsics @ ground_to_cam @ grid_to_ground
+
+        # The cells the camera sees. Without this mask cv2 would also map ground *behind* the camera into the image
+        # (the projective sign flip) and invent trail there.
+        ii, jj = np.mgrid[0 : self.rows, 0 : self.cols]
+        xy = self.cells_to_xy(ii.ravel(), jj.ravel())
+        uv, in_front = camera.project(np.column_stack([xy, np.zeros(len(xy))]))
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width_px) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height_px)
+        self.visible = (in_front & inside).reshape(self.rows, self.cols)
+        self.range_m = np.linalg.norm(xy, axis=1).reshape(self.rows, self.cols)
+        # distance (m) from each visible cell to the nearest unseen one (the grid border counts as unseen)
+        padded = np.pad(self.visible, 1).astype(np.uint8)
+        self.view_edge_m = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1] * self.resolution_m
+
+    def cells_to_xy(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Robot-frame ground coordinates (n, 2) of the cells with the given row and column indices."""
+        x = self.max_range_m - (np.asarray(rows, dtype=np.float64) + 0.5) * self.resolution_m
+        y = self.lateral_range_m - (np.asarray(cols, dtype=np.float64) + 0.5) * self.resolution_m
+        return np.column_stack([x, y])
+
+    def warp(self, mask_u8: np.ndarray) -> np.ndarray:
+        """Image mask (H, W) in {0, 1} → bool grid. Bilinear sampling then a 0.5 threshold, so that far image rows
+        (each tens of centimetres deep on the ground) give sloped, not stair-stepped, trail edges."""
+        grid = cv2.warpPerspective(
+            mask_u8.astype(np.float32),
+            self.grid_to_image,
+            (self.cols, self.rows),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
+        return (grid > 0.5) & self.visible

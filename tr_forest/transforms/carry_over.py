@@ -1,5 +1,4 @@
-"""Temporal carry-over of the centerline: :class:`CenterlineCarryOver`, and the per-env reset helper shared by the
-stateful perception transforms.
+"""Temporal carry-over of the centerline: :class:`CenterlineCarryOver`.
 
 The camera may run slower than the control loop (``camera_fresh`` False between frames) and the trail may vanish
 for a few frames (occluders, a sharp turn leaving the view). Between measurements the last measured centerline is
@@ -16,71 +15,11 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
-from torchrl.envs.batched_envs import BatchedEnvBase
+
+from tr_forest.geometry import arc_length, move_points, resample_polyline, trim_to_foot
+from tr_forest.transforms._common import CENTERLINE_KEYS, base_env_attribute, batch_reset_mask
 
 __all__ = ["CENTERLINE_KEYS", "CenterlineCarryOver", "base_env_attribute", "batch_reset_mask", "move_points"]
-
-# What TrailCenterline writes (its OUT_KEYS) and CenterlineCarryOver carries over; defined here, beside the
-# helpers centerline.py already imports from this module, so both read one tuple.
-CENTERLINE_KEYS = (
-    "centerline",
-    "centerline_valid",
-    "centerline_branches",
-    "centerline_branches_valid",
-    "centerline_half_width",
-    "centerline_age",
-)
-
-
-def batch_reset_mask(tensordict: TensorDictBase | None, batch_shape: torch.Size) -> np.ndarray:
-    """Flat bool mask (prod(batch_shape),) of the envs being reset.
-
-    TorchRL passes a ``"_reset"`` entry (``[*B, 1]``) for a partial reset of a batched env and nothing for a full
-    reset. For the envs *not* being reset, TorchRL keeps their current values after the reset, so a stateful
-    transform must leave their state alone."""
-    n = int(np.prod(tuple(batch_shape))) if len(batch_shape) else 1
-    flag = None if tensordict is None else tensordict.get("_reset", None)
-    if flag is None:
-        return np.ones(n, bool)
-    return flag.reshape(n, -1).any(-1).cpu().numpy()
-
-
-def base_env_attribute(transform: Transform, name: str):
-    """``name`` of the env under a transform (``parent.base_env``), or None.
-
-    Batched envs (SerialEnv, ParallelEnv) answer with one value per sub-env; they must agree, and the common value
-    is returned."""
-    parent = transform.parent
-    base = getattr(parent, "base_env", None) if parent is not None else None
-    if base is None:
-        return None
-    try:
-        value = getattr(base, name)
-    except (AttributeError, RecursionError):  # a batched env not started yet cannot answer
-        return None
-    if isinstance(base, BatchedEnvBase) and isinstance(value, list):
-        if not value:
-            return None
-        first = value[0]
-        if any(not np.array_equal(np.asarray(v), np.asarray(first)) for v in value[1:]):
-            raise ValueError(f"{name} differs between the sub-envs of {type(base).__name__}; pass it explicitly")
-        return first
-    return value
-
-
-def move_points(points: np.ndarray, pose_then: np.ndarray, pose_now: np.ndarray) -> np.ndarray:
-    """Points (..., 2) in the robot frame at odometry pose ``pose_then`` (x, y, theta in the start frame), expressed
-    in the robot frame at ``pose_now``."""
-    x0, y0, t0 = (float(v) for v in pose_then)
-    x1, y1, t1 = (float(v) for v in pose_now)
-    c0, s0 = np.cos(t0), np.sin(t0)
-    world = np.stack(
-        [x0 + c0 * points[..., 0] - s0 * points[..., 1], y0 + s0 * points[..., 0] + c0 * points[..., 1]], axis=-1
-    )
-    c1, s1 = np.cos(t1), np.sin(t1)
-    dx, dy = world[..., 0] - x1, world[..., 1] - y1
-    return np.stack([c1 * dx + s1 * dy, -s1 * dx + c1 * dy], axis=-1)
-
 
 @dataclass
 class _Memory:
@@ -146,10 +85,6 @@ class CenterlineCarryOver(Transform):
     def _process(self, td: TensorDictBase, reset: np.ndarray | None) -> TensorDictBase:
         if not self.enabled:
             return td
-        from tr_forest.transforms.centerline import (  # circular import otherwise
-            resample_polyline,
-            trim_to_foot,
-        )
 
         branches_t = td.get("centerline_branches")
         batch_shape = branches_t.shape[:-3]
@@ -225,7 +160,6 @@ class CenterlineCarryOver(Transform):
         blended: ``new + (1 - a) * (old - new)`` with ``a`` ramping from ``smoothing_gain`` at the robot to 1 at
         ``smoothing_m``; where the two differ by more than ``outlier_m`` the old point is trusted more (``a``
         halved), since a one-frame jump of the near trail is a perception error, not motion."""
-        from tr_forest.transforms.centerline import arc_length, resample_polyline, trim_to_foot
 
         old_line = trim_to_foot(move_points(memory.branches[0].astype(np.float64), memory.pose, pose))
         if len(old_line) < 2 or arc_length(old_line)[-1] < self.smoothing_m:

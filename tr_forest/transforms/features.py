@@ -10,8 +10,8 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import Transform
 
-from tr_forest.transforms.carry_over import base_env_attribute
-from tr_forest.transforms.centerline import arc_length, nearest_on_polyline, path_curvature
+from tr_forest.geometry import arc_length, nearest_on_polyline, path_curvature
+from tr_forest.transforms._common import base_env_attribute
 
 __all__ = ["TrailFeatures", "trail_geometry"]
 

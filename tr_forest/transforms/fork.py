@@ -2,7 +2,8 @@
 
 Inputs, and only these: the branch candidates of :class:`~tr_forest.transforms.TrailCenterline` (carried over by
 :class:`~tr_forest.transforms.CenterlineCarryOver`), the odometry goal direction ``goal_rel`` and the odometry
-pose ``odom``. Nothing privileged.
+pose ``odom``. Nothing privileged. One module because the decision (`ForkDecider`, plain numpy) and the transform
+that keeps its per-env state are read together: every key the transform writes is a field the decider sets.
 
 **Why a transform of its own** (and not inside ``TrailCenterline`` or ``PurePursuit``): the choice needs memory
 over many frames in the odometry frame (the held branch, the last fork and the branches not taken), which is
@@ -68,7 +69,8 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import Transform
 
 from tr_forest.camera import CameraModel
-from tr_forest.transforms.carry_over import base_env_attribute, batch_reset_mask, move_points
+from tr_forest.geometry import arc_length, move_points, nearest_on_polyline, resample_polyline, trim_to_foot
+from tr_forest.transforms._common import base_env_attribute, batch_reset_mask
 
 __all__ = ["FORK_KEYS", "ForkChoice", "ForkDecider"]
 
@@ -113,12 +115,6 @@ def _extend(line: np.ndarray, length_m: float) -> np.ndarray:
 
 def _length(line: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
-
-
-def _resample(points: np.ndarray, k: int) -> np.ndarray:
-    from tr_forest.transforms.centerline import resample_polyline  # circular import otherwise
-
-    return resample_polyline(points, k)
 
 
 @dataclass
@@ -216,8 +212,6 @@ class ForkDecider:
         """A candidate whose near end starts away from the robot (at a fork the stem between the robot and the
         junction is often not measured, and the arm's near end is extrapolated the wrong way) gets the held
         branch's near part up to where the candidate joins it."""
-        from tr_forest.transforms.centerline import trim_to_foot
-
         k = len(line)
         if np.linalg.norm(line[0]) < self.stitch_m:
             return line
@@ -235,7 +229,7 @@ class ForkDecider:
             j -= 1
         j = min(j, k - 2)
         stem = held[: int(np.argmin(np.linalg.norm(held - line[j], axis=1))) + 1]
-        return _resample(np.vstack([stem, line[j:]]), k)
+        return resample_polyline(np.vstack([stem, line[j:]]), k)
 
     def _nothing_beyond(self, line: np.ndarray, mask: np.ndarray | None) -> bool:
         """The ground 0.4-1.0 m beyond the end of ``line`` (robot frame), straight on, is in view and not trail: the
@@ -300,19 +294,17 @@ class ForkDecider:
                 st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
                 st.held = None
             else:
-                from tr_forest.transforms.centerline import arc_length, nearest_on_polyline, trim_to_foot
-
                 path = _to_robot(st.turn_back, odom)
                 foot = nearest_on_polyline(path)
                 s_path = arc_length(path)
                 s_foot = s_path[foot[0]] + foot[1] * (s_path[foot[0] + 1] - s_path[foot[0]]) if foot else 0.0
                 if s_foot > st.turn_back_fork_s + self.fork_reached_m:
                     # past the fork, on the other branch: follow it as the held branch
-                    st.held = _resample(st.turn_back_branch, k)
+                    st.held = resample_polyline(st.turn_back_branch, k)
                     st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
                 else:
                     # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
-                    out.update(centerline=_resample(trim_to_foot(path), k), valid=True, turn_back=True)
+                    out.update(centerline=resample_polyline(trim_to_foot(path), k), valid=True, turn_back=True)
                     return out
 
         if not slots:
@@ -396,13 +388,13 @@ class ForkDecider:
                                          for o in st.others]))]
         here = odom[:2][None]
         back = np.vstack([here, st.fork_point[None], other])
-        st.turn_back = _resample(back, max(4 * k, 40))
+        st.turn_back = resample_polyline(back, max(4 * k, 40))
         st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
         st.turn_back_fork_s = float(np.linalg.norm(st.fork_point - odom[:2]))  # the first leg runs straight to it
         st.turn_back_branch = other
         st.held = None
         path = _to_robot(st.turn_back, odom)
-        out.update(centerline=_resample(path, k).astype(np.float32), valid=True, turn_back=True, choice=-1)
+        out.update(centerline=resample_polyline(path, k).astype(np.float32), valid=True, turn_back=True, choice=-1)
         return out
 
 

@@ -8,7 +8,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from tr_forest.transforms.carry_over import base_env_attribute
+from tr_forest.transforms._common import base_env_attribute
 
 __all__ = ["TERMS", "TrailReward"]
 

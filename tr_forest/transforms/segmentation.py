@@ -8,7 +8,7 @@ from torchrl.data import Binary, Bounded, Composite
 from torchrl.envs import Transform
 
 from tr_forest.segmenters.base import Segmenter
-from tr_forest.transforms.carry_over import batch_reset_mask
+from tr_forest.transforms._common import batch_reset_mask
 
 __all__ = ["TrailSegmentation"]
 

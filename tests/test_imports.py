@@ -1,0 +1,117 @@
+"""The package's import graph: every module imports, nothing imports in a circle (lazy imports inside functions
+included: a circle they hide is still a circle), the world layer never imports perception, and the centerline
+extractor reads without TorchRL."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "tr_forest"
+
+
+def modules() -> dict[str, Path]:
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+MODULES = modules()
+
+
+def _type_checking_only(node: ast.AST, parents: dict) -> bool:
+    while node in parents:
+        node = parents[node]
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            return True
+    return False
+
+
+def import_graph() -> dict[str, set[str]]:
+    """module -> the tr_forest modules it imports (from a.b import c counts a.b.c when that is a module)."""
+    def resolve(name):
+        while name and name not in MODULES:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for name, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        parents = {child: node for node in ast.walk(tree) for child in ast.iter_child_nodes(node)}
+        deps = set()
+        for node in ast.walk(tree):
+            if _type_checking_only(node, parents):
+                continue
+            if isinstance(node, ast.Import):
+                deps |= {resolve(a.name) for a in node.names if a.name.startswith("tr_forest")}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("tr_forest"):
+                for a in node.names:
+                    full = f"{node.module}.{a.name}"
+                    deps.add(full if full in MODULES else resolve(node.module))
+        graph[name] = deps - {None, name}
+    return graph
+
+
+def test_no_import_cycles():
+    graph, state, cycles = import_graph(), {}, []
+
+    def visit(node, stack):
+        state[node] = "open"
+        stack.append(node)
+        for dep in sorted(graph[node]):
+            if state.get(dep) == "open":
+                cycles.append(" -> ".join([*stack[stack.index(dep):], dep]))
+            elif dep not in state:
+                visit(dep, stack)
+        stack.pop()
+        state[node] = "done"
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [])
+    assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+def test_the_world_layer_imports_no_perception_or_control():
+    graph = import_graph()
+    for name, deps in graph.items():
+        if name.startswith("tr_forest.envs"):
+            bad = {d for d in deps if d.startswith(("tr_forest.transforms", "tr_forest.segmenters",
+                                                    "tr_forest.modules", "tr_forest.factories"))}
+            assert not bad, f"{name} imports {sorted(bad)}"
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_every_module_imports(name):
+    importlib.import_module(name)
+
+
+def test_centerline_extractor_and_geometry_load_without_torchrl():
+    code = ("import sys, tr_forest.centerline_extractor, tr_forest.geometry, tr_forest.testing; "
+            "print('torchrl' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "False"
+
+
+# Long modules whose split is scheduled rather than argued: scene building (textures, body pool, builders) and
+# robot plus sensors come apart once the edits under way in sim.py have landed.
+SPLIT_PENDING = {"tr_forest.envs.sim"}
+
+
+def test_long_modules_say_why():
+    """A module over ~450 lines says in its docstring why it is one module ("One module because ...")."""
+    long = {name: len(path.read_text().splitlines()) for name, path in MODULES.items()
+            if len(path.read_text().splitlines()) > 450 and name not in SPLIT_PENDING}
+    unexplained = [f"{n} ({lines} lines)" for n, lines in long.items()
+                   if "One module because" not in (ast.get_docstring(ast.parse(MODULES[n].read_text())) or "")]
+    assert not unexplained, "long modules without a reason in their docstring: " + ", ".join(unexplained)
