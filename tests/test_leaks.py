@@ -47,22 +47,20 @@ def create_close_growth(cycles: int) -> float:
     return rss_mib() - before
 
 
-LEAK = ("pybullet keeps about 5 MiB per disconnected client (4.4 MiB of it the ground's visual mesh), "
-        "measured with ForestSim alone; not fixable from Python without reusing clients across envs, which would "
-        "break the bit-identity of a new env with one in a fresh process")
-
-
 @pytest.mark.slow
-@pytest.mark.xfail(reason=LEAK, strict=False)
 def test_50_create_close_cycles_grow_rss_by_under_20_mib():
+    # pybullet never frees a mesh passed in memory (6 MiB per ground grid, kept after disconnect): meshes go
+    # through OBJ files (sim.MeshFiles). Measured 0.1-0.17 MiB per cycle on A, B and C.
     growth = create_close_growth(50)
     assert growth < 20.0, growth
 
 
 @pytest.mark.slow
 def test_1000_resets_across_worlds_grow_rss_by_under_30_mib():
-    env = ForestTrailEnv(map="A", map_seeds=list(range(200)), seed_mode="cycle")
-    for _ in range(200):  # every world once: the body pool reaches its size
+    # 1,200 different worlds: the first 200 fill the body pool to about its size, the next 1,000 are all new
+    # (measured: +21 MiB and +335 bodies over 800 new worlds, about 0.3 s per reset).
+    env = ForestTrailEnv(map="A", map_seeds=list(range(1200)), seed_mode="cycle")
+    for _ in range(200):
         env.reset()
     before = rss_mib()
     bodies = p.getNumBodies(physicsClientId=env.sim.client)
@@ -72,3 +70,27 @@ def test_1000_resets_across_worlds_grow_rss_by_under_30_mib():
     grown = p.getNumBodies(physicsClientId=env.sim.client) - bodies
     env.close()
     assert growth < 30.0, (growth, grown)
+
+
+def test_meshes_go_through_shared_files_and_a_rebuilt_sim_frees_them():
+    from tr_forest.envs.maps import get_map_spec
+    from tr_forest.envs.sim import ForestSim, MeshFiles
+    from tr_forest.envs.world import generate_world
+
+    tri = dict(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], indices=[0, 1, 2], uvs=[[0, 0], [1, 0], [0, 1]],
+               normals=[[0, 0, 1]] * 3)
+    assert MeshFiles.path(**tri) == MeshFiles.path(**tri)  # identical meshes share one file
+    with pytest.raises(ValueError, match="mesh arrays disagree"):
+        MeshFiles.path(**{**tri, "indices": [0, 1, 3]})
+    world = generate_world(get_map_spec("B"), 3)  # the largest meshes: a 1-m-grid heightfield, visual + collision
+
+    def cycle():
+        sim = ForestSim(lighting_effects=False)
+        sim.build(world)
+        sim.close()
+
+    cycle()
+    before = rss_mib()
+    for _ in range(4):
+        cycle()
+    assert (rss_mib() - before) / 4 < 1.5  # 5.4 MiB per cycle while meshes were passed in memory

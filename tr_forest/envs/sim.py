@@ -23,10 +23,14 @@ four 0.1 m-radius wheels, skid-steer: the (v, omega) command becomes left/right 
 
 from __future__ import annotations
 
+import atexit
 import colorsys
+import hashlib
 import os
+import shutil
 import tempfile
 import weakref
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -150,6 +154,44 @@ class TextureLibrary:
         return self.ids[material][int(rng.integers(len(self.ids[material])))]
 
 
+class MeshFiles:
+    """Meshes handed to pybullet as OBJ files, written once per process and named by their content.
+
+    pybullet never frees a mesh passed in memory (``createVisualShape``/``createCollisionShape`` with
+    ``vertices=``): about 6 MiB per 121 x 121 ground grid, kept after ``disconnect`` and after ``resetSimulation``
+    alike (measured: 6.1 MiB per connect/create/disconnect cycle, 0.003 MiB with the same mesh loaded from a file).
+    So every mesh goes through a file: identical meshes share one, and the directory is removed at exit."""
+
+    _dir: ClassVar[str | None] = None
+    _paths: ClassVar[dict[str, str]] = {}  # content hash -> file
+
+    @classmethod
+    def path(cls, vertices, indices, uvs, normals) -> str:
+        v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        uv = np.asarray(uvs, dtype=np.float64).reshape(-1, 2)
+        n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        faces = np.asarray(indices, dtype=np.int64).reshape(-1, 3) + 1  # OBJ indices start at 1
+        if not (len(v) == len(uv) == len(n)) or faces.min(initial=1) < 1 or faces.max(initial=1) > len(v):
+            raise ValueError(f"mesh arrays disagree: {len(v)} vertices, {len(uv)} uvs, {len(n)} normals, "
+                             f"face indices in [{faces.min(initial=1) - 1}, {faces.max(initial=1) - 1}]")
+        # repr-exact decimals: the file parses back to the same float32 values pybullet took from memory
+        lines = [f"v {a!r} {b!r} {c!r}" for a, b, c in v.tolist()]
+        lines += [f"vt {a!r} {b!r}" for a, b in uv.tolist()]
+        lines += [f"vn {a!r} {b!r} {c!r}" for a, b, c in n.tolist()]
+        lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in faces.tolist()]
+        text = "\n".join(lines) + "\n"
+        key = hashlib.sha1(text.encode()).hexdigest()
+        if key not in cls._paths:
+            if cls._dir is None:
+                cls._dir = tempfile.mkdtemp(prefix="tr_forest_meshes_")
+                atexit.register(shutil.rmtree, cls._dir, True)
+            file = os.path.join(cls._dir, f"{key}.obj")
+            with open(file, "w") as f:
+                f.write(text)
+            cls._paths[key] = file
+        return cls._paths[key]
+
+
 def _disconnect(client: int) -> None:
     if p.isConnected(client):
         p.disconnect(client)
@@ -229,7 +271,7 @@ class ForestSim:
 
         def make():
             v, i, n, uv = _prism() if kind == "prism" else _icosahedron()
-            return p.createVisualShape(p.GEOM_MESH, vertices=v, indices=i, normals=n, uvs=uv, meshScale=scale,
+            return p.createVisualShape(p.GEOM_MESH, fileName=MeshFiles.path(v, i, uv, n), meshScale=scale,
                                        **self._p)
 
         return self._cached(("vis", kind, scale), make)
@@ -276,8 +318,8 @@ class ForestSim:
     # re-tints the bodies it needs, and parks the rest far below the ground (out of the camera's far plane), each
     # on its own spot so the broadphase sees no overlapping pairs. Sizes are quantised (`_q`) so a bounded set of
     # shapes serves every world. The pool holds, per shape, the most bodies any one world needed, so it still
-    # grows slowly with the number of worlds seen (Map A: 571 bodies after 1 world, 1632 after 50, 1744 after 75);
-    # benchmarks/soak.py measures it.
+    # grows slowly with the number of worlds seen (Map A: 571 bodies after 1 world, 2005 after 200, 2340 after
+    # 1000, with RSS +21 MiB over those last 800 worlds); benchmarks/soak.py and tests/test_leaks.py measure it.
     @staticmethod
     def _park_position(k: int) -> tuple[float, float, float]:
         return (5000.0 + 25.0 * (k % 200), 5000.0 + 25.0 * (k // 200), -500.0)
@@ -352,11 +394,11 @@ class ForestSim:
             a = (np.arange(nx - 1)[:, None] * nx + np.arange(nx - 1)[None, :]).ravel()
             idx = np.stack([a, a + 1, a + nx, a + 1, a + nx + 1, a + nx], 1).ravel()
             uvs = verts[:, :2] / 3.0  # texture tile every 3 m
-            vis = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=idx.tolist(), uvs=uvs.tolist(),
-                                      normals=self._grid_normals(world, verts).tolist(), **self._p)
+            mesh = MeshFiles.path(verts, idx, uvs, self._grid_normals(world, verts))
+            vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, **self._p)
             if world.terrain.amplitude > 0:
-                col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), indices=idx.tolist(),
-                                             flags=p.GEOM_FORCE_CONCAVE_TRIMESH, **self._p)
+                col = p.createCollisionShape(p.GEOM_MESH, fileName=mesh, flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
+                                             **self._p)
             else:
                 col = p.createCollisionShape(p.GEOM_PLANE, **self._p)
             body = p.createMultiBody(0, col, vis, basePosition=pos, baseOrientation=orn, **self._p)
@@ -384,7 +426,7 @@ class ForestSim:
             du, dv = (variant * 0.618) % 1.0, (variant * 0.377) % 1.0
             uvs = [[y / 1.5 + du, x / 1.5 + dv] for x in xs for y in ys]
             idx = [0, 3, 1, 1, 3, 4, 1, 4, 2, 2, 4, 5]
-            return p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=[[0, 0, 1]] * 6,
+            return p.createVisualShape(p.GEOM_MESH, fileName=MeshFiles.path(verts, idx, uvs, [[0, 0, 1]] * 6),
                                        **self._p)
 
         return self._cached(("trail_vis", width, length, variant), make)
@@ -442,8 +484,8 @@ class ForestSim:
             idx = []
             for i in range(10):
                 idx += [0, 1 + i, 1 + (i + 1) % 10]
-            return p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs,
-                                       normals=[[0, 0, 1]] * len(verts), **self._p)
+            return p.createVisualShape(p.GEOM_MESH, fileName=MeshFiles.path(verts, idx, uvs, [[0, 0, 1]] * len(verts)),
+                                       **self._p)
 
         return self._cached(("disc_vis", rx, ry), make)
 
