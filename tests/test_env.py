@@ -280,3 +280,27 @@ def test_set_map_seeds_restarts_the_cycle_and_checks_its_input():
     with pytest.raises(ValueError, match="seed_mode"):
         env.set_map_seeds([1], "shuffle")
     env.close()
+
+
+def test_stuck_means_not_moving_not_driving_away_from_the_goal():
+    """Pushing against a trunk ends the episode as stuck after stuck_time_s; driving backwards (no route progress,
+    as in a Map C dead end and back) does not."""
+    env = empty_env(stuck_time_s=3.0, off_trail_limit_m=5.0)
+    td = env.reset()
+    for _ in range(60):  # 6 s backwards at 0.3 m/s: 1.8 m away from the goal, never stuck
+        td["action"] = torch.tensor([-0.3, 0.0])
+        td = env.step(td)["next"]
+        assert td["privileged", "status"].item() == 0
+    td = env.reset()
+    ground, rot, _, _ = env.sim.base_state()
+    env.sim.add_test_obstacle(ground[:2] + rot[:2, 0] * 0.6, radius=0.25, height=2.0)
+    statuses = []
+    for _ in range(60):  # into the trunk and pushing: at most 0.3 m moved, so stuck after 3 s of that
+        td["action"] = torch.tensor([0.6, 0.0])
+        td = env.step(td)["next"]
+        statuses.append(int(td["privileged", "status"].item()))
+        if td["done"].item():
+            break
+    assert statuses[-1] == 2, statuses
+    assert 30 <= len(statuses) <= 33, len(statuses)  # it touches the trunk within 0.1 m: 3 s after the start
+    env.close()

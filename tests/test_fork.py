@@ -132,3 +132,25 @@ def test_dead_end_recognised_and_turn_back_reaches_the_other_branch():
     assert np.linalg.norm(end - np.array([4.0, 0.0])) > 2.0
     # the turn-back is over: following the right arm again
     assert not outs[-1]["fork_turn_back"].item()
+
+
+def test_continuity_weight_prefers_the_arm_that_goes_straight_on():
+    """A side trail leaving at 45 degrees points nearer the goal (the route bends that way later): by the goal alone
+    it wins, with continuity_weight=1 the straight continuation does (on Map C's true geometry, goal alone picks
+    the route at 228 of 234 forks, goal + straightness at all of them)."""
+    from tr_forest.transforms.fork import ForkDecider
+
+    k = 20
+    straight = np.linspace([0.0, 0.0], [5.0, 0.0], k)
+    side = np.vstack([np.linspace([0.0, 0.0], [1.5, 0.0], 6), np.linspace([1.5, 0.0], [3.97, 2.47], k - 6)])
+    branches, valid, goal = np.stack([straight, side]), np.array([True, True]), np.array([20.0, 8.0])
+    by_goal = ForkDecider(None, continuity_weight=0.0)
+    assert by_goal.step(branches, valid, True, True, goal, np.zeros(3))["choice"] == 1
+    scores = by_goal.scores(branches, valid, goal)
+    assert 0.02 < scores[1] - scores[0] < 0.06  # 0.94 against 0.905
+    with_continuity = ForkDecider(None, continuity_weight=1.0)
+    assert with_continuity.step(branches, valid, True, True, goal, np.zeros(3))["choice"] == 0
+    scores = with_continuity.scores(branches, valid, goal)
+    assert 0.03 < scores[0] - scores[1] < 0.09  # (0.905 + 1) / 2 against (0.94 + 0.85) / 2
+    with pytest.raises(ValueError, match="continuity_weight must be a number in \\[0, 10\\], got -1"):
+        ForkDecider(None, continuity_weight=-1)

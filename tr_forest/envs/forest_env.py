@@ -20,7 +20,7 @@ ablation is a composition, not a fork.
 | ``action_out_of_range`` | "raise" | – | "raise": an action outside ``action_spec`` (beyond 1e-4) is a ValueError; "clip": clipped to the bounds, and the tensordict's ``action`` becomes the clipped command. NaN/inf, non-float dtypes (bool) and shapes other than (2,) always raise |
 | ``max_episode_s`` | 60 | s | truncation time limit |
 | ``goal_radius_m`` | 0.75 | m | the paper's epsilon: success when the robot centre is this close to the goal (about the robot's length plus margin) |
-| ``stuck_time_s`` / ``stuck_progress_m`` | 6 / 0.3 | s / m | terminate when progress along the route improved by less than this over that time (dead ends in map C end here) |
+| ``stuck_time_s`` / ``stuck_progress_m`` | 6 / 0.3 | s / m | terminate when the robot has moved less than this (straight-line, from where it last moved that far) over that time: wedged against an obstacle or spinning in place. Driving into a Map C dead end and back is not stuck (only the time limit ends that), so a turn-back can be recovered from |
 | ``off_trail_limit_m`` | 1.0 | m | terminate when the robot centre is this far outside every trail edge |
 | ``odom_scale_std`` | 0.01 | – | per-episode wheel-encoder scale error (std; clipped at 3 std) |
 | ``gyro_bias_std_dps`` | 0.2 | deg/s | per-episode gyro yaw-rate bias (std; clipped at 3 std); yaw rate also gets 0.5 deg/s white noise |
@@ -247,8 +247,8 @@ class ForestTrailEnv(EnvBase):
         self._route_i = int(np.searchsorted(self._route_s, world.start_s))
         self._contacts: set[int] = set()
         self._collision_count = 0
-        self._best_progress = float(self._route_s[self._route_i])
-        self._best_progress_step = 0
+        self._moved_from_xy = None  # set by the first _observe: where the robot last moved stuck_progress_m from
+        self._moved_step = 0
         self._pixels, self._mask = self.sim.render()
         td = self._observe(new_contacts=0, measured=(0.0, 0.0), fresh=True)
         del td["reward"]  # TorchRL: no reward at reset
@@ -344,8 +344,8 @@ class ForestTrailEnv(EnvBase):
         edge = float(self._trail_index.edge_distance(xy))
         goal_dist = float(np.linalg.norm(world.goal_xy - xy))
         progress = float(self._route_s[i])
-        if progress > self._best_progress + self.stuck_progress_m:
-            self._best_progress, self._best_progress_step = progress, self._step_count
+        if self._moved_from_xy is None or np.linalg.norm(xy - self._moved_from_xy) > self.stuck_progress_m:
+            self._moved_from_xy, self._moved_step = xy.copy(), self._step_count
         ox, oy, oth = self._odom
         c, s = np.cos(oth), np.sin(oth)
         dg = self._goal_in_start - np.array([ox, oy])
@@ -393,7 +393,7 @@ class ForestTrailEnv(EnvBase):
             status = STATUS_FLIPPED
         elif self._edge > self.off_trail_limit_m:
             status = STATUS_OFF_TRAIL
-        elif (self._step_count - self._best_progress_step) * self.control_dt_s > self.stuck_time_s:
+        elif (self._step_count - self._moved_step) * self.control_dt_s > self.stuck_time_s:
             status = STATUS_STUCK
         elif self._step_count >= self.max_steps:
             status = STATUS_TIME_LIMIT

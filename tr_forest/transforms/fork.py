@@ -157,6 +157,7 @@ class ForkDecider:
         stitch_m: float = 0.4,
         max_turn_back_steps: int = 150,
         max_range_m: float = 5.0,
+        continuity_weight: float = 0.0,
     ):
         if not 0.0 <= switch_margin <= 2.0:
             raise ValueError(f"switch_margin must be in [0, 2], got {switch_margin!r}")
@@ -168,6 +169,10 @@ class ForkDecider:
                             ("fork_reached_m", fork_reached_m), ("max_range_m", max_range_m)):
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(continuity_weight, (int, float)) and np.isfinite(continuity_weight)
+                and 0.0 <= continuity_weight <= 10.0):
+            raise ValueError(f"continuity_weight must be a number in [0, 10], got {continuity_weight!r}")
+        self.continuity_weight = float(continuity_weight)
         self.camera = camera
         self.switch_margin, self.switch_frames = float(switch_margin), int(switch_frames)
         self.hold_frames = int(hold_frames)
@@ -183,22 +188,26 @@ class ForkDecider:
         self.state = _State()
 
     # -------------------------------------------------------------- pieces
-    @staticmethod
-    def scores(branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+    def scores(self, branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+        """Score in [-1, 1] of each valid candidate (robot frame), -2 for the others: the goal terms and, with
+        weight ``continuity_weight``, how straight on the branch goes (a trail continues smoothly, a side trail
+        leaves it at an angle)."""
         out = np.full(len(branches), -2.0)
         gn = np.linalg.norm(goal_rel)
+        w = self.continuity_weight
         for b in np.nonzero(valid)[0]:
             line = branches[b]
             end = line[-1]
+            straight = float(end[0] / max(np.linalg.norm(end), 1e-9))  # cos of the robot -> end bearing
             if gn < 1e-6:
-                out[b] = 0.0
+                out[b] = w * straight / (1.0 + w)
                 continue
             g = goal_rel / gn
             c1 = float(end @ g / max(np.linalg.norm(end), 1e-9))
             tail = line[-1] - line[max(len(line) - 5, 0)]
             to_goal = goal_rel - end
             c2 = float(tail @ to_goal / max(np.linalg.norm(tail) * np.linalg.norm(to_goal), 1e-9))
-            out[b] = 0.5 * (c1 + c2)
+            out[b] = (0.5 * (c1 + c2) + w * straight) / (1.0 + w)
         return out
 
     def _match(self, branches_odom: list[np.ndarray], reference: np.ndarray) -> tuple[int, float]:
