@@ -157,7 +157,7 @@ class ForkDecider:
         stitch_m: float = 0.4,
         max_turn_back_steps: int = 150,
         max_range_m: float = 5.0,
-        continuity_weight: float = 0.0,
+        continuity_weight: float = 1.0,
     ):
         if not 0.0 <= switch_margin <= 2.0:
             raise ValueError(f"switch_margin must be in [0, 2], got {switch_margin!r}")
@@ -344,7 +344,10 @@ class ForkDecider:
                 held_slot = slots[i]
         if held_slot < 0 and st.held is not None and st.lost_count < self.hold_frames:
             held_robot = _to_robot(st.held, odom)
-            if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0:
+            held_score = self.scores(held_robot[None], np.ones(1, bool), goal_rel)[0]
+            # kept only while no candidate in view is clearly better: a stale held line must not lead the robot
+            # off the trail it can see (at a fork seen poorly the held arm is the better-scoring one)
+            if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0 and scores[best] <= held_score + self.switch_margin:
                 # the held branch is not among the candidates (a poor view: merged, cut, occluded): keep it,
                 # moved by odometry, for a few frames rather than jump to whatever is in view
                 if fresh:
