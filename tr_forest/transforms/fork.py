@@ -14,9 +14,10 @@ candidates to keys of their own, so an ablation replaces the rule by replacing (
 
 Per env, each step:
 
-1. **Candidates** are the valid slots of ``centerline_branches``; each gets a goal score in [-1, 1]: the mean of
-   the cosines between the goal direction and (a) the robot → branch-end direction, (b) the direction the branch
-   leaves its far end in (the goal seen from there).
+1. **Candidates** are the valid slots of ``centerline_branches``; each gets a score in [-1, 1]: the mean of the
+   cosines between the goal direction and (a) the robot → branch-end direction, (b) the direction the branch
+   leaves its far end in (the goal seen from there), averaged with weight ``continuity_weight`` with how straight
+   on the branch goes (the cosine of the robot → branch-end bearing).
 2. **Hysteresis.** The chosen branch is kept in the odometry frame and moved with the robot. Each frame the
    candidate nearest to it (mean distance of its far half to the held polyline, extended straight on) is the held
    candidate; another candidate replaces it only when its score beats the held one's by ``switch_margin`` on
@@ -429,7 +430,11 @@ class ForkChoice(Transform):
     * ``switch_frames`` (3 fresh frames): on how many consecutive frames it must be, for the switch to happen.
     * ``hold_frames`` (20 fresh frames): while no candidate matches the held branch (a merged, cut or occluded
       view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate
-      is taken instead.
+      is taken instead; and only while no candidate in view scores ``switch_margin`` better than it.
+    * ``continuity_weight`` (1.0): weight of the straight-on term (cosine of the robot → branch-end bearing) beside
+      the goal terms in the score: a trail continues smoothly, a side trail leaves it at an angle. On Map C's true
+      geometry (234 forks of worlds 200000-200099) the goal alone picks the route at 228, goal + straightness at
+      all (in the simulator, see the README's fork results, 1 did better than 0 and 2).
     * ``match_max_m`` (1.0 m): a candidate farther than this from the held branch is not the held branch.
     * ``dead_end_range_m`` (4.0 m): a centerline whose far end is nearer than this may be a dead end ...
     * ``dead_end_goal_margin_m`` (1.5 m): ... when the goal is at least this much farther than that end ...
