@@ -321,3 +321,23 @@ def test_trunk_across_the_trail_stays_within_10cm():
     assert _within(line, truth) < 0.10
     _, lateral, _, _ = trail_geometry(line, (1.0,), 1.0)
     assert abs(lateral) < 0.10
+
+
+def test_half_width_range_is_checked_and_map_reads_the_map_family():
+    from torchrl.envs import TransformedEnv
+
+    from tr_forest.envs import ForestTrailEnv
+    from tr_forest.segmenters.ground_truth import GroundTruthSegmenter
+    from tr_forest.transforms import TrailSegmentation
+
+    for bad in ([0.5], [0.9, 0.5], [0, 1], "B", [True, 1.0]):
+        with pytest.raises(ValueError, match="half_width_range_m must be null or \\[low, high\\]"):
+            CenterlineExtractor(CAM, half_width_range_m=bad)
+    assert CenterlineExtractor(CAM, half_width_range_m=[0.3, 0.6]).half_width_range_m == (0.3, 0.6)
+    env = TransformedEnv(ForestTrailEnv(map="B", map_seeds=1), TrailSegmentation(GroundTruthSegmenter()))
+    env.append_transform(TrailCenterline(half_width_range_m="map"))
+    td = env.reset()
+    # Map B trails are 1.4-2.2 m wide: half widths 0.7-1.1 m, +-5 cm
+    assert env.transform[-1].extractor.half_width_range_m == pytest.approx((0.65, 1.15))
+    assert 0.65 <= td["centerline_half_width"].item() <= 1.15
+    env.close()

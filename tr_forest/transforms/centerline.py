@@ -294,6 +294,8 @@ _SECOND_PASS_ONE_EDGE = 0.25
 _MIN_BITE_M = 0.08
 # Edges farther than this from the probe point are not looked for (wider than any trail of the maps).
 _MAX_PROBE_M = 3.0
+# half_width_range_m="map": the map family's half-width range widened by this much, for the segmentation's blur
+_WIDTH_MARGIN_M = 0.05
 
 
 class CenterlineExtractor:
@@ -322,8 +324,17 @@ class CenterlineExtractor:
         bite_window_m: float = 0.75,
         bite_ratio: float = 0.9,
         second_pass: bool = True,
+        half_width_range_m: tuple[float, float] | None = None,
     ):
         _check_int("num_points", num_points, 2)
+        if half_width_range_m is not None:
+            lo_hi = tuple(half_width_range_m) if isinstance(half_width_range_m, (list, tuple)) else ()
+            if (len(lo_hi) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in lo_hi)
+                    or not 0.0 < lo_hi[0] <= lo_hi[1] <= 5.0):
+                raise ValueError(f"half_width_range_m must be null or [low, high] with 0 < low <= high <= 5 m, "
+                                 f"got {half_width_range_m!r}")
+            half_width_range_m = (float(lo_hi[0]), float(lo_hi[1]))
+        self.half_width_range_m = half_width_range_m
         _check_int("max_branches", max_branches, 1)
         _check_int("open_px", open_px, 0)
         _check_int("close_px", close_px, 0)
@@ -520,6 +531,10 @@ class CenterlineExtractor:
             # Much narrower than the trail was measured in earlier frames: an occluder (a log, a trunk, a rock)
             # cuts the region and its boundary looks like a trail edge. Keep the earlier width.
             w, measured = half_width_prior, False
+        if self.half_width_range_m is not None:
+            # The trail's known width range: a measured or guessed half width outside it is wrong (two "edges"
+            # that are not the trail's, a widening, a junction); the one-edge centres then sit at a plausible width.
+            w = float(np.clip(w, *self.half_width_range_m))
         if w <= 0.0:
             return None
         # Consistency with the width: where the edges are farther apart than 1.5 half widths from the centre (a
@@ -705,6 +720,10 @@ class TrailCenterline(Transform):
     * ``max_extension_m`` (1.5 m): longest extrapolation of the near end back to the robot.
     * ``near_curvature_window_m`` (1.5 m) / ``max_abs_curvature`` (0.5 1/m): the extrapolation follows the
       curvature of the first ``near_curvature_window_m`` of the fit, clipped to ``max_abs_curvature``.
+    * ``half_width_range_m`` (None): the known range of the trail's half width, m, as ``[low, high]``, or ``"map"``
+      for the env's map family (``MapSpec.trail_width_m`` / 2, +-5 cm, read at every reset): a measured or guessed
+      half width outside it is clipped into it, so the centres of one-edge probes (a wide trail, an edge out of
+      view) sit at a plausible width. None: no prior.
     * ``narrow_ratio`` (0.7): a two-edge half width below this fraction of the one measured in earlier frames is
       taken for an occluder cutting the trail (a log, a trunk): the earlier width is used instead.
     * ``bite_window_m`` (0.75 m) / ``bite_ratio`` (0.9): a two-edge width below ``bite_ratio`` times the local
@@ -742,6 +761,11 @@ class TrailCenterline(Transform):
         super().__init__(in_keys=[mask_key], out_keys=list(self.OUT_KEYS))
         if camera is not None and not isinstance(camera, CameraModel):
             raise ValueError(f"camera must be a CameraModel or None, got {type(camera).__name__}")
+        # half_width_range_m="map": the trail width range of the env's map family (MapSpec.trail_width_m), read
+        # from the base env at every reset: prior knowledge of the kind of trail, not of this world's trail.
+        self._width_range_from_map = extractor_kwargs.get("half_width_range_m") == "map"
+        if self._width_range_from_map:
+            extractor_kwargs = {**extractor_kwargs, "half_width_range_m": None}
         probe = CenterlineExtractor(camera or CameraModel(), **extractor_kwargs)
         self._extractor_kwargs = dict(extractor_kwargs)
         self.num_points = probe.num_points
@@ -787,6 +811,13 @@ class TrailCenterline(Transform):
         fresh = td.get(self.camera_fresh_key, None)
         fresh = fresh.reshape(n, -1).any(-1).cpu().numpy() if fresh is not None else np.ones(n, bool)
 
+        if reset is not None and self._width_range_from_map:
+            spec = base_env_attribute(self, "map_spec")
+            widths = getattr(spec, "trail_width_m", None)
+            if widths is None:
+                raise ValueError("half_width_range_m='map' needs a base env with a map_spec (ForestTrailEnv); pass "
+                                 "[low, high] in metres instead")
+            self.extractor.half_width_range_m = (0.5 * widths[0] - _WIDTH_MARGIN_M, 0.5 * widths[1] + _WIDTH_MARGIN_M)
         results = []
         for k in range(n):
             if reset is not None:
