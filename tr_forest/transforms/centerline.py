@@ -27,6 +27,9 @@ from tr_forest.geometry import (
 from tr_forest.testing import render_trail_mask
 from tr_forest.transforms._common import CENTERLINE_KEYS, base_env_attribute, batch_reset_mask
 
+# half_width_range_m="map": the map family's half-width range widened by this much, for the segmentation's blur
+_WIDTH_MARGIN_M = 0.05
+
 __all__ = [
     "CenterlineExtractor",
     "CenterlineResult",
@@ -82,6 +85,10 @@ class TrailCenterline(Transform):
     * ``max_extension_m`` (1.5 m): longest extrapolation of the near end back to the robot.
     * ``near_curvature_window_m`` (1.5 m) / ``max_abs_curvature`` (0.5 1/m): the extrapolation follows the
       curvature of the first ``near_curvature_window_m`` of the fit, clipped to ``max_abs_curvature``.
+    * ``half_width_range_m`` (None): the known range of the trail's half width, m, as ``[low, high]``, or ``"map"``
+      for the env's map family (``MapSpec.trail_width_m`` / 2, +-5 cm, read at every reset): a measured or guessed
+      half width outside it is clipped into it, so the centres of one-edge probes (a wide trail, an edge out of
+      view) sit at a plausible width. None: no prior.
     * ``narrow_ratio`` (0.7): a two-edge half width below this fraction of the one measured in earlier frames is
       taken for an occluder cutting the trail (a log, a trunk): the earlier width is used instead.
     * ``bite_window_m`` (0.75 m) / ``bite_ratio`` (0.9): a two-edge width below ``bite_ratio`` times the local
@@ -119,6 +126,11 @@ class TrailCenterline(Transform):
         super().__init__(in_keys=[mask_key], out_keys=list(self.OUT_KEYS))
         if camera is not None and not isinstance(camera, CameraModel):
             raise ValueError(f"camera must be a CameraModel or None, got {type(camera).__name__}")
+        # half_width_range_m="map": the trail width range of the env's map family (MapSpec.trail_width_m), read
+        # from the base env at every reset: prior knowledge of the kind of trail, not of this world's trail.
+        self._width_range_from_map = extractor_kwargs.get("half_width_range_m") == "map"
+        if self._width_range_from_map:
+            extractor_kwargs = {**extractor_kwargs, "half_width_range_m": None}
         probe = CenterlineExtractor(camera or CameraModel(), **extractor_kwargs)
         self._extractor_kwargs = dict(extractor_kwargs)
         self.num_points = probe.num_points
@@ -164,6 +176,13 @@ class TrailCenterline(Transform):
         fresh = td.get(self.camera_fresh_key, None)
         fresh = fresh.reshape(n, -1).any(-1).cpu().numpy() if fresh is not None else np.ones(n, bool)
 
+        if reset is not None and self._width_range_from_map:
+            spec = base_env_attribute(self, "map_spec")
+            widths = getattr(spec, "trail_width_m", None)
+            if widths is None:
+                raise ValueError("half_width_range_m='map' needs a base env with a map_spec (ForestTrailEnv); pass "
+                                 "[low, high] in metres instead")
+            self.extractor.half_width_range_m = (0.5 * widths[0] - _WIDTH_MARGIN_M, 0.5 * widths[1] + _WIDTH_MARGIN_M)
         results = []
         for k in range(n):
             if reset is not None:

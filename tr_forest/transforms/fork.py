@@ -15,9 +15,10 @@ candidates to keys of their own, so an ablation replaces the rule by replacing (
 
 Per env, each step:
 
-1. **Candidates** are the valid slots of ``centerline_branches``; each gets a goal score in [-1, 1]: the mean of
-   the cosines between the goal direction and (a) the robot → branch-end direction, (b) the direction the branch
-   leaves its far end in (the goal seen from there).
+1. **Candidates** are the valid slots of ``centerline_branches``; each gets a score in [-1, 1]: the mean of the
+   cosines between the goal direction and (a) the robot → branch-end direction, (b) the direction the branch
+   leaves its far end in (the goal seen from there), averaged with weight ``continuity_weight`` with how straight
+   on the branch goes (the cosine of the robot → branch-end bearing).
 2. **Hysteresis.** The chosen branch is kept in the odometry frame and moved with the robot. Each frame the
    candidate nearest to it (mean distance of its far half to the held polyline, extended straight on) is the held
    candidate; another candidate replaces it only when its score beats the held one's by ``switch_margin`` on
@@ -153,6 +154,7 @@ class ForkDecider:
         stitch_m: float = 0.4,
         max_turn_back_steps: int = 150,
         max_range_m: float = 5.0,
+        continuity_weight: float = 1.0,
     ):
         if not 0.0 <= switch_margin <= 2.0:
             raise ValueError(f"switch_margin must be in [0, 2], got {switch_margin!r}")
@@ -164,6 +166,10 @@ class ForkDecider:
                             ("fork_reached_m", fork_reached_m), ("max_range_m", max_range_m)):
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(continuity_weight, (int, float)) and np.isfinite(continuity_weight)
+                and 0.0 <= continuity_weight <= 10.0):
+            raise ValueError(f"continuity_weight must be a number in [0, 10], got {continuity_weight!r}")
+        self.continuity_weight = float(continuity_weight)
         self.camera = camera
         self.switch_margin, self.switch_frames = float(switch_margin), int(switch_frames)
         self.hold_frames = int(hold_frames)
@@ -179,22 +185,26 @@ class ForkDecider:
         self.state = _State()
 
     # -------------------------------------------------------------- pieces
-    @staticmethod
-    def scores(branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+    def scores(self, branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+        """Score in [-1, 1] of each valid candidate (robot frame), -2 for the others: the goal terms and, with
+        weight ``continuity_weight``, how straight on the branch goes (a trail continues smoothly, a side trail
+        leaves it at an angle)."""
         out = np.full(len(branches), -2.0)
         gn = np.linalg.norm(goal_rel)
+        w = self.continuity_weight
         for b in np.nonzero(valid)[0]:
             line = branches[b]
             end = line[-1]
+            straight = float(end[0] / max(np.linalg.norm(end), 1e-9))  # cos of the robot -> end bearing
             if gn < 1e-6:
-                out[b] = 0.0
+                out[b] = w * straight / (1.0 + w)
                 continue
             g = goal_rel / gn
             c1 = float(end @ g / max(np.linalg.norm(end), 1e-9))
             tail = line[-1] - line[max(len(line) - 5, 0)]
             to_goal = goal_rel - end
             c2 = float(tail @ to_goal / max(np.linalg.norm(tail) * np.linalg.norm(to_goal), 1e-9))
-            out[b] = 0.5 * (c1 + c2)
+            out[b] = (0.5 * (c1 + c2) + w * straight) / (1.0 + w)
         return out
 
     def _match(self, branches_odom: list[np.ndarray], reference: np.ndarray) -> tuple[int, float]:
@@ -327,7 +337,10 @@ class ForkDecider:
                 held_slot = slots[i]
         if held_slot < 0 and st.held is not None and st.lost_count < self.hold_frames:
             held_robot = _to_robot(st.held, odom)
-            if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0:
+            held_score = self.scores(held_robot[None], np.ones(1, bool), goal_rel)[0]
+            # kept only while no candidate in view is clearly better: a stale held line must not lead the robot
+            # off the trail it can see (at a fork seen poorly the held arm is the better-scoring one)
+            if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0 and scores[best] <= held_score + self.switch_margin:
                 # the held branch is not among the candidates (a poor view: merged, cut, occluded): keep it,
                 # moved by odometry, for a few frames rather than jump to whatever is in view
                 if fresh:
@@ -409,7 +422,11 @@ class ForkChoice(Transform):
     * ``switch_frames`` (3 fresh frames): on how many consecutive frames it must be, for the switch to happen.
     * ``hold_frames`` (20 fresh frames): while no candidate matches the held branch (a merged, cut or occluded
       view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate
-      is taken instead.
+      is taken instead; and only while no candidate in view scores ``switch_margin`` better than it.
+    * ``continuity_weight`` (1.0): weight of the straight-on term (cosine of the robot → branch-end bearing) beside
+      the goal terms in the score: a trail continues smoothly, a side trail leaves it at an angle. On Map C's true
+      geometry (234 forks of worlds 200000-200099) the goal alone picks the route at 228, goal + straightness at
+      all (in the simulator, see the README's fork results, 1 did better than 0 and 2).
     * ``match_max_m`` (1.0 m): a candidate farther than this from the held branch is not the held branch.
     * ``dead_end_range_m`` (4.0 m): a centerline whose far end is nearer than this may be a dead end ...
     * ``dead_end_goal_margin_m`` (1.5 m): ... when the goal is at least this much farther than that end ...
