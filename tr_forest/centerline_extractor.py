@@ -134,8 +134,17 @@ class CenterlineExtractor:
         bite_window_m: float = 0.75,
         bite_ratio: float = 0.9,
         second_pass: bool = True,
+        half_width_range_m: tuple[float, float] | None = None,
     ):
         V.check_int("num_points", num_points, low=2)
+        if half_width_range_m is not None:
+            lo_hi = tuple(half_width_range_m) if isinstance(half_width_range_m, (list, tuple)) else ()
+            if (len(lo_hi) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in lo_hi)
+                    or not 0.0 < lo_hi[0] <= lo_hi[1] <= 5.0):
+                raise ValueError(f"half_width_range_m must be null or [low, high] with 0 < low <= high <= 5 m, "
+                                 f"got {half_width_range_m!r}")
+            half_width_range_m = (float(lo_hi[0]), float(lo_hi[1]))
+        self.half_width_range_m = half_width_range_m
         V.check_int("max_branches", max_branches, low=1)
         V.check_int("open_px", open_px, low=0)
         V.check_int("close_px", close_px, low=0)
@@ -332,6 +341,10 @@ class CenterlineExtractor:
             # Much narrower than the trail was measured in earlier frames: an occluder (a log, a trunk, a rock)
             # cuts the region and its boundary looks like a trail edge. Keep the earlier width.
             w, measured = half_width_prior, False
+        if self.half_width_range_m is not None:
+            # The trail's known width range: a measured or guessed half width outside it is wrong (two "edges"
+            # that are not the trail's, a widening, a junction); the one-edge centres then sit at a plausible width.
+            w = float(np.clip(w, *self.half_width_range_m))
         if w <= 0.0:
             return None
         # Consistency with the width: where the edges are farther apart than 1.5 half widths from the centre (a
