@@ -48,7 +48,12 @@ perception:
   hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
   centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
     num_points: 20      # K points of the centerline (and of each fork branch)
-    max_range_m: 5.0    # how far ahead the centerline reaches, m
+    max_range_m: 3.5    # how far ahead the centerline reaches, m: beyond ~3.5 m the flat-ground view of B's slopes bends the fit
+    half_width_range_m: map  # the trail's known half-width range: [low, high] m, or map (the map family's), or null
+    max_abs_curvature: 0.0  # 1/m bound of the curvature the near end is extended back to the robot with (0: straight on)
+    near_curvature_window_m: 0.8  # m of the fit whose heading (and curvature) that extension follows
+    # (these four, against 5.0 / null / 0.5 / 1.5 before: centerline lateral error median A 4.6 -> 3.8 cm,
+    #  B 15.2 -> 11 cm, C 8.3 -> 6.1 cm on held-out worlds, recipes/eval_centerline.py; see the README)
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   carry_over: true      # CenterlineCarryOver: odometry carries the centerline over camera gaps / short losses
   carry_over_kwargs: {} # e.g. {max_age_steps: 10}
