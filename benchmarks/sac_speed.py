@@ -1,16 +1,24 @@
-"""SAC updates per second on one CPU thread, eager and with ``torch.compile``; prints ONE JSON line.
+"""SAC updates per second on one CPU thread, for several ways of running the same update; prints ONE JSON line.
 
 One update is ``tr_forest.modules.sac_update``: SACLoss forward + backward + three Adam steps + SoftUpdate, on
 a batch of 128 sampled from an in-memory replay buffer (sampling is outside the timed region, as in the
-recipe's "update" timing block). Networks are the paper's (3 x 256 ReLU), observation dim 40 by default.
+recipe's "update" timing block). Networks are the paper's (3 x 256 ReLU). The default setup is the one of
+``configs/train_sac.yaml``: observation 33, the residual actor centred on Pure Pursuit (SACLoss then runs Pure
+Pursuit on the batch and on its ``next`` states inside every update) and critics that also read ``pp_action``.
 
-    .venv/bin/python benchmarks/sac_speed.py [--obs-dim 40] [--iters 200] [--no-compile] [--controller-prior]
+    .venv/bin/python benchmarks/sac_speed.py [--obs-dim 33] [--iters 200] [--rounds 5] [--no-compile]
+        [--no-controller-prior] [--variants eager,eager_fused,...] [--profile]
 
-``--controller-prior`` times the residual actor (``make_sac_actor(controller=PurePursuit())``, critics reading
-``pp_action``): SACLoss then runs Pure Pursuit on the batch and on its ``next`` states inside every update.
+The variants (``VARIANTS``) run interleaved: ``--rounds`` rounds, each timing ``--iters / --rounds`` updates of
+every variant in turn, so a change of load on the shared box hits all of them alike. Each variant reports the
+median wall-clock time and the median CPU time of this thread (``time.thread_time``: what the update costs
+when it has a core to itself; the wall time also holds the time other processes took the core). The target of
+100 updates/s is ``cpu_median_ms <= 10``.
 
-If ``torch.compile`` fails on this machine (no C compiler, unsupported op...), the error goes into the JSON
-under ``compiled.error`` instead of crashing the benchmark.
+``--profile`` adds the torch profiler's top ops of the ``eager`` variant (self CPU ms per update).
+
+If ``torch.compile`` fails on this machine (no C compiler, unsupported op...), the error goes into the
+variant's entry instead of crashing the benchmark.
 """
 
 from __future__ import annotations
@@ -21,7 +29,6 @@ import os
 import statistics
 import time
 import traceback
-from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict
@@ -34,8 +41,26 @@ from tr_forest.modules import (
     make_sac_actor,
     make_sac_loss,
     make_sac_optimizer,
-    sac_update,
+    make_sac_update,
 )
+
+# name -> how it differs from the recipe's default update (eager, for-loop Adam, the config's networks).
+# "plain_sacloss" is the reference the issue quotes: obs 48, the plain MLP actor, critics of (obs, action).
+VARIANTS = {
+    "eager": {},
+    "eager_foreach": {"adam_impl": "foreach"},
+    "eager_fused": {"adam_impl": "fused"},
+    "eager_loop_critics": {"vmap_critics": False},
+    "eager_fused_loop_critics": {"adam_impl": "fused", "vmap_critics": False},
+    "compiled": {"compile": True},
+    "compiled_fused": {"compile": True, "adam_impl": "fused"},
+    "eager_fused_bf16": {"adam_impl": "fused", "bf16": True},
+    "compiled_fused_bf16": {"compile": True, "adam_impl": "fused", "bf16": True},
+    "eager_fused_no_prior": {"adam_impl": "fused", "controller_prior": False},
+    "plain_sacloss": {"obs_dim": 48, "controller_prior": False},
+    "plain_sacloss_compiled_fused": {"obs_dim": 48, "controller_prior": False, "compile": True,
+                                     "adam_impl": "fused"},
+}
 
 
 def trail_state(n: int, obs_dim: int) -> dict:
@@ -46,12 +71,14 @@ def trail_state(n: int, obs_dim: int) -> dict:
             "centerline_valid": torch.ones(n, 1, dtype=torch.bool), "goal_rel": 10 * torch.randn(n, 2)}
 
 
-def build(obs_dim: int, batch_size: int, seed: int, controller_prior: bool = False):
+def build(obs_dim: int, batch_size: int, seed: int, controller_prior: bool = True, adam_impl: str = "for_loop",
+          vmap_critics: bool = True):
     torch.manual_seed(seed)
     spec = Bounded(low=torch.tensor([-0.3, -2.0]), high=torch.tensor([1.2, 2.0]), shape=(2,))
     actor = make_sac_actor(obs_dim, spec, controller=PurePursuit() if controller_prior else None)
-    loss, updater = make_sac_loss(actor, make_qvalue(obs_dim, spec, observe_controller=controller_prior), spec)
-    optimizer = make_sac_optimizer(loss)
+    loss, updater = make_sac_loss(actor, make_qvalue(obs_dim, spec, observe_controller=controller_prior), spec,
+                                   vmap_critics=vmap_critics)
+    optimizer = make_sac_optimizer(loss, adam_impl=adam_impl)
     rb = make_replay_buffer(size=10_000, batch_size=batch_size)
     n = 10_000
     data = TensorDict(
@@ -72,35 +99,52 @@ def build(obs_dim: int, batch_size: int, seed: int, controller_prior: bool = Fal
     return loss, optimizer, updater, rb
 
 
-def time_updates(update: Callable, rb, warmup: int, iters: int) -> dict:
-    for _ in range(warmup):
-        update(rb.sample())
-    times = []
-    for _ in range(iters):
-        batch = rb.sample()
-        start = time.perf_counter()
-        update(batch)
-        times.append(time.perf_counter() - start)
-    times.sort()
-    median = statistics.median(times)
+def summary(wall: list[float], cpu: list[float]) -> dict:
+    wall, cpu = sorted(wall), sorted(cpu)
     return {
-        "median_ms": round(1e3 * median, 3),
-        "p90_ms": round(1e3 * times[int(0.9 * (len(times) - 1))], 3),
-        "updates_per_s": round(1.0 / median, 1),
+        "wall_median_ms": round(1e3 * statistics.median(wall), 3),
+        "wall_p90_ms": round(1e3 * wall[int(0.9 * (len(wall) - 1))], 3),
+        "cpu_median_ms": round(1e3 * statistics.median(cpu), 3),
+        "updates_per_s_wall": round(1.0 / statistics.median(wall), 1),
+        "updates_per_s_cpu": round(1.0 / statistics.median(cpu), 1),
     }
+
+
+def profile_top_ops(update, rb, n: int = 30, top: int = 12) -> list[dict]:
+    from torch.profiler import ProfilerActivity, profile
+
+    batches = [rb.sample() for _ in range(n)]
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for b in batches:
+            update(b)
+    ops = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:top]
+    return [{"op": e.key, "self_ms_per_update": round(e.self_cpu_time_total / 1e3 / n, 3),
+             "calls_per_update": round(e.count / n, 1)} for e in ops]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--obs-dim", type=int, default=40, help="observation size of the MLPs (default: %(default)s)")
+    parser.add_argument("--obs-dim", type=int, default=33, help="observation size (default: %(default)s, the config's)")
     parser.add_argument("--batch-size", type=int, default=128, help="SAC batch size (default: %(default)s)")
-    parser.add_argument("--iters", type=int, default=200, help="timed updates (default: %(default)s)")
+    parser.add_argument("--iters", type=int, default=200, help="timed updates per variant (default: %(default)s)")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=20, help="untimed warm-up updates (default: %(default)s)")
-    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile timing")
-    parser.add_argument("--controller-prior", action="store_true",
-                        help="time the residual actor centred on Pure Pursuit instead of the plain MLP actor")
+    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile variants")
+    parser.add_argument("--no-controller-prior", action="store_true",
+                        help="the plain MLP actor instead of the residual actor centred on Pure Pursuit")
+    parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of VARIANTS")
+    parser.add_argument("--profile", action="store_true", help="add the eager variant's top ops (torch profiler)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    # every compiled variant compiles the same functions (sac_update, SACLoss.forward, ...) for its own modules:
+    # without room for all of them, dynamo would silently run the later variants eager
+    torch._dynamo.config.cache_size_limit = 64
+    names = [n for n in args.variants.split(",") if n]
+    unknown = sorted(set(names) - set(VARIANTS))
+    if unknown:
+        parser.error(f"unknown variants {unknown}; choose from {list(VARIANTS)}")
+    if args.no_compile:
+        names = [n for n in names if not VARIANTS[n].get("compile")]
 
     result: dict = {
         "benchmark": "sac_speed",
@@ -110,32 +154,48 @@ def main() -> None:
         "batch_size": args.batch_size,
         "hidden": [256, 256, 256],
         "iters": args.iters,
-        "controller_prior": args.controller_prior,
+        "controller_prior": not args.no_controller_prior,
         "load_avg_1min_before": round(os.getloadavg()[0], 2),
+        "variants": {},
     }
-    loss, optimizer, updater, rb = build(args.obs_dim, args.batch_size, seed=0, controller_prior=args.controller_prior)
-    result["eager"] = time_updates(
-        lambda b: sac_update(loss, optimizer, updater, b), rb, args.warmup, args.iters
-    )
-
-    if args.no_compile:
-        result["compiled"] = {"skipped": True}
-    else:
-        # Fresh modules so the compiled run does not inherit the eager run's optimiser state.
-        loss, optimizer, updater, rb = build(args.obs_dim, args.batch_size, seed=0, controller_prior=args.controller_prior)
-        compiled = torch.compile(sac_update)
+    runs = {}
+    for name in names:
+        v = VARIANTS[name]
+        loss, optimizer, updater, rb = build(
+            v.get("obs_dim", args.obs_dim), args.batch_size, seed=0,
+            controller_prior=v.get("controller_prior", not args.no_controller_prior),
+            adam_impl=v.get("adam_impl", "for_loop"), vmap_critics=v.get("vmap_critics", True))
+        update = make_sac_update(loss, optimizer, updater, compile=v.get("compile", False),
+                                 amp_dtype=torch.bfloat16 if v.get("bf16") else None)
+        entry = {"setup": v}
         try:
             start = time.perf_counter()
-            compiled(loss, optimizer, updater, rb.sample())
-            compile_s = time.perf_counter() - start
-            timing = time_updates(
-                lambda b: compiled(loss, optimizer, updater, b), rb, args.warmup, args.iters
-            )
-            result["compiled"] = {"first_call_s": round(compile_s, 1), **timing}
-            result["compile_speedup"] = round(result["eager"]["median_ms"] / timing["median_ms"], 2)
+            for _ in range(args.warmup):  # the first compiled call (2nd call, after 1 eager warm-up) compiles
+                update(rb.sample())
+            entry["warmup_s"] = round(time.perf_counter() - start, 1)
+            runs[name] = (update, rb, [], [])
         except Exception as exc:  # noqa: BLE001 - any compiler failure is a result to report, not a crash
             last = traceback.format_exception_only(exc)[-1].strip()
-            result["compiled"] = {"error": f"{type(exc).__name__}: {last[:500]}"}
+            entry["error"] = f"{type(exc).__name__}: {last[:500]}"
+        result["variants"][name] = entry
+
+    per_round = max(1, args.iters // args.rounds)
+    for _ in range(args.rounds):
+        for update, rb, wall, cpu in runs.values():
+            for _ in range(per_round):
+                batch = rb.sample()
+                t_wall, t_cpu = time.perf_counter(), time.thread_time()
+                update(batch)
+                cpu.append(time.thread_time() - t_cpu)
+                wall.append(time.perf_counter() - t_wall)
+    for name, (update, rb, wall, cpu) in runs.items():
+        result["variants"][name].update(summary(wall, cpu))
+    if "eager" in runs and runs["eager"][2]:
+        base = result["variants"]["eager"]["cpu_median_ms"]
+        for name in runs:
+            result["variants"][name]["cpu_speedup_vs_eager"] = round(base / result["variants"][name]["cpu_median_ms"], 2)
+        if args.profile:
+            result["eager_profile"] = profile_top_ops(runs["eager"][0], runs["eager"][1])
     result["load_avg_1min_after"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))
 

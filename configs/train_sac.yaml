@@ -142,6 +142,11 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
   target_entropy: auto  # -action_dim
   loss_function: l2     # paper's squared soft Bellman residual
+  # Speed of one update on 1 CPU thread (benchmarks/sac_speed.py, table in benchmarks/README.md); both change
+  # the float rounding, so they are opt-in and a run with them is not bit-identical to one without:
+  adam_impl: for_loop   # for_loop (torch's CPU default) | foreach | fused: fused is one kernel for all parameters
+  amp_dtype: null       # null: float32 | bfloat16: the loss forward under torch.autocast (AMX / AVX-512-BF16
+                        # matmuls; parameters, gradients and Adam stay float32)
 
 replay_buffer:          # tr_forest.modules.make_replay_buffer
   size: 1000000         # paper
@@ -185,7 +190,11 @@ checkpoint:
   actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
 compile:
-  compile: false        # torch.compile the update; on 1 CPU thread it is not faster (benchmarks/sac_speed.py)
+  # true: torch.compile the whole update (loss, backward, Adam, target update) with TorchRL's
+  # compile_with_warmup, as TorchRL's sota SAC; ~1 min to compile, then ~1.15x faster on 1 CPU thread
+  # (benchmarks/sac_speed.py). Same maths; the fused kernels round differently from eager.
+  compile: false
+  mode: null            # torch.compile mode (null: its default; the cudagraph modes do nothing on a CPU)
 
 hydra:
   help:                 # what --help prints above and below the resolved config

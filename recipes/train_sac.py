@@ -32,7 +32,7 @@ from tr_forest.envs.forest_env import STATUS_GOAL
 from tr_forest.evaluation import evaluate
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
 from tr_forest.media import episode_video, log_image, log_video
-from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, sac_update
+from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, make_sac_update
 
 
 def rng_states() -> dict:
@@ -92,7 +92,9 @@ def main(cfg: DictConfig) -> None:
         loss, updater = make_sac_loss(actor, qnet, eval_env.action_spec, gamma=cfg.optim.gamma,
                                       alpha_init=cfg.optim.alpha_init, target_entropy=cfg.optim.target_entropy,
                                       loss_function=cfg.optim.loss_function, tau=cfg.optim.tau)
-        optimizer = make_sac_optimizer(loss, lr=cfg.optim.lr)
+        optimizer = make_sac_optimizer(loss, lr=cfg.optim.lr, adam_impl=cfg.optim.get("adam_impl", "for_loop"))
+        update = make_sac_update(loss, optimizer, updater, compile=cfg.compile.compile,
+                                 compile_mode=cfg.compile.get("mode"), amp_dtype=cfg.optim.get("amp_dtype"))
         scratch = cfg.replay_buffer.scratch_dir
         rb = make_replay_buffer(cfg.replay_buffer.size, cfg.optim.batch_size,
                                 hydra.utils.to_absolute_path(scratch) if scratch else None)
@@ -195,7 +197,7 @@ def main(cfg: DictConfig) -> None:
                 with timeit("rb_sample"):
                     batch = rb.sample()
                 with timeit("update"):
-                    losses.append(sac_update(loss, optimizer, updater, batch, train_actor))
+                    losses.append(update(batch, train_actor))
             actor_updates += n_updates if train_actor else 0
             if losses:
                 stacked = torch.stack(losses).mean()

@@ -12,6 +12,7 @@ from tr_forest.modules import (
     make_sac_actor,
     make_sac_loss,
     make_sac_optimizer,
+    make_sac_update,
     sac_update,
 )
 
@@ -223,3 +224,60 @@ def test_controller_prior_rejects_a_module_without_pp_action():
 
     with pytest.raises(ValueError, match="controller must write 'pp_action'"):
         make_sac_actor(OBS_DIM, ACTION_SPEC, controller=ActionBlend())
+
+
+def _train(n_updates: int, seed: int = 0, vmap_critics: bool = True, adam_impl: str = "for_loop", **update_kw):
+    """The same nets, data and sampling noise, ``n_updates`` updates; returns (losses of the last, actor)."""
+    torch.manual_seed(seed)
+    actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC), make_qvalue(OBS_DIM, ACTION_SPEC)
+    loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC, vmap_critics=vmap_critics)
+    update = make_sac_update(loss, make_sac_optimizer(loss, adam_impl=adam_impl), updater, **update_kw)
+    batch = transitions(128)
+    torch.manual_seed(seed + 1)
+    for _ in range(n_updates):
+        out = update(batch.clone())
+    return out, actor
+
+
+def _max_param_diff(a, b) -> float:
+    return max((p - q).abs().max().item() for p, q in zip(a.parameters(), b.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("variant", [{"adam_impl": "foreach"}, {"adam_impl": "fused"}, {"vmap_critics": False}])
+def test_faster_update_variants_compute_the_same_update(variant):
+    """foreach / fused Adam and the looped critics are the same maths as the default: after 20 updates the
+    losses and the actor's weights agree up to float rounding (measured: <= 2e-6)."""
+    ref_out, ref_actor = _train(20)
+    out, actor = _train(20, **variant)
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha"):
+        assert torch.allclose(out[key], ref_out[key], rtol=1e-4, atol=1e-5), (key, out[key], ref_out[key])
+    assert _max_param_diff(actor, ref_actor) < 1e-4
+
+
+def test_bfloat16_autocast_update_learns_like_float32():
+    """bfloat16 matmuls round more (8 mantissa bits), so the numbers differ, but the critic still fits the
+    fixed batch: after 200 updates its loss is below a tenth of the first, as in float32."""
+    first, _ = _train(1, amp_dtype="bfloat16")
+    out, actor = _train(200, amp_dtype="bfloat16")
+    assert out["loss_qvalue"].dtype == torch.float32
+    assert out["loss_qvalue"].item() < 0.1 * first["loss_qvalue"].item(), (first["loss_qvalue"], out["loss_qvalue"])
+    assert all(p.dtype == torch.float32 for p in actor.parameters())
+
+
+def test_bad_update_options_name_the_parameter():
+    actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC), make_qvalue(OBS_DIM, ACTION_SPEC)
+    loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+    with pytest.raises(ValueError, match="adam_impl"):
+        make_sac_optimizer(loss, adam_impl="sgd")
+    with pytest.raises(ValueError, match="amp_dtype"):
+        make_sac_update(loss, make_sac_optimizer(loss), updater, amp_dtype="float64")
+
+
+@pytest.mark.slow
+def test_compiled_update_matches_eager():
+    """torch.compile of the whole update (about a minute to compile on a CPU) gives the eager numbers."""
+    ref_out, ref_actor = _train(5)
+    out, actor = _train(5, compile=True)
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        assert torch.allclose(out[key], ref_out[key], rtol=1e-4, atol=1e-5), (key, out[key], ref_out[key])
+    assert _max_param_diff(actor, ref_actor) < 1e-4

@@ -20,6 +20,7 @@ from tr_forest.modules.sac import (
     make_sac_actor,
     make_sac_loss,
     make_sac_optimizer,
+    make_sac_update,
     sac_update,
 )
 
@@ -69,5 +70,6 @@ __all__ = [
     "make_sac_actor",
     "make_sac_loss",
     "make_sac_optimizer",
+    "make_sac_update",
     "sac_update",
 ]

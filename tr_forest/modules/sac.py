@@ -24,7 +24,8 @@ Typical use (one factory call per part, as in the recipe)::
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -47,6 +48,10 @@ OBSERVATION_KEY = "observation"
 SAC_ACTION_KEY = "sac_action"
 CONTROLLER_ACTION_KEY = "pp_action"
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+# torch.optim.Adam implementations: the per-parameter loop (torch's default on CPU tensors), one multi-tensor
+# kernel per step (foreach), or one fused kernel (fused). Same algorithm; they differ in float rounding only.
+AMP_DTYPES = ("bfloat16", "float16")  # torch.autocast dtypes of the loss forward (sac_update)
+ADAM_IMPLS = {"for_loop": {"foreach": False}, "foreach": {"foreach": True}, "fused": {"fused": True}}
 
 
 # Bad config, wrong spec types included, raises ValueError naming the parameter (project convention), hence
@@ -249,6 +254,7 @@ def make_sac_loss(
     target_entropy: str | float = "auto",
     loss_function: str = "l2",
     tau: float = 0.005,
+    vmap_critics: bool = True,
 ) -> tuple[SACLoss, SoftUpdate]:
     """Build the SAC v2 loss (no V-network) trained on ``sac_action``, and its Polyak target updater.
 
@@ -262,6 +268,10 @@ def make_sac_loss(
         target_entropy: ``"auto"`` or a float.
         loss_function: critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6).
         tau: Polyak rate of the target critics (target <- (1 - tau) target + tau online).
+        vmap_critics: True (TorchRL's default): SACLoss runs the two critics as one ``torch.vmap``-ed ensemble
+            (batched matmuls); False: a plain loop over them (``SACLoss(deactivate_vmap=True)``). The same
+            maths; on one CPU thread the loop is faster because the batched matmul of the vmapped critics'
+            transposed weights runs at about a third of the speed of a plain matmul (benchmarks/sac_speed.py).
 
     Returns:
         ``(loss, updater)``; call ``updater.step()`` after every optimiser step (``sac_update`` does).
@@ -285,26 +295,35 @@ def make_sac_loss(
         fixed_alpha=False,
         target_entropy=target_entropy,
         action_spec=_bounded_action_spec(action_spec),
+        deactivate_vmap=not vmap_critics,
     )
     loss.set_keys(action=SAC_ACTION_KEY)
     loss.make_value_estimator(gamma=gamma)
     return loss, SoftUpdate(loss, tau=tau)
 
 
-def make_sac_optimizer(loss: SACLoss, lr: float = 3e-4) -> torch.optim.Optimizer:
+def make_sac_optimizer(loss: SACLoss, lr: float = 3e-4, adam_impl: str = "for_loop") -> torch.optim.Optimizer:
     """Three Adams (actor, critics, log-alpha) grouped so one ``step()``/``zero_grad()`` drives them all.
 
     Separate optimisers keep the per-group Adam statistics apart, as in TorchRL's SAC recipe; the paper uses
     the same lr (3e-4) for all three.
+
+    ``adam_impl`` (one of ``ADAM_IMPLS``): "for_loop" (torch's default for CPU tensors: a Python loop over the
+    parameters, ~2.5 ms of a 1-thread update), "foreach" or "fused" (one kernel for all parameters, ~0.3 ms;
+    benchmarks/sac_speed.py). The same Adam; the float rounding differs, so a run is not bit-identical to a
+    "for_loop" run.
     """
     if lr <= 0:
         raise ValueError(f"lr must be > 0, got {lr}")
+    if adam_impl not in ADAM_IMPLS:
+        raise ValueError(f"adam_impl must be one of {tuple(ADAM_IMPLS)}, got {adam_impl!r}")
+    kw = {"lr": lr, **ADAM_IMPLS[adam_impl]}
     optimizers = [
-        torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), lr=lr),
-        torch.optim.Adam(list(loss.qvalue_network_params.flatten_keys().values()), lr=lr),
+        torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), **kw),
+        torch.optim.Adam(list(loss.qvalue_network_params.flatten_keys().values()), **kw),
     ]
     if loss.log_alpha.requires_grad:
-        optimizers.append(torch.optim.Adam([loss.log_alpha], lr=lr))
+        optimizers.append(torch.optim.Adam([loss.log_alpha], **kw))
     return group_optimizers(*optimizers)
 
 
@@ -342,6 +361,7 @@ def sac_update(
     updater: SoftUpdate,
     batch: TensorDictBase,
     train_actor: bool = True,
+    amp_dtype: torch.dtype | None = None,
 ) -> TensorDictBase:
     """One SAC gradient step on ``batch``: losses -> backward -> Adam steps -> Polyak target update.
 
@@ -354,10 +374,18 @@ def sac_update(
     action-gradient of a critic that has seen a few hundred transitions drifts fast, e.g. a controller-prior
     actor's speed went from Pure Pursuit's 0.8 m/s to -0.2 m/s in 400 updates.
 
+    ``amp_dtype`` (e.g. ``torch.bfloat16``): run the loss forward under ``torch.autocast`` with that dtype, so
+    the matmuls run in it (bfloat16 uses the CPU's AMX/AVX-512-BF16 units where it has them) while parameters,
+    gradients and Adam stay float32. ``None``: float32 throughout.
+
     Returns:
         The detached loss TensorDict: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``, ``entropy``.
     """
-    loss_td = loss(batch)
+    if amp_dtype is None:
+        loss_td = loss(batch)
+    else:
+        with torch.autocast(loss.log_alpha.device.type, dtype=amp_dtype):
+            loss_td = loss(batch)
     if train_actor:
         total = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
     else:
@@ -367,3 +395,33 @@ def sac_update(
     optimizer.zero_grad(set_to_none=True)
     updater.step()
     return loss_td.detach()
+
+
+def make_sac_update(
+    loss: SACLoss,
+    optimizer: torch.optim.Optimizer,
+    updater: SoftUpdate,
+    compile: bool = False,
+    compile_mode: str | None = None,
+    amp_dtype: torch.dtype | str | None = None,
+) -> Callable[..., TensorDictBase]:
+    """``update(batch, train_actor=True)``: ``sac_update`` bound to its parts, eager or ``torch.compile``-d.
+
+    ``compile=True`` compiles the whole update (loss, backward, Adam steps, target update) with TorchRL's
+    ``compile_with_warmup`` (the first call runs eager), as TorchRL's sota SAC does. Dynamo cannot trace
+    ``backward()``, so the update is four graphs: the loss with its backward (AOTAutograd), the optimiser step
+    and the target update; ``train_actor`` True and False are two specialisations. The first compiled call
+    takes tens of seconds on a CPU; ``compile_mode`` goes to ``torch.compile`` (None: its default; the
+    cudagraph modes do nothing on a CPU). ``amp_dtype``: see ``sac_update``; also its name ("bfloat16",
+    "float16") as a config gives it.
+    """
+    if isinstance(amp_dtype, str):
+        if amp_dtype not in AMP_DTYPES:
+            raise ValueError(f"amp_dtype must be None or one of {AMP_DTYPES}, got {amp_dtype!r}")
+        amp_dtype = getattr(torch, amp_dtype)
+    update = functools.partial(sac_update, loss, optimizer, updater, amp_dtype=amp_dtype)
+    if not compile:
+        return update
+    from torchrl._utils import compile_with_warmup
+
+    return compile_with_warmup(update, mode=compile_mode, warmup=1)
