@@ -37,8 +37,9 @@ def _plain(cfg) -> dict:
 
 # ------------------------------------------------------------------------------------------------- perception
 def make_segmenter(perception_cfg: Mapping):
-    """``perception.segmenter``: "gt" (simulator oracle), "hsv" (colour thresholds), "maskrcnn" (trained model);
-    the options of each sit under the block of the same name (``perception.hsv``, ``perception.maskrcnn``)."""
+    """``perception.segmenter``: "gt" (simulator oracle), "hsv" (colour thresholds), "maskrcnn" (trained model),
+    "onnx" (an exported Mask R-CNN run with onnxruntime, ``recipes/export_policy.py``); the options of each sit
+    under the block of the same name (``perception.hsv``, ``perception.maskrcnn``, ``perception.onnx``)."""
     from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
 
     cfg = _plain(perception_cfg)
@@ -55,7 +56,14 @@ def make_segmenter(perception_cfg: Mapping):
             raise ValueError("perception.maskrcnn.model must name a checkpoint (recipes/train_segmenter.py best.pt)")
         path = kw.pop("model")
         return MaskRCNNSegmenter.from_checkpoint(path, **kw)
-    raise ValueError(f"perception.segmenter must be 'gt', 'hsv' or 'maskrcnn', got {name!r}")
+    if name == "onnx":
+        from tr_forest.export import OnnxMaskRCNNSegmenter
+
+        kw = dict(cfg.get("onnx", {}))
+        if "model" not in kw:
+            raise ValueError("perception.onnx.model must name an exported segmenter (recipes/export_policy.py)")
+        return OnnxMaskRCNNSegmenter(kw.pop("model"), **kw)
+    raise ValueError(f"perception.segmenter must be 'gt', 'hsv', 'maskrcnn' or 'onnx', got {name!r}")
 
 
 def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
