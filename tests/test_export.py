@@ -12,8 +12,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install 'tr-forest[export]')")
 pytest.importorskip("onnxscript", reason="onnxscript is not installed (pip install 'tr-forest[export]')")
 
-from tr_forest import factories as F  # noqa: E402
-from tr_forest.export import (  # noqa: E402
+from tr_forest import factories as F
+from tr_forest.export import (
     OnnxMaskRCNNSegmenter,
     OnnxPolicy,
     export_maskrcnn,
@@ -23,7 +23,7 @@ from tr_forest.export import (  # noqa: E402
     segmenter_parity,
     union_trail_mask,
 )
-from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint  # noqa: E402
+from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]

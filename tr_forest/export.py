@@ -18,7 +18,7 @@ mask pasting loops in Python over the detections. What works (``export_maskrcnn`
 
 **Policy.** ``export_policy`` exports the deterministic policy chain (the actor, Pure Pursuit inside the
 residual actor or after the plain one, the blend) as one graph whose inputs are the observation keys the chain
-reads (``policy.in_keys``, nested keys joined by "_") and whose outputs are ``POLICY_OUTPUTS``.
+reads (``policy.in_keys``) and whose outputs are ``POLICY_OUTPUTS``.
 ``OnnxPolicy`` runs it on a TensorDict, so it drops into ``env.rollout``.
 """
 
@@ -28,12 +28,12 @@ import contextlib
 import copy
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -79,21 +79,20 @@ def export_policy(policy: nn.Module, example: TensorDictBase, path: str | os.Pat
     return list(kwargs)
 
 
-class OnnxPolicy:
-    """An exported policy chain as a TorchRL-style policy: ``policy(td)`` reads the input keys of the ONNX file
-    from ``td`` (unbatched) and writes ``POLICY_OUTPUTS`` back as tensors."""
+class OnnxPolicy(TensorDictModuleBase):
+    """An exported policy chain as a TorchRL policy (so ``env.rollout`` and collectors take it): reads the ONNX
+    file's inputs from an unbatched TensorDict (``in_keys``: the top-level observation keys) and writes
+    ``POLICY_OUTPUTS`` back as tensors."""
 
     def __init__(self, path: str | os.PathLike, threads: int = 1):
+        super().__init__()
         self.session = _session(path, threads)
         self.input_names = [i.name for i in self.session.get_inputs()]
         self.output_names = [o.name for o in self.session.get_outputs()]
-
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        return self.forward(td)
+        self.in_keys, self.out_keys = list(self.input_names), list(self.output_names)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        keys = {input_name(k): k for k in td.keys(True, True)}
-        feed = {name: td.get(keys[name]).numpy() for name in self.input_names}
+        feed = {name: td.get(name).numpy() for name in self.input_names}
         for name, value in zip(self.output_names, self.session.run(None, feed), strict=True):
             td.set(name, torch.from_numpy(value))
         return td
