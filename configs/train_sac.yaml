@@ -39,7 +39,10 @@ eval_env:               # overrides of env for evaluation: held-out worlds (seed
   seed_mode: cycle      # cycle: the same worlds in the same order at every evaluation
 
 perception:
-  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
+  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn | onnx
+  # onnx: an exported Mask R-CNN run with onnxruntime (recipes/export_policy.py); add its block, e.g.
+  #   +perception.onnx='{model: runs/export/<time>/segmenter_120x160.onnx}' (+ score_threshold, mask_threshold,
+  #   morph_kernel_px, threads as perception.maskrcnn; the file's frame size must be the camera's)
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
     score_threshold: 0.5  # instances scoring below are ignored

@@ -246,7 +246,7 @@ def _max_param_diff(a, b) -> float:
 @pytest.mark.parametrize("variant", [{"adam_impl": "foreach"}, {"adam_impl": "fused"}, {"vmap_critics": False}])
 def test_faster_update_variants_compute_the_same_update(variant):
     """foreach / fused Adam and the looped critics are the same maths as the default: after 20 updates the
-    losses and the actor's weights agree up to float rounding (measured: <= 2e-6)."""
+    losses and the actor's weights agree up to float rounding."""
     ref_out, ref_actor = _train(20)
     out, actor = _train(20, **variant)
     for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha"):
