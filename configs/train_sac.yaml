@@ -39,7 +39,10 @@ eval_env:               # overrides of env for evaluation: held-out worlds (seed
   seed_mode: cycle      # cycle: the same worlds in the same order at every evaluation
 
 perception:
-  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
+  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn | onnx
+  # onnx: an exported Mask R-CNN run with onnxruntime (recipes/export_policy.py); add its block, e.g.
+  #   +perception.onnx='{model: runs/export/<time>/segmenter_120x160.onnx}' (+ score_threshold, mask_threshold,
+  #   morph_kernel_px, threads as perception.maskrcnn; the file's frame size must be the camera's)
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
     score_threshold: 0.5  # instances scoring below are ignored
@@ -147,6 +150,11 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
   target_entropy: auto  # -action_dim
   loss_function: l2     # paper's squared soft Bellman residual
+  # Speed of one update on 1 CPU thread (benchmarks/sac_speed.py, table in benchmarks/README.md); both change
+  # the float rounding, so they are opt-in and a run with them is not bit-identical to one without:
+  adam_impl: for_loop   # for_loop (torch's CPU default) | foreach | fused: fused is one kernel for all parameters
+  amp_dtype: null       # null: float32 | bfloat16: the loss forward under torch.autocast (AMX / AVX-512-BF16
+                        # matmuls; parameters, gradients and Adam stay float32)
 
 replay_buffer:          # tr_forest.modules.make_replay_buffer
   size: 1000000         # paper
@@ -190,7 +198,11 @@ checkpoint:
   actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
 compile:
-  compile: false        # torch.compile the update; on 1 CPU thread it is not faster (benchmarks/sac_speed.py)
+  # true: torch.compile the whole update (loss, backward, Adam, target update) with TorchRL's
+  # compile_with_warmup, as TorchRL's sota SAC; ~1 min to compile, then ~1.15x faster on 1 CPU thread
+  # (benchmarks/sac_speed.py). Same maths; the fused kernels round differently from eager.
+  compile: false
+  mode: null            # torch.compile mode (null: its default; the cudagraph modes do nothing on a CPU)
 
 hydra:
   help:                 # what --help prints above and below the resolved config
