@@ -41,7 +41,10 @@ eval_env:               # overrides of env for evaluation: held-out worlds (seed
   seed_mode: cycle      # cycle: the same worlds in the same order at every evaluation
 
 perception:
-  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn
+  segmenter: gt         # gt (simulator oracle) | hsv (the paper's colour-threshold ablation) | maskrcnn | onnx
+  # onnx: an exported Mask R-CNN run with onnxruntime (recipes/export_policy.py); add its block, e.g.
+  #   +perception.onnx='{model: runs/export/<time>/segmenter_120x160.onnx}' (+ score_threshold, mask_threshold,
+  #   morph_kernel_px, threads as perception.maskrcnn; the file's frame size must be the camera's)
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
     # the thresholds are set once, in configs/segmenter/<name>.yaml (segmenter=paper for a paper checkpoint)
@@ -51,7 +54,12 @@ perception:
   hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
   centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
     num_points: 20      # K points of the centerline (and of each fork branch)
-    max_range_m: 5.0    # how far ahead the centerline reaches, m
+    max_range_m: 3.5    # how far ahead the centerline reaches, m: beyond ~3.5 m the flat-ground view of B's slopes bends the fit
+    half_width_range_m: map  # the trail's known half-width range: [low, high] m, or map (the map family's), or null
+    max_abs_curvature: 0.0  # 1/m bound of the curvature the near end is extended back to the robot with (0: straight on)
+    near_curvature_window_m: 0.8  # m of the fit whose heading (and curvature) that extension follows
+    # (these four, against 5.0 / null / 0.5 / 1.5 before: centerline lateral error median A 4.6 -> 3.8 cm,
+    #  B 15.2 -> 11 cm, C 8.3 -> 6.1 cm on held-out worlds, recipes/eval_centerline.py; see the README)
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   # tr_forest.transforms.CenterlineCarryOver keyword arguments, e.g. {max_age_steps: 10}: odometry carries the
   # centerline over camera gaps / short losses; null leaves it out (the "no memory" ablation)
@@ -147,6 +155,11 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
   target_entropy: auto  # -action_dim
   loss_function: l2     # paper's squared soft Bellman residual
+  # Speed of one update on 1 CPU thread (benchmarks/sac_speed.py, table in benchmarks/README.md); both change
+  # the float rounding, so they are opt-in and a run with them is not bit-identical to one without:
+  adam_impl: for_loop   # for_loop (torch's CPU default) | foreach | fused: fused is one kernel for all parameters
+  amp_dtype: null       # null: float32 | bfloat16: the loss forward under torch.autocast (AMX / AVX-512-BF16
+                        # matmuls; parameters, gradients and Adam stay float32)
 
 replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: optim.batch_size)
   size: 1000000         # paper
@@ -193,6 +206,13 @@ curve:                  # tr_forest.curves.plot_training_curve keyword arguments
   k: 20                 # t_c: first episode whose last k + 1 moving averages have a mean step below epsilon
   epsilon: 0.05         # ... (reward per episode)
   sigma2: 4.0           # ... and a variance below sigma2 (reward^2); the paper's K, epsilon, sigma^2
+
+compile:
+  # true: torch.compile the whole update (loss, backward, Adam, target update) with TorchRL's
+  # compile_with_warmup, as TorchRL's sota SAC; ~1 min to compile, then ~1.15x faster on 1 CPU thread
+  # (benchmarks/sac_speed.py). Same maths; the fused kernels round differently from eager.
+  compile: false
+  mode: null            # torch.compile mode (null: its default; the cudagraph modes do nothing on a CPU)
 
 hydra:
   help:                 # what --help prints above and below the resolved config

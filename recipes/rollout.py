@@ -51,6 +51,9 @@ def with_training_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
     trained = OmegaConf.load(trained_file)
     if "network" in trained and "controller_prior" not in trained.network:
         trained.network.controller_prior = False  # runs from before the key existed used the paper's actor
+    if "blend" in trained and "clip_to_action_spec" in trained.blend:
+        # runs from before the key was deleted: the blend of two in-bounds commands never needed the clip
+        trained.blend.pop("clip_to_action_spec")
     merged = OmegaConf.merge(cfg, {k: trained[k] for k in POLICY_BLOCKS if k in trained})
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("+", "~"))]
     merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(overrides))
@@ -82,7 +85,7 @@ def main(cfg: DictConfig) -> None:
     r = cfg.rollout
     seeds = list(range(r.map_seeds_first, r.map_seeds_first + r.episodes))
     env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map_seeds": seeds, "seed_mode": "cycle"}
-    env = F.make_env(env_cfg, cfg.perception, cfg.get("reward"))
+    env = F.make_env(env_cfg, cfg.perception, cfg.reward)
     env.set_seed(cfg.seed)
     actor, policy = F.make_policy_parts(cfg, env)
     policy(env.fake_tensordict())

@@ -32,7 +32,6 @@ from tr_forest.envs import base_env
 from tr_forest.evaluation import evaluate, is_success
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
 from tr_forest.media import episode_video, log_image, log_video
-from tr_forest.modules import sac_update
 
 
 @hydra.main(config_path="../configs", config_name="train_sac", version_base=None)
@@ -63,7 +62,7 @@ def main(cfg: DictConfig) -> None:
     policy(eval_env.fake_tensordict())  # initialise shapes
     if trainable:
         sac = F.make_sac_parts(cfg, eval_env, actor)
-        loss, updater, optimizer, rb = sac.loss, sac.target_updater, sac.optimizer, sac.replay_buffer
+        loss, optimizer, rb, update = sac.loss, sac.optimizer, sac.replay_buffer, sac.update
 
     # ---- resume
     frames, episodes, actor_updates = 0, 0, 0
@@ -163,7 +162,7 @@ def main(cfg: DictConfig) -> None:
                 with timeit("rb_sample"):
                     batch = rb.sample()
                 with timeit("update"):
-                    losses.append(sac_update(loss, optimizer, updater, batch, train_actor))
+                    losses.append(update(batch, train_actor))
             actor_updates += n_updates if train_actor else 0
             if losses:
                 stacked = torch.stack(losses).mean()

@@ -43,8 +43,9 @@ def _plain(cfg) -> dict:
 
 # ------------------------------------------------------------------------------------------------- perception
 def make_segmenter(perception_cfg: Mapping):
-    """``perception.segmenter``: "gt" (simulator oracle), "hsv" (colour thresholds), "maskrcnn" (trained model);
-    the options of each sit under the block of the same name (``perception.hsv``, ``perception.maskrcnn``)."""
+    """``perception.segmenter``: "gt" (simulator oracle), "hsv" (colour thresholds), "maskrcnn" (trained model),
+    "onnx" (an exported Mask R-CNN run with onnxruntime, ``recipes/export_policy.py``); the options of each sit
+    under the block of the same name (``perception.hsv``, ``perception.maskrcnn``, ``perception.onnx``)."""
     from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
 
     cfg = _plain(perception_cfg)
@@ -60,15 +61,25 @@ def make_segmenter(perception_cfg: Mapping):
         if "model" not in kw:
             raise ValueError("perception.maskrcnn.model must name a checkpoint (recipes/train_segmenter.py best.pt)")
         return MaskRCNNSegmenter(**kw)
-    raise ValueError(f"perception.segmenter must be 'gt', 'hsv' or 'maskrcnn', got {name!r}")
+    if name == "onnx":
+        from tr_forest.export import OnnxMaskRCNNSegmenter
+
+        kw = dict(cfg.get("onnx", {}))
+        if "model" not in kw:
+            raise ValueError("perception.onnx.model must name an exported segmenter (recipes/export_policy.py)")
+        return OnnxMaskRCNNSegmenter(kw.pop("model"), **kw)
+    raise ValueError(f"perception.segmenter must be 'gt', 'hsv', 'maskrcnn' or 'onnx', got {name!r}")
 
 
 def _optional_block(cfg: dict, name: str, default: dict | None) -> dict | None:
-    """A block of keyword arguments that may be switched off: a mapping (on), or null (off)."""
+    """A block of keyword arguments that may be switched off: a mapping (on), or null (off); ``true`` and
+    ``false`` are short for ``{}`` (on, with the defaults) and null."""
     block = cfg.get(name, default)
+    if isinstance(block, bool):
+        return {} if block else None
     if block is not None and not isinstance(block, Mapping):
-        raise ValueError(f"perception.{name} must be a block of keyword arguments ({{}} for the defaults) or null "
-                         f"(leave the transform out), got {block!r}")
+        raise ValueError(f"perception.{name} must be a block of keyword arguments ({{}} or true for the defaults) "
+                         f"or null / false (leave the transform out), got {block!r}")
     return None if block is None else dict(block)
 
 
@@ -200,27 +211,36 @@ class SACParts:
     target_updater: object
     optimizer: torch.optim.Optimizer
     replay_buffer: object
+    update: object  # update(batch, train_actor) -> losses, eager or compiled (make_sac_update)
 
 
 def make_sac_parts(cfg, env, actor) -> SACParts:
-    """The ``network``, ``optim`` and ``replay_buffer`` blocks: twin soft Q-networks (reading ``pp_action`` too
-    when the actor runs the controller), ``SACLoss`` + ``SoftUpdate``, three grouped Adams and a uniform replay
-    buffer sampling ``optim.batch_size`` transitions (a ``replay_buffer.scratch_dir`` path is relative to the
-    directory the recipe was started in)."""
+    """The ``network``, ``optim``, ``compile`` and ``replay_buffer`` blocks: twin soft Q-networks (reading
+    ``pp_action`` too when the actor runs the controller), ``SACLoss`` + ``SoftUpdate``, three grouped Adams, the
+    update step (eager or compiled) and a uniform replay buffer sampling ``optim.batch_size`` transitions (a
+    ``replay_buffer.scratch_dir`` path is relative to the directory the recipe was started in)."""
     import hydra
 
-    from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer
+    from tr_forest.modules import (
+        make_qvalue,
+        make_replay_buffer,
+        make_sac_loss,
+        make_sac_optimizer,
+        make_sac_update,
+    )
 
     o = cfg.optim
     qnet = make_qvalue(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
                        observe_controller=actor_runs_controller(actor))
     loss, updater = make_sac_loss(actor, qnet, env.action_spec, gamma=o.gamma, alpha_init=o.alpha_init,
                                   target_entropy=o.target_entropy, loss_function=o.loss_function, tau=o.tau)
-    optimizer = make_sac_optimizer(loss, lr=o.lr)
+    optimizer = make_sac_optimizer(loss, lr=o.lr, adam_impl=o.adam_impl)
+    update = make_sac_update(loss, optimizer, updater, compile=cfg.compile.compile, compile_mode=cfg.compile.mode,
+                             amp_dtype=o.amp_dtype)
     scratch = cfg.replay_buffer.scratch_dir
     rb = make_replay_buffer(cfg.replay_buffer.size, o.batch_size,
                             hydra.utils.to_absolute_path(scratch) if scratch else None)
-    return SACParts(qnet, loss, updater, optimizer, rb)
+    return SACParts(qnet, loss, updater, optimizer, rb, update)
 
 
 # ------------------------------------------------------------------------------------------------- collector

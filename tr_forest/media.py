@@ -23,9 +23,10 @@ def episode_video(env, td, path: str | Path | None = None, fps: int | None = Non
     centerline, fork branches, Pure Pursuit lookahead, lambda and (v, omega); top-down inset with the path),
     written to ``path`` as mp4 when given. Call it while the episode's world is loaded (``evaluate``'s
     ``on_episode``)."""
+    from tr_forest.envs import base_env
     from tr_forest.viz import episode_frames, write_mp4
 
-    base = getattr(env, "base_env", env)
+    base = base_env(env)
     frames = episode_frames(td, base.camera, base.world)
     if path is not None:
         write_mp4(frames, path, fps or round(1.0 / base.control_dt_s))
