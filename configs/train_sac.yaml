@@ -17,7 +17,6 @@
 #   SAC alone                network.controller_prior=false blend.mode=static blend.lambda_static=1.0
 #   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
-  - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)
   - _self_
 
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
@@ -47,10 +46,11 @@ perception:
   #   morph_kernel_px, threads as perception.maskrcnn; the file's frame size must be the camera's)
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
-    # the thresholds are set once, in configs/segmenter/<name>.yaml (segmenter=paper for a paper checkpoint)
-    score_threshold: ${segmenter.inference.score_threshold}
-    mask_threshold: ${segmenter.inference.mask_threshold}
-    morph_kernel_px: ${segmenter.inference.morph_kernel_px}
+    # the inference block of configs/segmenter/<name>.yaml, repeated so that this file loads on its own
+    # (OmegaConf.load); tests/test_factories.py checks that the two agree
+    score_threshold: 0.5  # instances scoring below are ignored
+    mask_threshold: 0.5  # mask probability at which a pixel is trail
+    morph_kernel_px: 3  # open + close kernel side, px; 0 = no morphology
   hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
   centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
     num_points: 20      # K points of the centerline (and of each fork branch)

@@ -81,3 +81,12 @@ def test_paper_literal_actor_is_an_override():
     assert actor.in_keys == ["observation"]
     assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "PurePursuit", "ActionBlend"]
     env.close()
+
+
+def test_maskrcnn_thresholds_agree_between_the_recipe_and_the_segmenter_configs():
+    from omegaconf import OmegaConf
+
+    recipe = OmegaConf.load(Path(CONFIGS) / "train_sac.yaml").perception.maskrcnn
+    for name in ("realtime", "paper"):
+        inference = OmegaConf.load(Path(CONFIGS) / "segmenter" / f"{name}.yaml").inference
+        assert {k: recipe[k] for k in inference} == dict(inference), name

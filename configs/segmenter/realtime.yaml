@@ -4,8 +4,8 @@
 config: realtime
 overrides: {}
 
-# The one place the inference thresholds are set: recipes/eval_segmenter.py, the validation of
-# recipes/train_segmenter.py and perception.maskrcnn of configs/train_sac.yaml all read this block.
+# Inference thresholds of recipes/eval_segmenter.py and of the validation in recipes/train_segmenter.py;
+# perception.maskrcnn of configs/train_sac.yaml repeats them (tests/test_factories.py checks they agree).
 inference:               # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
   score_threshold: 0.5   # instances scoring below are ignored
   mask_threshold: 0.5    # mask probability at which a pixel is trail
