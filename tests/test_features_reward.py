@@ -11,8 +11,9 @@ from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
 from tr_forest.camera import CameraModel
+from tr_forest.geometry import resample_polyline
+from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import TrailCenterline, TrailFeatures, TrailReward
-from tr_forest.transforms.centerline import render_trail_mask, resample_polyline
 from tr_forest.transforms.features import trail_geometry
 
 torch.set_num_threads(1)
@@ -184,6 +185,22 @@ def test_privileged_terms_and_reward_by_hand():
     r1 = 0.0 + 0.0 + 5.0 * 1 - 0.0 - 0.75 * 2.25
     assert td["reward"].squeeze(-1).tolist() == pytest.approx([r0, r1])
     assert td["reward"].shape == (2, 1)
+
+
+def test_goal_absorbing_gamma_pays_the_absorbing_goal_once_on_arrival():
+    td = _reward_td()
+    literal = TrailReward(source="privileged")._call(td.clone())["reward"]
+    absorbing = TrailReward(source="privileged", goal_absorbing_gamma=0.99)._call(td.clone())
+    # env 1 reaches the goal: + (w_trail + w_goal) * gamma / (1 - gamma) = 6 * 99 = 594; env 0 does not: unchanged
+    assert (absorbing["reward"] - literal).squeeze(-1).tolist() == pytest.approx([0.0, 594.0])
+    for name in ("trail", "progress", "goal", "collision", "deviation"):  # the logged terms stay the paper's
+        assert torch.equal(absorbing["reward_terms", name], TrailReward(source="privileged")._call(td.clone())["reward_terms", name])
+    weighted = TrailReward(source="privileged", w_trail=2.0, w_goal=1.0, goal_absorbing_gamma=0.5)._call(td.clone())
+    plain = TrailReward(source="privileged", w_trail=2.0, w_goal=1.0)._call(td.clone())
+    assert (weighted["reward"] - plain["reward"]).squeeze(-1).tolist() == pytest.approx([0.0, 3.0])  # 3 * 0.5 / 0.5
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="goal_absorbing_gamma"):
+            TrailReward(goal_absorbing_gamma=bad)
 
 
 def test_perception_terms_and_reward_by_hand():
