@@ -6,7 +6,7 @@ set -euo pipefail
 N=${1:-100}
 FIRST=${2:-200000}
 OUT=runs/targets
-PP="blend.mode=static blend.lambda_static=0.0 rollout.episodes=$N rollout.map_seeds_first=$FIRST rollout.video_episodes=0 rollout.trajectory_plots=0"
+PP="blend.mode=static blend.lambda_static=0.0 perception.fork={} rollout.episodes=$N rollout.map_seeds_first=$FIRST rollout.video_episodes=0 rollout.trajectory_plots=0"
 export OMP_NUM_THREADS=1 WANDB_MODE=offline
 # success >= 95 % with ground-truth segmentation on A and C
 python recipes/rollout.py env.map=A perception.segmenter=gt $PP rollout.out_dir=$OUT/pp_gt_A
