@@ -127,7 +127,7 @@ def main() -> None:
     parser.add_argument("--map", default="A", help="map of the one world driven (default: %(default)s)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg = OmegaConf.load(ROOT / "configs/train_sac.yaml")
+    cfg = F.compose_config("train_sac")
     cfg.env.map = args.map
     result = {"benchmark": "closed_loop", "torch": torch.__version__, "threads": torch.get_num_threads(),
               "map": args.map, "steps": args.steps, "target_hz_160x120": 20,

@@ -31,7 +31,6 @@ from scipy.spatial import cKDTree
 from tr_forest import factories as F
 from tr_forest.geometry import arc_length
 
-CONFIG = Path(__file__).resolve().parent.parent / "configs" / "train_sac.yaml"
 
 
 def true_lateral(xy: np.ndarray, yaw: float, trails, trees) -> float:
@@ -71,7 +70,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
 
-    cfg = OmegaConf.merge(OmegaConf.load(CONFIG), OmegaConf.from_dotlist(args.set))
+    cfg = OmegaConf.merge(F.compose_config("train_sac"), OmegaConf.from_dotlist(args.set))
     cfg.perception.segmenter = args.segmenter
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map": args.map, "map_seeds": seeds,

@@ -27,7 +27,7 @@ from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_check
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
-CFG = OmegaConf.load(ROOT / "configs/train_sac.yaml")
+CFG = F.compose_config("train_sac")
 ACTOR = ROOT / "artifacts/sac_mapA_gt_prior_confidence/actor.pt"
 MASKRCNN = ROOT / "artifacts/maskrcnn_realtime/best.pt"
 

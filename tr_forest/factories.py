@@ -28,6 +28,20 @@ from tr_forest.io import load_torch, save_torch
 from tr_forest.modules import actor_runs_controller
 
 
+def compose_config(name: str = "train_sac", overrides: list[str] | tuple = ()):
+    """The ``DictConfig`` of a recipe config of ``configs/`` as the recipe sees it (Hydra defaults list included, e.g. the segmenter
+    preset its Mask R-CNN thresholds interpolate from), with dotlist ``overrides``: for scripts and tests that
+    are not Hydra apps. A plain ``OmegaConf.load`` of the yaml misses the defaults list."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    configs = str(Path(__file__).resolve().parent.parent / "configs")
+    if GlobalHydra.instance().is_initialized():  # inside a Hydra app or another compose: leave it alone
+        return compose(name, overrides=list(overrides))
+    with initialize_config_dir(config_dir=configs, version_base=None):
+        return compose(name, overrides=list(overrides))
+
+
 def _plain(cfg) -> dict:
     if cfg is None:
         return {}
