@@ -17,6 +17,7 @@
 #   SAC alone                network.controller_prior=false blend.mode=static blend.lambda_static=1.0
 #   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
+  - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)
   - _self_
 
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
@@ -46,11 +47,10 @@ perception:
   #   morph_kernel_px, threads as perception.maskrcnn; the file's frame size must be the camera's)
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
     model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
-    # the inference block of configs/segmenter/<name>.yaml, repeated so that this file loads on its own
-    # (OmegaConf.load); tests/test_factories.py checks that the two agree
-    score_threshold: 0.5  # instances scoring below are ignored
-    mask_threshold: 0.5  # mask probability at which a pixel is trail
-    morph_kernel_px: 3  # open + close kernel side, px; 0 = no morphology
+    # the thresholds are set once, in configs/segmenter/<name>.yaml (segmenter=paper for a paper checkpoint)
+    score_threshold: ${segmenter.inference.score_threshold}
+    mask_threshold: ${segmenter.inference.mask_threshold}
+    morph_kernel_px: ${segmenter.inference.morph_kernel_px}
   hsv: {}              # tr_forest.segmenters.HSVSegmenter keyword arguments (defaults tuned on training seeds)
   centerline:           # tr_forest.transforms.TrailCenterline keyword arguments
     num_points: 20      # K points of the centerline (and of each fork branch)
@@ -201,18 +201,18 @@ checkpoint:
   save_replay_buffer: true
   actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
-curve:                  # tr_forest.curves.plot_training_curve keyword arguments: training_curve.png and t_c
-  ma_window: 20         # episodes in the moving average of the episode reward
-  k: 20                 # t_c: first episode whose last k + 1 moving averages have a mean step below epsilon
-  epsilon: 0.05         # ... (reward per episode)
-  sigma2: 4.0           # ... and a variance below sigma2 (reward^2); the paper's K, epsilon, sigma^2
-
 compile:
   # true: torch.compile the whole update (loss, backward, Adam, target update) with TorchRL's
   # compile_with_warmup, as TorchRL's sota SAC; ~1 min to compile, then ~1.15x faster on 1 CPU thread
   # (benchmarks/sac_speed.py). Same maths; the fused kernels round differently from eager.
   compile: false
   mode: null            # torch.compile mode (null: its default; the cudagraph modes do nothing on a CPU)
+
+curve:                  # tr_forest.curves.plot_training_curve keyword arguments: training_curve.png and t_c
+  ma_window: 20         # episodes in the moving average of the episode reward
+  k: 20                 # t_c: first episode whose last k + 1 moving averages have a mean step below epsilon
+  epsilon: 0.05         # ... (reward per episode)
+  sigma2: 4.0           # ... and a variance below sigma2 (reward^2); the paper's K, epsilon, sigma^2
 
 hydra:
   help:                 # what --help prints above and below the resolved config

@@ -28,6 +28,20 @@ from tr_forest.io import load_torch, save_torch
 from tr_forest.modules import actor_runs_controller
 
 
+def compose_config(name: str = "train_sac", overrides: list[str] | tuple = ()):
+    """The ``DictConfig`` of a recipe config of ``configs/`` as the recipe sees it (Hydra defaults list included, e.g. the segmenter
+    preset its Mask R-CNN thresholds interpolate from), with dotlist ``overrides``: for scripts and tests that
+    are not Hydra apps. A plain ``OmegaConf.load`` of the yaml misses the defaults list."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    configs = str(Path(__file__).resolve().parent.parent / "configs")
+    if GlobalHydra.instance().is_initialized():  # inside a Hydra app or another compose: leave it alone
+        return compose(name, overrides=list(overrides))
+    with initialize_config_dir(config_dir=configs, version_base=None):
+        return compose(name, overrides=list(overrides))
+
+
 def _plain(cfg) -> dict:
     if cfg is None:
         return {}
@@ -72,14 +86,11 @@ def make_segmenter(perception_cfg: Mapping):
 
 
 def _optional_block(cfg: dict, name: str, default: dict | None) -> dict | None:
-    """A block of keyword arguments that may be switched off: a mapping (on), or null (off); ``true`` and
-    ``false`` are short for ``{}`` (on, with the defaults) and null."""
+    """A block of keyword arguments that may be switched off: a mapping (on), or null (off)."""
     block = cfg.get(name, default)
-    if isinstance(block, bool):
-        return {} if block else None
     if block is not None and not isinstance(block, Mapping):
-        raise ValueError(f"perception.{name} must be a block of keyword arguments ({{}} or true for the defaults) "
-                         f"or null / false (leave the transform out), got {block!r}")
+        raise ValueError(f"perception.{name} must be a block of keyword arguments ({{}} for the defaults) or null "
+                         f"(leave the transform out), got {block!r}")
     return None if block is None else dict(block)
 
 
@@ -211,23 +222,18 @@ class SACParts:
     target_updater: object
     optimizer: torch.optim.Optimizer
     replay_buffer: object
-    update: object  # update(batch, train_actor) -> losses, eager or compiled (make_sac_update)
+    update: object  # update(batch, train_actor=True) -> losses: one gradient step (modules.make_sac_update)
 
 
 def make_sac_parts(cfg, env, actor) -> SACParts:
-    """The ``network``, ``optim``, ``compile`` and ``replay_buffer`` blocks: twin soft Q-networks (reading
-    ``pp_action`` too when the actor runs the controller), ``SACLoss`` + ``SoftUpdate``, three grouped Adams, the
-    update step (eager or compiled) and a uniform replay buffer sampling ``optim.batch_size`` transitions (a
-    ``replay_buffer.scratch_dir`` path is relative to the directory the recipe was started in)."""
+    """The ``network``, ``optim`` and ``replay_buffer`` blocks: twin soft Q-networks (reading ``pp_action`` too
+    when the actor runs the controller), ``SACLoss`` + ``SoftUpdate``, three grouped Adams and a uniform replay
+    buffer sampling ``optim.batch_size`` transitions (a ``replay_buffer.scratch_dir`` path is relative to the
+    directory the recipe was started in); the ``compile`` block and ``optim.adam_impl`` / ``optim.amp_dtype``
+    shape the update step."""
     import hydra
 
-    from tr_forest.modules import (
-        make_qvalue,
-        make_replay_buffer,
-        make_sac_loss,
-        make_sac_optimizer,
-        make_sac_update,
-    )
+    from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, make_sac_update
 
     o = cfg.optim
     qnet = make_qvalue(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
