@@ -172,7 +172,12 @@ collector:
   # `sac_action` is missing/zero and the buffer would teach SAC the wrong action. Keep 0: the blended policy
   # (SAC's own exploration plus Pure Pursuit) collects from the first frame.
   init_random_frames: 0
-  num_workers: 1        # >1: MultiSyncCollector over spawned workers (each builds its own pybullet client, one env each)
+  # sync: collect a batch, then update on it (one core busy at a time). async: a MultiAsyncCollector worker process
+  # collects the next batch while this process updates (both cores busy); the worker takes the learner's weights at
+  # each batch boundary, so every batch is collected with the weights of one update phase earlier. Bit-repeatable
+  # with num_workers 1; resume is exact in both modes (tr_forest.collection)
+  mode: sync
+  num_workers: 1        # env worker processes, one env each (sync: >1 is a MultiSyncCollector; async: its workers)
   device: cpu           # device the collector writes batches to
 
 logger:

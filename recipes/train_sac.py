@@ -17,6 +17,7 @@ update → log → evaluate → checkpoint). Factories live in ``tr_forest.facto
 """
 
 import random
+import time
 import warnings
 
 import hydra
@@ -88,9 +89,10 @@ def main(cfg: DictConfig) -> None:
             base_env(eval_env).set_rng_state(state["eval_env"])
         print(f"resumed from {ckpt_dir / 'last.pt'} at {frames} frames")
 
-    def checkpoint(name: str) -> None:
+    def checkpoint(name: str, collection: dict | None = None) -> None:
         state = {"frames": frames, "episodes": episodes, "actor_updates": actor_updates, "history": history,
-                 "config": config, "rng": F.rng_states(), "eval_env": base_env(eval_env).rng_state()}
+                 "config": config, "rng": F.rng_states(), "eval_env": base_env(eval_env).rng_state(),
+                 **(collection or {})}
         if trainable:
             state.update(loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                          actor=actor.state_dict())
@@ -104,13 +106,15 @@ def main(cfg: DictConfig) -> None:
     if remaining <= 0:
         print(f"nothing to do: {frames} frames already >= collector.total_frames")
         return
-    collector = F.make_collector(
-        OmegaConf.merge(cfg, {"collector": {"total_frames": remaining, "init_random_frames": max(
-            0, cfg.collector.init_random_frames - frames)}}), policy, make_train_env)
+    # collector.mode=sync: collect, then update; async: a worker process collects the next batch meanwhile
+    # (tr_forest.collection: weights reach it at batch boundaries, one batch behind)
+    batches = F.TrainingBatches(
+        OmegaConf.merge(cfg, {"collector": {"init_random_frames": max(0, cfg.collector.init_random_frames - frames)}}),
+        policy, make_train_env, frames, pending_batch=state.get("pending_batch") if state else None)
     logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
     if state is not None:
         F.set_rng_states(state["rng"])  # last, after everything that draws random numbers while being built
-    F.restart_envs(collector, cfg.seed, frames)
+    batches.restart(frames)
     # ---- the run has started: claim the directory, then record the config that the artifacts come from
     prepare_run_dir(ckpt_dir, resume, overwrite)
     save_yaml(cfg, ckpt_dir / "config.yaml")
@@ -122,10 +126,10 @@ def main(cfg: DictConfig) -> None:
     next_eval = (frames // cfg.logger.eval_every_frames + 1) * cfg.logger.eval_every_frames
     next_ckpt = (frames // cfg.checkpoint.every_frames + 1) * cfg.checkpoint.every_frames
     bar = tqdm(total=cfg.collector.total_frames, initial=frames, desc="frames")
-    c_iter = iter(collector)
+    loop_start = time.perf_counter()
     while True:
         with timeit("collect"):
-            data = next(c_iter, None)
+            data = batches.next()
         if data is None:
             break
         data = data.reshape(-1)
@@ -140,6 +144,8 @@ def main(cfg: DictConfig) -> None:
             history["frames"] += [frames] * len(ep_r)
             history["episode_reward"] += ep_r
             history["success"] += [bool(s) for s in succ]
+            history.setdefault("map_index", [])  # which of env.map's families (several: one policy for all)
+            history["map_index"] += priv["map_index"].squeeze(-1).tolist()
             if ("next", "step_count") in data.keys(True):
                 history.setdefault("episode_length", [])
                 history["episode_length"] += data["next", "step_count"][done].squeeze(-1).tolist()
@@ -169,7 +175,7 @@ def main(cfg: DictConfig) -> None:
                 metrics.update({f"train/{k}": float(v) for k, v in stacked.items()})
                 history["train"].append({"frames": frames, "updates": n_updates, "actor": train_actor,
                                          **{k: float(v) for k, v in stacked.items()}})
-            collector.update_policy_weights_()
+            batches.sync_weights()
         if frames >= next_eval:
             videos = []
 
@@ -193,14 +199,15 @@ def main(cfg: DictConfig) -> None:
         if logger is not None:
             logger.log_metrics(metrics, step=frames)
         if frames >= next_ckpt:
-            checkpoint("last.pt")
+            checkpoint("last.pt", batches.checkpoint_state() if frames < cfg.collector.total_frames else None)
             next_ckpt += cfg.checkpoint.every_frames
             if frames < cfg.collector.total_frames:
-                F.restart_envs(collector, cfg.seed, frames)
+                batches.restart(frames)
         bar.set_postfix({k.split("/")[-1]: round(v, 3) for k, v in metrics.items()
                          if k in ("train/episode_reward", "train/success_rate_last20", "train/alpha")})
     bar.close()
-    collector.shutdown()
+    loop_s = time.perf_counter() - loop_start  # the loop's wall time: frames / loop_s is the training speed
+    batches.shutdown()
 
     # ---- wrap up: checkpoint, curve, final evaluation summary
     if trainable and actor_updates == 0 and untrained not in notes:
@@ -216,7 +223,7 @@ def main(cfg: DictConfig) -> None:
                                  eval_frames=[e["frames"] for e in history["eval"]],
                                  eval_success=[e["success_rate"] for e in history["eval"]])
         log_image(logger, "train/training_curve", ckpt_dir / "training_curve.png", step=frames)
-    timings = timeit.todict(percall=False)
+    timings = {**timeit.todict(percall=False), "loop_s": loop_s}
     save_json({**history, "frames_total": frames, "episodes_total": episodes, "actor_updates": actor_updates,
                "actor_trained": actor_updates > 0 or not trainable, "notes": notes, "converged_at_frames": tc,
                "timings_s": timings}, ckpt_dir / "history.json")

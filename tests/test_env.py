@@ -272,9 +272,9 @@ def test_two_envs_in_one_process_stay_independent():
 
 def test_set_map_seeds_restarts_the_cycle_and_checks_its_input():
     env = ForestTrailEnv(map="A", map_seeds=[7, 8, 9], seed_mode="cycle")
-    assert [env._next_map_seed() for _ in range(4)] == [7, 8, 9, 7]
+    assert [env._next_map()[1] for _ in range(4)] == [7, 8, 9, 7]
     env.set_map_seeds([5, 6], "cycle")
-    assert [env._next_map_seed() for _ in range(3)] == [5, 6, 5]
+    assert [env._next_map()[1] for _ in range(3)] == [5, 6, 5]
     with pytest.raises(ValueError, match="map_seeds"):
         env.set_map_seeds([-1], "cycle")
     with pytest.raises(ValueError, match="seed_mode"):
@@ -304,3 +304,33 @@ def test_stuck_means_not_moving_not_driving_away_from_the_goal():
     assert statuses[-1] == 2, statuses
     assert 30 <= len(statuses) <= 33, len(statuses)  # it touches the trunk within 0.1 m: 3 s after the start
     env.close()
+
+
+def test_several_maps_draw_a_family_per_episode_and_cycle_every_family_per_seed():
+    env = ForestTrailEnv(map="ABC", map_seeds=[11, 12], seed_mode="cycle", camera_period=1000)
+    seen = []
+    for _ in range(4):
+        td = env.reset()
+        seen.append((int(td["privileged", "map_index"]), int(td["privileged", "map_seed"]), env.world.spec.name))
+    assert seen == [(0, 11, "A"), (1, 11, "B"), (2, 11, "C"), (0, 12, "A")]
+    # random mode: every family turns up, each episode's world is built from its own family's spec
+    env.set_map_seeds(None)
+    env.set_seed(5)
+    names = []
+    for _ in range(12):
+        td = env.reset()
+        assert env.world.spec is env.map_specs[int(td["privileged", "map_index"])]
+        names.append(env.world.spec.name)
+    assert set(names) == {"A", "B", "C"}
+    env.close()
+    # one map draws nothing extra: the same seed gives the same worlds as before several maps existed
+    single = ForestTrailEnv(map="B", camera_period=1000)
+    single.set_seed(5)
+    td = single.reset()
+    assert int(td["privileged", "map_index"]) == 0
+    assert int(td["privileged", "map_seed"]) == int(np.random.default_rng(5).integers(10_000))  # the first draw
+    single.close()
+    with pytest.raises(ValueError, match="map"):
+        ForestTrailEnv(map="AD")
+    with pytest.raises(ValueError, match="map"):
+        ForestTrailEnv(map=[])

@@ -98,28 +98,30 @@ def train_run(tmp_path, name, *extra, kill_after_checkpoint=False):
         return ckpt
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, str(ROOT / "recipes/train_sac.py"), *args], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 1800
     while not (ckpt / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)  # no clean-up, no final checkpoint: killed mid-run
+    os.killpg(proc.pid, signal.SIGKILL)  # no clean-up, no final checkpoint: killed mid-run (collector workers too)
     proc.wait()
     return ckpt
 
 
 @pytest.mark.slow
-def test_killed_and_resumed_run_gives_the_same_next_1000_updates(tmp_path):
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_killed_and_resumed_run_gives_the_same_next_1000_updates(tmp_path, mode):
     stale = tmp_path / "whole"
     stale.mkdir()
     (stale / "training_curve.png").write_bytes(b"stale")
-    whole = train_run(tmp_path, "whole", "checkpoint.overwrite=true")
+    whole = train_run(tmp_path, "whole", "checkpoint.overwrite=true", f"collector.mode={mode}")
     assert not (whole / "training_curve.png").exists() or (whole / "training_curve.png").read_bytes() != b"stale"
-    killed = train_run(tmp_path, "killed", kill_after_checkpoint=True)
+    killed = train_run(tmp_path, "killed", f"collector.mode={mode}", kill_after_checkpoint=True)
     state = load_torch(killed / "last.pt")
     at = state["frames"]
     assert {"rng", "replay_buffer", "episodes", "eval_env", "optimizer", "loss"} <= set(state)
+    assert ("pending_batch" in state) == (mode == "async")  # async: the batch in flight at the checkpoint
+    resumed = train_run(tmp_path, "killed", "checkpoint.resume=true", f"collector.mode={mode}")
     assert 25 <= at <= 100, at  # >= 1000 updates (10 per frame) are left to compare
-    resumed = train_run(tmp_path, "killed", "checkpoint.resume=true")
     a = json.loads((whole / "history.json").read_text())
     b = json.loads((resumed / "history.json").read_text())
     after_a = [t for t in a["train"] if t["frames"] > at]

@@ -10,22 +10,20 @@ from __future__ import annotations
 
 import functools
 import os
-import random
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
-from torchrl.envs.utils import ExplorationType
 
 from tr_forest import validation as V
+from tr_forest.collection import TrainingBatches, make_collector, restart_envs  # noqa: F401 (the recipes' one import)
 from tr_forest.envs import ForestTrailEnv, base_env
 from tr_forest.io import load_torch, save_torch
 from tr_forest.modules import actor_runs_controller
+from tr_forest.seeding import rng_states, set_rng_states  # noqa: F401 (the recipes' one import)
 
 
 def compose_config(name: str = "train_sac", overrides: list[str] | tuple = ()):
@@ -188,6 +186,8 @@ def make_actor(cfg, env, controller=None):
         from tr_forest.modules import OraclePlanner
 
         base = base_env(env)
+        if len(base.map_specs) > 1:  # it plans on worlds it regenerates from one MapSpec
+            raise ValueError(f"policy.name=oracle needs a single map family in env.map, got {cfg.env.map!r}")
         kw = {"omega_limit_rps": float(base.action_high[1]), **_plain(cfg.policy.get("oracle", {}))}
         return OraclePlanner(base.map_spec, **kw)
     raise ValueError(f"policy.name must be 'sac', 'rule_based' or 'oracle', got {name!r}")
@@ -233,7 +233,13 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
     shape the update step."""
     import hydra
 
-    from tr_forest.modules import make_qvalue, make_replay_buffer, make_sac_loss, make_sac_optimizer, make_sac_update
+    from tr_forest.modules import (
+        make_qvalue,
+        make_replay_buffer,
+        make_sac_loss,
+        make_sac_optimizer,
+        make_sac_update,
+    )
 
     o = cfg.optim
     qnet = make_qvalue(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
@@ -247,27 +253,6 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
     rb = make_replay_buffer(cfg.replay_buffer.size, o.batch_size,
                             hydra.utils.to_absolute_path(scratch) if scratch else None)
     return SACParts(qnet, loss, updater, optimizer, rb, update)
-
-
-# ------------------------------------------------------------------------------------------------- collector
-def restart_envs(collector, seed: int, frames: int) -> None:
-    """Reseed and reset the training envs: at the start and after every checkpoint. A run resumed from that
-    checkpoint restarts its envs the same way, so it collects exactly what the uninterrupted run collects (an
-    episode in flight at a checkpoint is cut there, in both)."""
-    collector.set_seed(int(np.random.SeedSequence([seed, frames]).generate_state(1)[0]))
-    if hasattr(collector, "reset"):
-        collector.reset()
-
-
-def make_collector(cfg, policy, make_train_env) -> Collector | MultiSyncCollector:
-    """One env in-process, or a MultiSyncCollector over ``collector.num_workers`` spawned workers."""
-    c = cfg.collector
-    common = dict(frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
-                  init_random_frames=c.init_random_frames, exploration_type=ExplorationType.RANDOM,
-                  device=c.device)
-    if c.num_workers > 1:
-        return MultiSyncCollector([make_train_env] * c.num_workers, policy, **common)
-    return Collector(make_train_env(), policy, **common)
 
 
 # ------------------------------------------------------------------------------------------------- logging
@@ -300,23 +285,6 @@ def load_checkpoint(path: str | Path) -> dict:
     return load_torch(path, "checkpoint")
 
 
-def rng_states() -> dict:
-    """torch, numpy (global) and Python RNG states as plain tensors/ints/lists (loadable with weights_only)."""
-    np_state = np.random.get_state(legacy=False)
-    np_state["state"]["key"] = np_state["state"]["key"].tolist()
-    return {"torch": torch.get_rng_state(), "numpy": np_state, "python": random.getstate()}
-
-
-def set_rng_states(state: dict) -> None:
-    """Restore what :func:`rng_states` saved."""
-    torch.set_rng_state(state["torch"])
-    np_state = dict(state["numpy"])
-    np_state["state"] = {**np_state["state"], "key": np.asarray(np_state["state"]["key"], dtype=np.uint32)}
-    np.random.set_state(np_state)
-    py = state["python"]
-    random.setstate((py[0], tuple(py[1]), py[2]))
-
-
 # ------------------------------------------------------------------------------------------------- config checks
 def validate_run_config(cfg) -> None:
     """The numbers of a recipe config that nothing else checks before envs are built (collector, optimiser,
@@ -329,6 +297,7 @@ def validate_run_config(cfg) -> None:
     V.check_int("collector.frames_per_batch", c.frames_per_batch, low=1)
     V.check_int("collector.init_random_frames", c.init_random_frames, low=0)
     V.check_int("collector.num_workers", c.num_workers, low=1)
+    V.check_choice("collector.mode", c.mode, ("sync", "async"))
     o = cfg.optim
     V.check_int("optim.actor_delay_frames", o.actor_delay_frames, low=0)
     V.check_int("optim.batch_size", o.batch_size, low=1)

@@ -3,14 +3,15 @@
 Keys are listed in ``docs/KEYS.md``. The robot senses ``pixels``, ``lidar``, ``odom``, ``velocity``, ``imu`` and
 ``goal_rel``; the simulator's truth goes under ``privileged`` (metrics, rewards and labels only, never the policy).
 The env writes ``reward = 0``: rewards are a transform (`tr_forest.transforms.TrailReward`), so every reward
-ablation is a composition, not a fork.
+ablation is a composition, not a fork. One module because it is one class: the specs, reset, step and the
+truth it writes share the episode's state.
 
 | parameter | default | unit | effect |
 |---|---|---|---|
-| ``map`` | "A" | – | map family "A", "B", "C" or a `MapSpec` |
-| ``map_seeds`` | None | – | None: a fresh map seed per episode from [0, 10000) (training pool); int: one fixed world; sequence: the seeds to use |
-| ``seed_mode`` | "random" | – | for a sequence of ``map_seeds``: "random" draws one per episode, "cycle" goes through them in order (evaluation) |
-| ``map_overrides`` | None | – | dict of `MapSpec` fields to replace, e.g. ``{"goal_distance_m": 30}`` |
+| ``map`` | "A" | – | map family "A", "B", "C" or a `MapSpec`; or several: a string of family letters ("ABC") or a sequence of those. With several, every episode draws its map family uniformly (the one-policy-for-all-maps training), and ``privileged/map_index`` says which |
+| ``map_seeds`` | None | – | None: a fresh map seed per episode from [0, 10000) (training pool); int: one fixed world; sequence: the seeds to use (the same seeds for every map family) |
+| ``seed_mode`` | "random" | – | for a sequence of ``map_seeds``: "random" draws one per episode, "cycle" goes through them in order (evaluation); with several maps, "cycle" visits every map family on a seed before the next seed: (A, s0), (B, s0), (C, s0), (A, s1), ... |
+| ``map_overrides`` | None | – | dict of `MapSpec` fields to replace, e.g. ``{"goal_distance_m": 30}`` (in every map family) |
 | ``camera`` | CameraModel() | – | 160x120, 70° vertical FOV, 0.45 m high, 20° down |
 | ``camera_period`` | 1 | ticks | render every n-th control tick; in between ``pixels`` repeats and ``camera_fresh`` is False |
 | ``control_hz`` / ``physics_hz`` | 10 / 240 | Hz | control tick rate / physics sub-step rate |
@@ -63,6 +64,18 @@ def base_env(env) -> ForestTrailEnv:
     return getattr(env, "base_env", env)
 
 
+def map_families(map) -> list:
+    """The map families of ``map``: "A" -> ["A"], "ABC" -> ["A", "B", "C"], ["A", "C"] or a `MapSpec` as given."""
+    if isinstance(map, MapSpec):
+        return [map]
+    if isinstance(map, str):
+        return list(map) if len(map) > 1 else [map]
+    if isinstance(map, Sequence) and len(map) > 0:
+        return [m for item in map for m in ([item] if isinstance(item, MapSpec) else map_families(item))]
+    raise ValueError(f"map must be a map family 'A', 'B' or 'C', a string of them ('ABC'), a MapSpec or a "
+                     f"non-empty sequence of those, got {map!r}")
+
+
 def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -101,10 +114,12 @@ class ForestTrailEnv(EnvBase):
         device: str = "cpu",
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
-        spec = get_map_spec(map)
         if map_overrides is not None and not isinstance(map_overrides, Mapping):
             raise ValueError(f"map_overrides must be a dict of MapSpec fields or None, got {map_overrides!r}")
-        self.map_spec = spec.with_overrides(**map_overrides) if map_overrides else spec
+        specs = [get_map_spec(m) for m in map_families(map)]
+        self.map_specs = [s.with_overrides(**map_overrides) if map_overrides else s for s in specs]
+        self.map_spec = self.map_specs[0]  # the map family of the current episode
+        self.map_index = 0
         self.set_map_seeds(map_seeds, seed_mode)
         self.action_out_of_range = V.check_choice("action_out_of_range", action_out_of_range, ("raise", "clip"))
         camera_period = V.check_int("camera_period", camera_period, low=1)
@@ -178,6 +193,7 @@ class ForestTrailEnv(EnvBase):
                 route_progress=Unbounded(shape=(1,), dtype=f32),
                 status=Unbounded(shape=(1,), dtype=torch.int64),
                 map_seed=Unbounded(shape=(1,), dtype=torch.int64),
+                map_index=Unbounded(shape=(1,), dtype=torch.int64),
             ),
         )
         self.action_spec = Bounded(low=torch.from_numpy(self.action_low), high=torch.from_numpy(self.action_high),
@@ -208,18 +224,27 @@ class ForestTrailEnv(EnvBase):
         self.map_seeds, self.seed_mode = map_seeds, seed_mode
         self._cycle_pos = 0
 
-    def _next_map_seed(self) -> int:
-        if self.map_seeds is None:
-            return int(self._rng.integers(TRAIN_SEED_POOL))
-        if self.seed_mode == "cycle":
-            s = self.map_seeds[self._cycle_pos % len(self.map_seeds)]
+    def _next_map(self) -> tuple[int, int]:
+        """(map index, map seed) of the next episode. A single map draws nothing for its index, so single-map runs
+        consume the random stream exactly as before several maps existed."""
+        n_maps = len(self.map_specs)
+        if self.seed_mode == "cycle" and self.map_seeds is not None:
+            k = self._cycle_pos
             self._cycle_pos += 1
-            return s
-        return int(self._rng.choice(self.map_seeds))
+            return k % n_maps, self.map_seeds[(k // n_maps) % len(self.map_seeds)]
+        index = int(self._rng.integers(n_maps)) if n_maps > 1 else 0
+        if self.map_seeds is None:
+            return index, int(self._rng.integers(TRAIN_SEED_POOL))
+        return index, int(self._rng.choice(self.map_seeds))
 
-    def load_world(self, map_seed: int) -> World:
-        """Build the world of ``map_seed`` unless it is the one already loaded (rebuilds are the costly part)."""
-        if self.world is None or self.world.seed != map_seed:
+    def load_world(self, map_seed: int, map_index: int | None = None) -> World:
+        """Build the world of ``map_seed`` (in map family ``map_index`` of ``map``; default: the current one) unless
+        it is the one already loaded (rebuilds are the costly part)."""
+        if map_index is not None:
+            if not 0 <= map_index < len(self.map_specs):
+                raise ValueError(f"map_index must be in [0, {len(self.map_specs)}), got {map_index!r}")
+            self.map_index, self.map_spec = map_index, self.map_specs[map_index]
+        if self.world is None or self.world.seed != map_seed or self.world.spec is not self.map_spec:
             self.world = generate_world(self.map_spec, map_seed)
             self.sim.build(self.world)
             self._trail_index = TrailIndex(self.world.trails)
@@ -229,7 +254,8 @@ class ForestTrailEnv(EnvBase):
 
     # ------------------------------------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
-        world = self.load_world(self._next_map_seed())
+        map_index, map_seed = self._next_map()
+        world = self.load_world(map_seed, map_index)
         rng = self._rng
         self.sim.set_lighting(rng, self.shadow_probability)
         x0, y0, yaw0 = world.start_pose
@@ -388,6 +414,7 @@ class ForestTrailEnv(EnvBase):
                     "route_progress": f(progress),
                     "status": torch.tensor([status], dtype=torch.int64),
                     "map_seed": torch.tensor([world.seed], dtype=torch.int64),
+                    "map_index": torch.tensor([self.map_index], dtype=torch.int64),
                 },
             },
             batch_size=self.batch_size,
