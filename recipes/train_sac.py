@@ -28,7 +28,7 @@ from torchrl._utils import timeit
 from tqdm import tqdm
 
 from tr_forest import factories as F
-from tr_forest.curves import plot_training_curve
+from tr_forest.curves import frames_to_success_rate, plot_training_curve
 from tr_forest.envs import base_env
 from tr_forest.evaluation import evaluate, is_success
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
@@ -224,8 +224,14 @@ def main(cfg: DictConfig) -> None:
                                  eval_success=[e["success_rate"] for e in history["eval"]])
         log_image(logger, "train/training_curve", ckpt_dir / "training_curve.png", step=frames)
     timings = {**timeit.todict(percall=False), "loop_s": loop_s}
+    map_index = history.get("map_index")  # per episode; older histories (before env.map could be several) lack it
+    to_90 = frames_to_success_rate(history["frames"], history["success"],
+                                   map_index if map_index and len(map_index) == len(history["success"]) else None,
+                                   target=0.9, window=cfg.curve.ma_window,
+                                   map_names=[m.name for m in base_env(eval_env).map_specs])
     save_json({**history, "frames_total": frames, "episodes_total": episodes, "actor_updates": actor_updates,
                "actor_trained": actor_updates > 0 or not trainable, "notes": notes, "converged_at_frames": tc,
+               "frames_to_90pct_success": to_90,
                "timings_s": timings}, ckpt_dir / "history.json")
     if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
         logger.experiment.finish()

@@ -27,3 +27,24 @@ def test_plot_marks_convergence(tmp_path):
     tc = plot_training_curve(frames, rewards, str(tmp_path / "c.png"), ma_window=5, k=10, epsilon=0.05, sigma2=1.0)
     assert (tmp_path / "c.png").stat().st_size > 10_000
     assert tc is not None and 12_000 <= tc <= 14_000
+
+
+def test_frames_to_success_rate_per_map_on_a_known_history():
+    from tr_forest.curves import frames_to_success_rate
+
+    # map 0 (A): fails 5, then succeeds; map 1 (B): never better than 50 %; interleaved episodes
+    success_a = [False] * 5 + [True] * 40
+    success_b = [True, False] * 20
+    frames, success, index = [], [], []
+    for i in range(45):
+        frames.append(100 * (2 * i + 1)), success.append(success_a[i]), index.append(0)
+        if i < 40:
+            frames.append(100 * (2 * i + 2)), success.append(success_b[i]), index.append(1)
+    got = frames_to_success_rate(frames, success, index, target=0.9, window=20, map_names=["A", "B"])
+    # A's trailing rate over 20 episodes reaches 18/20 at its 23rd episode (index 22: 5 failures, then 2 out)
+    assert got == {"A": frames[[k for k, m in enumerate(index) if m == 0][22]], "B": None}
+    assert frames_to_success_rate([10, 20], [True, True], window=2) == {"0": 20}
+    with pytest.raises(ValueError, match="target"):
+        frames_to_success_rate([1], [True], target=1.5)
+    with pytest.raises(ValueError, match="one length"):
+        frames_to_success_rate([1, 2], [True])

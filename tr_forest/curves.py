@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tr_forest import validation as V
+
 
 def moving_average(values, window: int) -> np.ndarray:
     """Trailing mean over up to ``window`` values (shorter at the start), same length as ``values``."""
@@ -20,6 +22,29 @@ def moving_average(values, window: int) -> np.ndarray:
     idx = np.arange(1, len(v) + 1)
     lo = np.maximum(0, idx - window)
     return (c[idx] - c[lo]) / (idx - lo)
+
+
+def frames_to_success_rate(frames, success, map_index=None, *, target: float = 0.9, window: int = 20,
+                           map_names: list[str] | None = None) -> dict[str, int | None]:
+    """Per map family: the training frame count at the end of the first episode whose trailing success rate over
+    that map's last ``window`` episodes reaches ``target`` (None: never). ``frames``, ``success`` and
+    ``map_index`` are per finished episode, as ``history.json`` records them; ``map_index`` None means one map.
+    The first ``window - 1`` episodes of a map never count: a rate over fewer episodes is too noisy to call."""
+    V.check_float("target", target, 0.0, 1.0, low_open=True)
+    window = V.check_int("window", window, low=1)
+    frames, success = np.asarray(frames), np.asarray(success, dtype=np.float64)
+    index = np.zeros(len(frames), dtype=int) if map_index is None else np.asarray(map_index, dtype=int)
+    if not (len(frames) == len(success) == len(index)):
+        raise ValueError(f"frames, success and map_index must be per episode and of one length, got "
+                         f"{len(frames)}, {len(success)}, {len(index)}")
+    names = map_names or [str(i) for i in range(int(index.max()) + 1 if len(index) else 1)]
+    out = {}
+    for i, name in enumerate(names):
+        mine = np.flatnonzero(index == i)
+        rate = moving_average(success[mine], window) if len(mine) else np.array([])
+        hit = np.flatnonzero((np.arange(len(mine)) >= window - 1) & (rate >= target - 1e-12))
+        out[name] = int(frames[mine[hit[0]]]) if len(hit) else None
+    return out
 
 
 def convergence_index(avg, k: int, epsilon: float, sigma2: float) -> int | None:
