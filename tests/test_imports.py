@@ -103,15 +103,10 @@ def test_centerline_extractor_and_geometry_load_without_torchrl():
     assert out.stdout.strip() == "False"
 
 
-# Long modules whose split is scheduled rather than argued: scene building (textures, body pool, builders) and
-# robot plus sensors come apart once the edits under way in sim.py have landed.
-SPLIT_PENDING = {"tr_forest.envs.sim"}
-
-
 def test_long_modules_say_why():
     """A module over ~450 lines says in its docstring why it is one module ("One module because ...")."""
     long = {name: len(path.read_text().splitlines()) for name, path in MODULES.items()
-            if len(path.read_text().splitlines()) > 450 and name not in SPLIT_PENDING}
+            if len(path.read_text().splitlines()) > 450}
     unexplained = [f"{n} ({lines} lines)" for n, lines in long.items()
                    if "One module because" not in (ast.get_docstring(ast.parse(MODULES[n].read_text())) or "")]
     assert not unexplained, "long modules without a reason in their docstring: " + ", ".join(unexplained)

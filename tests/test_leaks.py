@@ -50,7 +50,7 @@ def create_close_growth(cycles: int) -> float:
 @pytest.mark.slow
 def test_50_create_close_cycles_grow_rss_by_under_20_mib():
     # pybullet never frees a mesh passed in memory (6 MiB per ground grid, kept after disconnect): meshes go
-    # through OBJ files (sim.MeshFiles). Measured 0.1-0.17 MiB per cycle on A, B and C.
+    # through OBJ files (assets.MeshFiles). Measured 0.1-0.17 MiB per cycle on A, B and C.
     growth = create_close_growth(50)
     assert growth < 20.0, growth
 
@@ -74,7 +74,8 @@ def test_1000_resets_across_worlds_grow_rss_by_under_30_mib():
 
 def test_meshes_go_through_shared_files_and_a_rebuilt_sim_frees_them():
     from tr_forest.envs.maps import get_map_spec
-    from tr_forest.envs.sim import ForestSim, MeshFiles
+    from tr_forest.envs.assets import MeshFiles
+    from tr_forest.envs.sim import ForestSim
     from tr_forest.envs.world import generate_world
 
     tri = dict(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], indices=[0, 1, 2], uvs=[[0, 0], [1, 0], [0, 1]],

@@ -50,7 +50,8 @@ from torchrl.envs import EnvBase
 from tr_forest import validation as V
 from tr_forest.camera import CameraModel
 from tr_forest.envs.maps import MapSpec, get_map_spec
-from tr_forest.envs.sim import WHEEL_RADIUS_M, ForestSim
+from tr_forest.envs.robot import WHEEL_RADIUS_M
+from tr_forest.envs.sim import ForestSim
 from tr_forest.envs.world import TrailIndex, World, generate_world
 
 STATUS_RUNNING, STATUS_GOAL, STATUS_STUCK, STATUS_OFF_TRAIL, STATUS_TIME_LIMIT, STATUS_FLIPPED = range(6)
