@@ -93,7 +93,7 @@ def test_fork_taken_toward_the_goal_and_held_while_the_other_arm_flickers(side):
 
 def test_fork_choice_holds_against_a_small_score_change():
     """Hysteresis on the rule itself: a better-scoring arm must win by the margin on several frames to switch."""
-    from tr_forest.transforms.fork import ForkDecider
+    from tr_forest.fork_decider import ForkDecider
 
     dec = ForkDecider(None, switch_margin=0.3, switch_frames=3)
     k = 20
@@ -138,7 +138,7 @@ def test_continuity_weight_prefers_the_arm_that_goes_straight_on():
     """A side trail leaving at 45 degrees points nearer the goal (the route bends that way later): by the goal alone
     it wins, with continuity_weight=1 the straight continuation does (on Map C's true geometry, goal alone picks
     the route at 228 of 234 forks, goal + straightness at all of them)."""
-    from tr_forest.transforms.fork import ForkDecider
+    from tr_forest.fork_decider import ForkDecider
 
     k = 20
     straight = np.linspace([0.0, 0.0], [5.0, 0.0], k)
@@ -152,5 +152,5 @@ def test_continuity_weight_prefers_the_arm_that_goes_straight_on():
     assert with_continuity.step(branches, valid, True, True, goal, np.zeros(3))["choice"] == 0
     scores = with_continuity.scores(branches, valid, goal)
     assert 0.03 < scores[0] - scores[1] < 0.09  # (0.905 + 1) / 2 against (0.94 + 0.85) / 2
-    with pytest.raises(ValueError, match="continuity_weight must be a number in \\[0, 10\\], got -1"):
+    with pytest.raises(ValueError, match="continuity_weight must be a finite number in \\[0, 10\\], got -1"):
         ForkDecider(None, continuity_weight=-1)

@@ -1,6 +1,6 @@
 """The package's import graph: every module imports, nothing imports in a circle (lazy imports inside functions
-included: a circle they hide is still a circle), the world layer never imports perception, and the centerline
-extractor reads without TorchRL."""
+included: a circle they hide is still a circle), the world layer never imports perception, the centerline
+extractor and the fork rule read without TorchRL, and a module over 450 lines says why it is one."""
 
 from __future__ import annotations
 
@@ -96,17 +96,27 @@ def test_every_module_imports(name):
     importlib.import_module(name)
 
 
-def test_centerline_extractor_and_geometry_load_without_torchrl():
-    code = ("import sys, tr_forest.centerline_extractor, tr_forest.geometry, tr_forest.testing; "
+def test_centerline_extractor_fork_decider_and_geometry_load_without_torchrl():
+    code = ("import sys, tr_forest.centerline_extractor, tr_forest.fork_decider, tr_forest.geometry, "
+            "tr_forest.testing; "
             "print('torchrl' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"
 
 
+LONG_MODULE_LINES = 450
+SCRIPTS = sorted([*(ROOT / "recipes").glob("*.py"), *(ROOT / "benchmarks").glob("*.py"), *(ROOT / "scripts").glob("*.py")])
+
+
 def test_long_modules_say_why():
-    """A module over ~450 lines says in its docstring why it is one module ("One module because ...")."""
-    long = {name: len(path.read_text().splitlines()) for name, path in MODULES.items()
-            if len(path.read_text().splitlines()) > 450}
-    unexplained = [f"{n} ({lines} lines)" for n, lines in long.items()
-                   if "One module because" not in (ast.get_docstring(ast.parse(MODULES[n].read_text())) or "")]
+    """A module of the package, a recipe or a benchmark over 450 lines says in its docstring why it is one module
+    ("One module because ...")."""
+    paths = [*MODULES.values(), *SCRIPTS]
+    assert len(paths) > len(MODULES)  # the scripts were found
+    unexplained = []
+    for path in paths:
+        text = path.read_text()
+        lines = len(text.splitlines())
+        if lines > LONG_MODULE_LINES and "One module because" not in (ast.get_docstring(ast.parse(text)) or ""):
+            unexplained.append(f"{path.relative_to(ROOT)} ({lines} lines)")
     assert not unexplained, "long modules without a reason in their docstring: " + ", ".join(unexplained)

@@ -1,0 +1,367 @@
+"""The fork rule on numpy arrays, one env at a time: :class:`ForkDecider`. No TorchRL: the transform
+:class:`~tr_forest.transforms.ForkChoice` keeps one per env, feeds it each step and writes what it decides.
+
+Inputs, and only these: the branch candidates of ``TrailCenterline`` (robot frame), the odometry goal direction
+``goal_rel``, the odometry pose ``odom`` and, for the dead-end check, the camera and ``trail_mask``. Nothing
+privileged.
+
+Per env, each step:
+
+1. **Candidates** are the valid slots of ``centerline_branches``; each gets a score in [-1, 1]: the mean of the
+   cosines between the goal direction and (a) the robot → branch-end direction, (b) the direction the branch
+   leaves its far end in (the goal seen from there), averaged with weight ``continuity_weight`` with how straight
+   on the branch goes (the cosine of the robot → branch-end bearing).
+2. **Hysteresis.** The chosen branch is kept in the odometry frame and moved with the robot. Each frame the
+   candidate nearest to it (mean distance of its far half to the held polyline, extended straight on) is the held
+   candidate; another candidate replaces it only when its score beats the held one's by ``switch_margin`` on
+   ``switch_frames`` consecutive fresh frames. While the view is poor (no candidate matches the held branch: arms
+   merged, cut or occluded in this frame) the held branch itself, moved by odometry, is followed for up to
+   ``hold_frames`` frames: the choice does not flip back and forth.
+3. **Fork memory.** Whenever two or more candidates are in view, the point where the chosen branch and the others
+   part and the branches not chosen are stored in the odometry frame (the last fork).
+4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
+   ``dead_end_range_m`` and nearer than the goal by ``dead_end_goal_margin_m``, and the end lies well inside the
+   camera image (not at its border, where a trail merely leaves the view in a bend), on ``dead_end_frames``
+   consecutive fresh frames, and the ground 0.4-1 m beyond the end is in view and not trail in ``trail_mask`` (at
+   a junction seen poorly the region goes on).
+5. **Turn back.** With a remembered fork, the written ``centerline`` becomes the path robot → fork point → the
+   remembered other branch (odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and
+   the dead-end branch is marked rejected (a candidate matching it is never chosen again). Pure Pursuit rotates in
+   place towards that path (its ``turn_back_rotate_rad``), then follows it. The turn-back ends when the robot is
+   ``fork_reached_m`` past the fork point along that path: the other branch becomes the held one (it is abandoned
+   after ``max_turn_back_steps`` or when the robot gets farther from the fork). Without a remembered fork a dead
+   end is only flagged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tr_forest import validation as V
+from tr_forest.camera import CameraModel
+from tr_forest.geometry import arc_length, move_points, nearest_on_polyline, resample_polyline, trim_to_foot
+
+__all__ = ["ForkDecider"]
+
+
+def _to_odom(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Robot-frame points (..., 2) at odometry pose → odometry (start) frame."""
+    return move_points(points, pose, np.zeros(3))
+
+
+def _to_robot(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    return move_points(points, np.zeros(3), pose)
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance (n,) from each point to a polyline (m >= 2, 2)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    l2 = np.maximum((ab * ab).sum(-1), 1e-12)
+    ap = points[:, None, :] - a[None]
+    t = np.clip((ap * ab[None]).sum(-1) / l2[None], 0.0, 1.0)
+    d = ap - t[..., None] * ab[None]
+    return np.sqrt((d * d).sum(-1)).min(axis=1)
+
+
+def _extend(line: np.ndarray, length_m: float) -> np.ndarray:
+    """The polyline with a straight continuation of its last segment."""
+    tail = line[-1] - line[-2] if len(line) >= 2 else np.zeros(2)
+    n = np.linalg.norm(tail)
+    if n < 1e-9:
+        return line
+    return np.vstack([line, line[-1] + tail / n * length_m])
+
+
+def _length(line: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+
+
+@dataclass
+class _State:
+    held: np.ndarray | None = None  # chosen branch, odometry frame (K, 2)
+    pending: int = -1  # slot proposed for a switch
+    pending_count: int = 0
+    lost_count: int = 0  # fresh frames on which the held branch was not among the candidates
+    dead_count: int = 0
+    fork_point: np.ndarray | None = None  # odometry frame (2,)
+    others: list = field(default_factory=list)  # branches not taken at the last fork, odometry frame
+    rejected: list = field(default_factory=list)  # dead-end branches, odometry frame
+    turn_back: np.ndarray | None = None  # path being driven back, odometry frame
+    turn_back_branch: np.ndarray | None = None  # the branch taken after the turn-back, odometry frame
+    turn_back_steps: int = 0
+    turn_back_fork_s: float = 0.0  # arc length of the fork point along the turn-back path
+    turn_back_best: float = np.inf  # nearest the robot came to the fork point during the turn-back
+
+
+class ForkDecider:
+    """The per-env rule of :class:`~tr_forest.transforms.ForkChoice` on numpy arrays (one env; its parameters
+    are documented there)."""
+
+    def __init__(
+        self,
+        camera: CameraModel | None = None,
+        *,
+        switch_margin: float = 0.3,
+        switch_frames: int = 3,
+        hold_frames: int = 20,
+        match_max_m: float = 1.0,
+        dead_end_range_m: float = 4.0,
+        dead_end_goal_margin_m: float = 1.5,
+        dead_end_frames: int = 4,
+        dead_end_border_px: float = 12.0,
+        fork_reached_m: float = 0.6,
+        stitch_m: float = 0.4,
+        max_turn_back_steps: int = 150,
+        max_range_m: float = 5.0,
+        continuity_weight: float = 1.0,
+    ):
+        switch_margin = V.check_float("switch_margin", switch_margin, 0, 2)
+        switch_frames, hold_frames, dead_end_frames = (V.check_int(name, value, low=1) for name, value in (
+            ("switch_frames", switch_frames), ("hold_frames", hold_frames), ("dead_end_frames", dead_end_frames)))
+        for name, value in (("match_max_m", match_max_m), ("dead_end_range_m", dead_end_range_m),
+                            ("fork_reached_m", fork_reached_m), ("max_range_m", max_range_m)):
+            V.check_float(name, value, 0, low_open=True)
+        continuity_weight = V.check_float("continuity_weight", continuity_weight, 0, 10)
+        self.continuity_weight = float(continuity_weight)
+        self.camera = camera
+        self.switch_margin, self.switch_frames = float(switch_margin), int(switch_frames)
+        self.hold_frames = int(hold_frames)
+        self.match_max_m = float(match_max_m)
+        self.dead_end_range_m, self.dead_end_goal_margin_m = float(dead_end_range_m), float(dead_end_goal_margin_m)
+        self.dead_end_frames, self.dead_end_border_px = int(dead_end_frames), float(dead_end_border_px)
+        self.fork_reached_m, self.max_range_m = float(fork_reached_m), float(max_range_m)
+        self.stitch_m = float(stitch_m)
+        self.max_turn_back_steps = int(max_turn_back_steps)
+        self.state = _State()
+
+    def reset(self) -> None:
+        self.state = _State()
+
+    # -------------------------------------------------------------- pieces
+    def scores(self, branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+        """Score in [-1, 1] of each valid candidate (robot frame), -2 for the others: the goal terms and, with
+        weight ``continuity_weight``, how straight on the branch goes (a trail continues smoothly, a side trail
+        leaves it at an angle)."""
+        out = np.full(len(branches), -2.0)
+        gn = np.linalg.norm(goal_rel)
+        w = self.continuity_weight
+        for b in np.nonzero(valid)[0]:
+            line = branches[b]
+            end = line[-1]
+            straight = float(end[0] / max(np.linalg.norm(end), 1e-9))  # cos of the robot -> end bearing
+            if gn < 1e-6:
+                out[b] = w * straight / (1.0 + w)
+                continue
+            g = goal_rel / gn
+            c1 = float(end @ g / max(np.linalg.norm(end), 1e-9))
+            tail = line[-1] - line[max(len(line) - 5, 0)]
+            to_goal = goal_rel - end
+            c2 = float(tail @ to_goal / max(np.linalg.norm(tail) * np.linalg.norm(to_goal), 1e-9))
+            out[b] = (0.5 * (c1 + c2) + w * straight) / (1.0 + w)
+        return out
+
+    def _match(self, branches_odom: list[np.ndarray], reference: np.ndarray) -> tuple[int, float]:
+        """Index of the candidate nearest ``reference`` (odometry frame) and its distance."""
+        ref = _extend(reference, 3.0)
+        best, best_d = -1, np.inf
+        for i, line in enumerate(branches_odom):
+            far = line[len(line) // 2 :]
+            d = float(_polyline_distance(far, ref).mean())
+            if d < best_d:
+                best, best_d = i, d
+        return best, best_d
+
+    def _stitch(self, line: np.ndarray, held_robot: np.ndarray) -> np.ndarray:
+        """A candidate whose near end starts away from the robot (at a fork the stem between the robot and the
+        junction is often not measured, and the arm's near end is extrapolated the wrong way) gets the held
+        branch's near part up to where the candidate joins it."""
+        k = len(line)
+        if np.linalg.norm(line[0]) < self.stitch_m:
+            return line
+        held = trim_to_foot(held_robot)
+        if len(held) < 2 or np.linalg.norm(held[0]) > self.stitch_m:
+            return line
+        d = _polyline_distance(line, held)
+        joins = np.nonzero(d < 0.5 * self.stitch_m)[0]
+        if len(joins) == 0:
+            return line
+        # the start of the last run of points on the held branch: where the candidate joins it (and, for the
+        # held branch itself, stays on it)
+        j = int(joins[-1])
+        while j > 0 and d[j - 1] < 0.5 * self.stitch_m:
+            j -= 1
+        j = min(j, k - 2)
+        stem = held[: int(np.argmin(np.linalg.norm(held - line[j], axis=1))) + 1]
+        return resample_polyline(np.vstack([stem, line[j:]]), k)
+
+    def _nothing_beyond(self, line: np.ndarray, mask: np.ndarray | None) -> bool:
+        """The ground 0.4-1.0 m beyond the end of ``line`` (robot frame), straight on, is in view and not trail: the
+        trail really ends (at a junction seen poorly the region goes on)."""
+        if mask is None or self.camera is None:
+            return True
+        tail = line[-1] - line[max(len(line) - 4, 0)]
+        n = np.linalg.norm(tail)
+        if n < 1e-6:
+            return True
+        beyond = line[-1] + np.outer([0.4, 0.7, 1.0], tail / n)
+        uv, in_front = self.camera.project(np.column_stack([beyond, np.zeros(3)]))
+        h, w = mask.shape
+        if not in_front.all():
+            return False
+        u, v = uv[:, 0].astype(int), uv[:, 1].astype(int)
+        if (u < 1).any() or (u >= w - 1).any() or (v < 1).any() or (v >= h - 1).any():
+            return False
+        return not any(mask[vi - 1 : vi + 2, ui - 1 : ui + 2].any() for ui, vi in zip(u, v))
+
+    def _end_inside_image(self, end: np.ndarray) -> bool:
+        if self.camera is None:
+            return True
+        uv, in_front = self.camera.project(np.array([[end[0], end[1], 0.0]]))
+        if not in_front[0]:
+            return False
+        u, v = uv[0]
+        m = self.dead_end_border_px
+        return m <= u <= self.camera.width_px - m and m <= v <= self.camera.height_px - m
+
+    # -------------------------------------------------------------- step
+    def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
+             goal_rel: np.ndarray, odom: np.ndarray, mask: np.ndarray | None = None) -> dict:
+        """One control step. ``branches`` (N, K, 2) robot frame, ``valid`` (N,). Returns the outputs as a dict."""
+        st = self.state
+        k = branches.shape[1]
+        valid = valid.copy() & bool(centerline_valid)
+        if st.held is not None and st.turn_back is None:
+            branches = branches.copy()
+            held_robot = _to_robot(st.held, odom)
+            for b in np.nonzero(valid)[0]:
+                branches[b] = self._stitch(branches[b].astype(np.float64), held_robot)
+        scores = self.scores(branches, valid, goal_rel)
+        slots = [int(b) for b in np.nonzero(valid)[0]]
+        odom_lines = {b: _to_odom(branches[b].astype(np.float64), odom) for b in slots}
+        # drop candidates that match a rejected (dead-end) branch
+        for rej in st.rejected:
+            for b in list(slots):
+                far = odom_lines[b][k // 2 :]
+                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5 * self.match_max_m:
+                    slots.remove(b)
+        out = {"choice": -1, "scores": scores, "num": len(slots), "dead_end": False, "turn_back": False,
+               "centerline": None, "valid": False}
+
+        # ---- driving back to the last fork
+        if st.turn_back is not None:
+            st.turn_back_steps += 1
+            gap = float(np.linalg.norm(odom[:2] - st.fork_point))
+            st.turn_back_best = min(st.turn_back_best, gap)
+            if st.turn_back_steps > self.max_turn_back_steps or gap > st.turn_back_best + 1.0:
+                # not getting there (blocked, or the "fork" was not one): give up, follow what is in view
+                st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+                st.held = None
+            else:
+                path = _to_robot(st.turn_back, odom)
+                foot = nearest_on_polyline(path)
+                s_path = arc_length(path)
+                s_foot = s_path[foot[0]] + foot[1] * (s_path[foot[0] + 1] - s_path[foot[0]]) if foot else 0.0
+                if s_foot > st.turn_back_fork_s + self.fork_reached_m:
+                    # past the fork, on the other branch: follow it as the held branch
+                    st.held = resample_polyline(st.turn_back_branch, k)
+                    st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+                else:
+                    # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
+                    out.update(centerline=resample_polyline(trim_to_foot(path), k), valid=True, turn_back=True)
+                    return out
+
+        if not slots:
+            st.pending_count = 0
+            if st.held is not None and st.lost_count < self.hold_frames:
+                held_robot = _to_robot(st.held, odom)
+                if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0:  # still ahead: keep following it
+                    if fresh:
+                        st.lost_count += 1
+                    out.update(centerline=held_robot.astype(np.float32), valid=True)
+            return out
+
+        # ---- hysteresis
+        lines = [odom_lines[b] for b in slots]
+        best = slots[int(np.argmax([scores[b] for b in slots]))]
+        held_slot = -1
+        if st.held is not None:
+            i, d = self._match(lines, st.held)
+            if d <= self.match_max_m:
+                held_slot = slots[i]
+        if held_slot < 0 and st.held is not None and st.lost_count < self.hold_frames:
+            held_robot = _to_robot(st.held, odom)
+            held_score = self.scores(held_robot[None], np.ones(1, bool), goal_rel)[0]
+            # kept only while no candidate in view is clearly better: a stale held line must not lead the robot
+            # off the trail it can see (at a fork seen poorly the held arm is the better-scoring one)
+            if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0 and scores[best] <= held_score + self.switch_margin:
+                # the held branch is not among the candidates (a poor view: merged, cut, occluded): keep it,
+                # moved by odometry, for a few frames rather than jump to whatever is in view
+                if fresh:
+                    st.lost_count += 1
+                out.update(centerline=held_robot.astype(np.float32), valid=True)
+                return out
+        st.lost_count = 0
+        if held_slot < 0:
+            chosen = best
+            st.pending, st.pending_count = -1, 0
+        elif best != held_slot and scores[best] > scores[held_slot] + self.switch_margin:
+            if fresh:
+                st.pending_count = st.pending_count + 1 if st.pending == best else 1
+                st.pending = best
+            chosen = best if st.pending_count >= self.switch_frames else held_slot
+            if chosen == best:
+                st.pending, st.pending_count = -1, 0
+        else:
+            chosen = held_slot
+            st.pending, st.pending_count = -1, 0
+        st.held = odom_lines[chosen]
+        out.update(choice=chosen, centerline=branches[chosen].astype(np.float32), valid=True)
+
+        # ---- fork memory
+        if len(slots) >= 2:
+            chosen_line = odom_lines[chosen]
+            others = [odom_lines[b] for b in slots if b != chosen]
+            # the fork point: the last point of the chosen branch still within a trail width of every other one
+            near = np.min([_polyline_distance(chosen_line, o) for o in others], axis=0)
+            parted = np.nonzero(near > 0.5)[0]
+            j = max(int(parted[0]) - 1, 0) if len(parted) else len(chosen_line) - 1
+            st.fork_point = chosen_line[j].copy()
+            st.others = [o[np.argmin(np.linalg.norm(o - chosen_line[j], axis=1)) :] for o in others]
+            st.dead_count = 0
+            return out
+
+        # ---- dead end: one candidate, ending short of the goal, its end well inside the image
+        line = branches[chosen].astype(np.float64)
+        end = line[-1]
+        end_range = float(np.linalg.norm(end))
+        goal_dist = float(np.linalg.norm(goal_rel))
+        ends_short = (end_range < min(self.dead_end_range_m, self.max_range_m - 0.5)
+                      and goal_dist > end_range + self.dead_end_goal_margin_m and self._end_inside_image(end)
+                      and self._nothing_beyond(line, mask))
+        if not ends_short:
+            st.dead_count = 0
+            return out
+        if fresh:
+            st.dead_count += 1
+        if st.dead_count < self.dead_end_frames:
+            return out
+        out["dead_end"] = True
+        st.dead_count = 0
+        if st.fork_point is None or not st.others:
+            return out
+        st.rejected.append(odom_lines[chosen])
+        other = st.others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
+                                         for o in st.others]))]
+        here = odom[:2][None]
+        back = np.vstack([here, st.fork_point[None], other])
+        st.turn_back = resample_polyline(back, max(4 * k, 40))
+        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
+        st.turn_back_fork_s = float(np.linalg.norm(st.fork_point - odom[:2]))  # the first leg runs straight to it
+        st.turn_back_branch = other
+        st.held = None
+        path = _to_robot(st.turn_back, odom)
+        out.update(centerline=resample_polyline(path, k).astype(np.float32), valid=True, turn_back=True, choice=-1)
+        return out
