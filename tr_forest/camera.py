@@ -10,20 +10,16 @@ The simulator renders with exactly this model (:meth:`CameraModel.view_target_up
 so a point projected here lands on the pixel pybullet draws it in. The perception side uses
 :meth:`CameraModel.pixels_to_ground` (flat-ground assumption) to turn trail pixels into metres in the robot frame.
 
-Parameters
-----------
-width_px, height_px : int, default 160 x 120
-    Image size. The paper's camera is 640 x 480; 160 x 120 keeps rendering fast enough to train on two cores.
-fov_deg : float, default 70
-    *Vertical* field of view (pybullet's convention), degrees.
-mount_height_m : float, default 0.45
-    Height of the optical centre above the ground, metres (the 0.3 m chassis plus a small mast).
-mount_forward_m : float, default 0.2
-    Forward offset of the optical centre from the chassis centre, metres.
-pitch_deg : float, default 20
-    Downward tilt of the optical axis, degrees: more shows the near trail, less shows further ahead.
-near_m, far_m : float, default 0.05, 30
-    Clipping planes for rendering, metres.
+Parameters:
+
+| parameter | default | unit | effect |
+|---|---|---|---|
+| ``width_px`` / ``height_px`` | 160 / 120 | px | Image size. The paper's camera is 640 x 480; 160 x 120 keeps rendering fast enough to train on two cores. |
+| ``fov_deg`` | 70 | ° | *Vertical* field of view (pybullet's convention), degrees. |
+| ``mount_height_m`` | 0.45 | m | Height of the optical centre above the ground, metres (the 0.3 m chassis plus a small mast). |
+| ``mount_forward_m`` | 0.2 | m | Forward offset of the optical centre from the chassis centre, metres. |
+| ``pitch_deg`` | 20 | ° | Downward tilt of the optical axis, degrees: more shows the near trail, less shows further ahead. |
+| ``near_m`` / ``far_m`` | 0.05 / 30 | m | Clipping planes for rendering, metres. |
 """
 
 from __future__ import annotations

@@ -3,15 +3,10 @@
 ``import tr_forest`` registers two families of ids (``gymnasium.make("tr_forest:tr_forest/MapA-v0")`` works
 with no import of ours: gymnasium imports the module named before the colon):
 
-========================================  ==================================================================
-id                                        observation
-========================================  ==================================================================
-``tr_forest/MapA-v0``, ``MapB``, ``MapC``  ``Dict``: ``pixels`` uint8 (H, W, 3) and float32 vectors ``lidar``
-                                          (N,), ``odom`` (3,), ``imu`` (3,), ``velocity`` (2,), ``goal_rel`` (2,),
-                                          ``camera_fresh`` (1,) (1.0 when the frame was rendered at this tick)
-``tr_forest/MapA-Perception-v0``, ...     ``Box`` float32 (33,): the paper's state from the perception chain
-                                          (segmentation → centerline → carry-over → features), no images
-========================================  ==================================================================
+| id | observation |
+|---|---|
+| ``tr_forest/MapA-v0``, ``MapB``, ``MapC`` | ``Dict``: ``pixels`` uint8 (H, W, 3) and float32 vectors ``lidar`` (N,), ``odom`` (3,), ``imu`` (3,), ``velocity`` (2,), ``goal_rel`` (2,), ``camera_fresh`` (1,) (1.0 when the frame was rendered at this tick) |
+| ``tr_forest/MapA-Perception-v0``, ... | ``Box`` float32 (33,): the paper's state from the perception chain (segmentation → centerline → carry-over → features), no images |
 
 Both: action ``Box`` float32 (2,) = (v m/s, omega rad/s) within ``ForestTrailEnv``'s limits (out-of-range actions
 are clipped, the gymnasium convention; ``action_out_of_range="raise"`` restores the TorchRL env's check); the
@@ -63,16 +58,18 @@ def _td_to_dict(td) -> dict:
 class ForestGymEnv(gymnasium.Env):
     """A gymnasium ``Env`` over ``ForestTrailEnv`` (and, with ``perception=True``, the perception chain).
 
-    Args:
-        map: "A", "B" or "C" (or a ``MapSpec``).
-        perception: False: the sensor dict observation; True: the perception chain's ``observation`` vector.
-        render_mode: None or "rgb_array".
-        render_view: "camera" (the robot's camera) or "top_down" (map with the robot's path).
-        reward_kwargs: ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ...).
-        perception_cfg: the ``perception`` config block for the perception family (segmenter "gt" | "hsv" |
-            "maskrcnn" and the options of each), as in ``configs/train_sac.yaml``.
-        action_out_of_range: "clip" (default here) or "raise".
-        **env_kwargs: ``ForestTrailEnv`` keyword arguments.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``map`` | "A" | - | "A", "B" or "C" (or a ``MapSpec``). |
+    | ``perception`` | False | - | False: the sensor dict observation; True: the perception chain's ``observation`` vector. |
+    | ``render_mode`` | None | - | None or "rgb_array". |
+    | ``render_view`` | "camera" | - | "camera" (the robot's camera) or "top_down" (map with the robot's path). |
+    | ``reward_kwargs`` | None | - | ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ...). |
+    | ``perception_cfg`` | None | - | the ``perception`` config block for the perception family (segmenter "gt", "hsv" or "maskrcnn" and the options of each), as in ``configs/train_sac.yaml``. |
+    | ``action_out_of_range`` | "clip" | - | "clip" (default here) or "raise". |
+    | ``**env_kwargs`` | - | - | ``ForestTrailEnv`` keyword arguments. |
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}

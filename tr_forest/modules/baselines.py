@@ -50,28 +50,22 @@ class RuleBasedPolicy(TensorDictModuleBase):
 
     The command is clipped to v in [0, ``max_linear_speed_mps``], omega in +-``max_angular_speed_radps``.
 
-    ==========================  ============  =========  ===================================================
-    parameter                   default       unit       effect
-    ==========================  ============  =========  ===================================================
-    ``lidar_angles_rad``        (required)    rad        ray angles (``env.lidar_angles_rad``), 0 forward,
-                                                         CCW+.
-    ``cruise_speed_mps``        0.6           m/s        v on a clear trail; below PP's 0.8 because the
-                                                         rules have no preview of the bend ahead.
-    ``slow_speed_mps``          0.3           m/s        v with no trail or an obstacle ahead.
-    ``heading_gain``            1.5           1/s        omega per rad of heading error.
-    ``offset_gain``             2.0           rad/(m s)  omega per m of lateral offset.
-    ``front_sector_rad``        0.35          rad        front sector: abs(angle) <= this (+-20 deg).
-    ``side_sector_rad``         1.57          rad        side sectors: front_sector_rad < abs(angle) <= this.
-    ``front_slow_m``            1.2           m          slow down for obstacles ahead nearer than this.
-    ``front_stop_m``            0.5           m          stop and turn away nearer than this (0.25 m half
-                                                         chassis + one 0.1 s step at cruise + margin).
-    ``side_clearance_m``        0.35          m          sidestep obstacles nearer than this (0.2 m half
-                                                         width + 15 cm).
-    ``avoid_turn_radps``        1.0           rad/s      turn rate of the avoidance rules.
-    ``max_linear_speed_mps``    1.2           m/s        v clip.
-    ``max_angular_speed_radps`` 2.0           rad/s      omega clip.
-    ``out_key``                 "sac_action"  -          replaces the SAC actor in the chain.
-    ==========================  ============  =========  ===================================================
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``lidar_angles_rad`` | (required) | rad | ray angles (``env.lidar_angles_rad``), 0 forward, CCW+. |
+    | ``cruise_speed_mps`` | 0.6 | m/s | v on a clear trail; below PP's 0.8 because the rules have no preview of the bend ahead. |
+    | ``slow_speed_mps`` | 0.3 | m/s | v with no trail or an obstacle ahead. |
+    | ``heading_gain`` | 1.5 | 1/s | omega per rad of heading error. |
+    | ``offset_gain`` | 2.0 | rad/(m s) | omega per m of lateral offset. |
+    | ``front_sector_rad`` | 0.35 | rad | front sector: abs(angle) <= this (+-20 deg). |
+    | ``side_sector_rad`` | 1.57 | rad | side sectors: front_sector_rad < abs(angle) <= this. |
+    | ``front_slow_m`` | 1.2 | m | slow down for obstacles ahead nearer than this. |
+    | ``front_stop_m`` | 0.5 | m | stop and turn away nearer than this (0.25 m half chassis + one 0.1 s step at cruise + margin). |
+    | ``side_clearance_m`` | 0.35 | m | sidestep obstacles nearer than this (0.2 m half width + 15 cm). |
+    | ``avoid_turn_radps`` | 1.0 | rad/s | turn rate of the avoidance rules. |
+    | ``max_linear_speed_mps`` | 1.2 | m/s | v clip. |
+    | ``max_angular_speed_radps`` | 2.0 | rad/s | omega clip. |
+    | ``out_key`` | "sac_action" | - | replaces the SAC actor in the chain. |
 
     Keys read: ``centerline`` [..., K, 2], ``centerline_valid`` [..., 1], ``lidar`` [..., N]. Non-finite
     ranges count as "no return"; non-finite or empty centerlines count as "no trail".
@@ -210,19 +204,17 @@ class NaiveWaypointController(TensorDictModuleBase):
     no speed regulation. With no trail seen it behaves exactly as ``PurePursuit`` (shared
     ``fallback_command``), so the ablation changes only the tracking law.
 
-    ==========================  ===============  =====  =================================================
-    parameter                   default          unit   effect
-    ==========================  ===============  =====  =================================================
-    ``speed_mps``               0.8              m/s    constant v; PP's cruise speed, for a fair ablation.
-    ``heading_gain``            1.5              1/s    omega per rad of bearing to the waypoint.
-    ``waypoint_reach_m``        0.3              m      vertices nearer than this count as reached.
-    ``max_linear_speed_mps``    1.2              m/s    v clip.
-    ``max_angular_speed_radps`` 2.0              rad/s  omega clip.
-    ``invalid_behavior``        "creep_to_goal"  -      as in ``PurePursuit``.
-    ``creep_speed_mps``         0.2              m/s    as in ``PurePursuit``.
-    ``goal_heading_gain``       1.0              1/s    as in ``PurePursuit``.
-    ``out_key``                 "pp_action"      -      replaces ``PurePursuit`` in the chain.
-    ==========================  ===============  =====  =================================================
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``speed_mps`` | 0.8 | m/s | constant v; PP's cruise speed, for a fair ablation. |
+    | ``heading_gain`` | 1.5 | 1/s | omega per rad of bearing to the waypoint. |
+    | ``waypoint_reach_m`` | 0.3 | m | vertices nearer than this count as reached. |
+    | ``max_linear_speed_mps`` | 1.2 | m/s | v clip. |
+    | ``max_angular_speed_radps`` | 2.0 | rad/s | omega clip. |
+    | ``invalid_behavior`` | "creep_to_goal" | - | as in ``PurePursuit``. |
+    | ``creep_speed_mps`` | 0.2 | m/s | as in ``PurePursuit``. |
+    | ``goal_heading_gain`` | 1.0 | 1/s | as in ``PurePursuit``. |
+    | ``out_key`` | "pp_action" | - | replaces ``PurePursuit`` in the chain. |
 
     Keys read: ``centerline`` [..., K, 2], ``centerline_valid`` [..., 1], and ``goal_rel`` [..., 2] for the
     "*_to_goal" behaviours. Writes ``out_key`` [..., 2] only (no ``pp_curvature``: this controller has none,

@@ -19,41 +19,16 @@ class ActionBlend(TensorDictModuleBase):
     dynamically based on contextual information such as the curvature of the trail ... or the uncertainty of
     the learned policy"; the modes below are those choices, each picked by name.
 
-    ======================  ==========  =====  ===========================================================
-    parameter               default     unit   effect
-    ======================  ==========  =====  ===========================================================
-    ``mode``                "static"    -      how lam is chosen each step:
-
-                                               * ``"static"``: lam = ``lambda_static``.
-                                               * ``"confidence"``: trust Pure Pursuit when the trail is
-                                                 clearly seen. c = clamp(``trail_confidence``, 0, 1) if
-                                                 ``centerline_valid`` else 0;
-                                                 lam = ``lambda_max`` - (``lambda_max`` - ``lambda_min``) c.
-                                                 A confident segmentation gives a good centerline, which is
-                                                 what PP needs; with no trail, PP only creeps blind, so SAC
-                                                 (which also sees LiDAR and the goal) takes over.
-                                               * ``"curvature"``: trust Pure Pursuit in tight bends, where
-                                                 the paper's ablation without PP lost smoothness.
-                                                 c = clamp(abs(``pp_curvature``) / ``curvature_ref_inv_m``,
-                                                 0, 1) if ``centerline_valid`` else 0; lam as above.
-    ``lambda_static``       0.5         -      lam of the static mode; the paper gives no value, 0.5
-                                               weighs both equally.
-    ``lambda_min``          0.2         -      lam at full confidence / curvature: PP leads, SAC still
-                                               shapes the command (its critic keeps a learning signal).
-    ``lambda_max``          1.0         -      lam with no trail or a straight one: SAC alone.
-    ``curvature_ref_inv_m`` 1.0         1/m    |kappa| at which the curvature mode reaches ``lambda_min``
-                                               (a 1 m radius bend, tight for a 0.5 m long robot).
-    ``sac_dim_weights``     (1, 1)      -      per-dimension scale of lam, (v, omega): the blend of dimension i
-                                               uses lam * w_i, so (1, 1) is the paper's scalar blend and
-                                               (1, 0.2) lets SAC set the speed with weight lam but steer
-                                               with only 0.2 lam (Pure Pursuit keeps the steering). Each
-                                               w_i in [0, 1], so every dimension stays a convex blend.
-    ``action_spec``         None        -      a ``Bounded`` spec to clip ``action`` to, or None for no
-                                               clipping. A convex blend of two in-bounds commands is in
-                                               bounds (the box is convex), so clip only if a controller's
-                                               limits are wider than the env's.
-    ``out_key``             "action"    -      where the blend is written (the env executes ``action``).
-    ======================  ==========  =====  ===========================================================
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``mode`` | "static" | - | how lam is chosen each step. ``"static"``: lam = ``lambda_static``. ``"confidence"``: trust Pure Pursuit when the trail is clearly seen; c = clamp(``trail_confidence``, 0, 1) if ``centerline_valid`` else 0, lam = ``lambda_max`` - (``lambda_max`` - ``lambda_min``) c. A confident segmentation gives a good centerline, which is what PP needs; with no trail, PP only creeps blind, so SAC (which also sees LiDAR and the goal) takes over. ``"curvature"``: trust Pure Pursuit in tight bends, where the paper's ablation without PP lost smoothness; c = clamp(abs(``pp_curvature``) / ``curvature_ref_inv_m``, 0, 1) if ``centerline_valid`` else 0, lam as above. |
+    | ``lambda_static`` | 0.5 | - | lam of the static mode; the paper gives no value, 0.5 weighs both equally. |
+    | ``lambda_min`` | 0.2 | - | lam at full confidence / curvature: PP leads, SAC still shapes the command (its critic keeps a learning signal). |
+    | ``lambda_max`` | 1.0 | - | lam with no trail or a straight one: SAC alone. |
+    | ``curvature_ref_inv_m`` | 1.0 | 1/m | abs(kappa) at which the curvature mode reaches ``lambda_min`` (a 1 m radius bend, tight for a 0.5 m long robot). |
+    | ``sac_dim_weights`` | (1, 1) | - | per-dimension scale of lam, (v, omega): the blend of dimension i uses lam * w_i, so (1, 1) is the paper's scalar blend and (1, 0.2) lets SAC set the speed with weight lam but steer with only 0.2 lam (Pure Pursuit keeps the steering). Each w_i in [0, 1], so every dimension stays a convex blend. |
+    | ``action_spec`` | None | - | a ``Bounded`` spec to clip ``action`` to, or None for no clipping. A convex blend of two in-bounds commands is in bounds (the box is convex), so clip only if a controller's limits are wider than the env's. |
+    | ``out_key`` | "action" | - | where the blend is written (the env executes ``action``). |
 
     With weights w: ``action_i = lam w_i * sac_action_i + (1 - lam w_i) * pp_action_i``; ``blend_lambda`` is lam.
 

@@ -57,9 +57,12 @@ def lookahead_point(centerline: torch.Tensor, lookahead_m: torch.Tensor) -> torc
       a centerline that starts ahead of the robot): g is the first vertex itself, the nearest trail point;
       the caller uses its real distance.
 
-    Args:
-        centerline: [..., K, 2] points (x forward, y left) in the robot frame, metres, K >= 1.
-        lookahead_m: [..., 1] lookahead distance per batch element, > 0.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``centerline`` | (required) | m | [..., K, 2] points (x forward, y left) in the robot frame, metres, K >= 1. |
+    | ``lookahead_m`` | (required) | m | [..., 1] lookahead distance per batch element, > 0. |
 
     Returns:
         [..., 2] goal point in the robot frame.
@@ -152,67 +155,30 @@ class PurePursuit(TensorDictModuleBase):
     features are opt-in by name, so "full model vs ablation" compares against the paper's Pure Pursuit and each
     feature is one config switch.
 
-    ==================================  ===============  =======  ==========================================
-    parameter                           default          unit     effect
-    ==================================  ===============  =======  ==========================================
-    ``lookahead_m``                     1.0              m        L_d when velocity scaling is off. Trails
-                                                                  are 0.6-1.2 m wide with bends of a few m
-                                                                  radius: 1 m reaches past the ~0.5 m ahead
-                                                                  of the robot the camera never sees (that
-                                                                  part is extrapolated by TrailCenterline),
-                                                                  damps the heading oscillation
-                                                                  of shorter L_d, and entering a 2 m radius
-                                                                  bend cuts the corner by about the chord's
-                                                                  sagitta, L_d^2 / (8 R) ~ 6 cm.
-    ``desired_speed_mps``               0.8              m/s      cruise v before regulation: 2/3 of the
-                                                                  robot's 1.2 m/s, leaving SAC room above;
-                                                                  at 5 Hz perception the robot moves 16 cm per
-                                                                  frame, under the 0.1-0.4 m lateral margin
-                                                                  of a 0.4 m wide robot on the trail.
-    ``max_linear_speed_mps``            1.2              m/s      v clipped to [0, this] (robot v_max).
-    ``max_angular_speed_radps``         2.0              rad/s    |omega| limit (robot omega_max); v is
-                                                                  reduced to keep kappa when it binds.
-    ``use_velocity_scaled_lookahead``   False            -        L_d = clamp(|v_measured| *
-                                                                  ``lookahead_time_s``, min, max): look
-                                                                  further when faster (reads ``velocity``).
-    ``lookahead_time_s``                1.25             s        at cruise speed gives 1.0 m, the fixed L_d.
-    ``min_lookahead_m``                 0.6              m        floor of the scaled L_d (at standstill).
-    ``max_lookahead_m``                 1.5              m        cap of the scaled L_d (at 1.2 m/s).
-    ``use_curvature_regulation``        False            -        if the arc radius r = 1/|kappa| is below
-                                                                  ``curvature_min_radius_m``, v is scaled
-                                                                  by r / r_min (slower in tight bends).
-    ``curvature_min_radius_m``          1.0              m        r_min: bends tighter than this slow down.
-    ``regulated_min_speed_mps``         0.25             m/s      floor of the curvature-regulated v (so a
-                                                                  hairpin is not crawled at ~0 m/s).
-    ``use_proximity_regulation``        False            -        v (trail and creep) is scaled by
-                                                                  clamp((d - stop) / (slow - stop), 0, 1),
-                                                                  d = min LiDAR range in the forward sector
-                                                                  (reads ``lidar``).
-    ``proximity_slow_m``                1.0              m        obstacles nearer than this start slowing.
-    ``proximity_stop_m``                0.3              m        v = 0 at this range: 0.25 m half-length of
-                                                                  the chassis plus 5 cm.
-    ``proximity_sector_rad``            0.35             rad      half-width of the forward sector (+-20 deg:
-                                                                  ~0.7 m wide at 1 m, the trail itself), so
-                                                                  trees beside the trail do not slow it.
-    ``lidar_angles_rad``                None             rad      ray angles (``env.lidar_angles_rad``, 0 =
-                                                                  forward, CCW+); None: all rays count.
-    ``invalid_behavior``                "creep_to_goal"  -        when ``centerline_valid`` is False: one of
-                                                                  "stop", "creep", "creep_to_goal",
-                                                                  "rotate_to_goal" (see
-                                                                  ``fallback_command``). Default: occlusions
-                                                                  (logs, branches) are short, so keep moving
-                                                                  slowly toward the odometry goal; stopping
-                                                                  would stall episodes.
-    ``creep_speed_mps``                 0.2              m/s      v of the creep behaviours.
-    ``goal_heading_gain``               1.0              1/s      omega = gain * goal bearing (rad) in the
-                                                                  "*_to_goal" behaviours, clipped.
-    ``turn_back_rotate_rad``            0.6              rad      dead-end fallback (``fork_turn_back`` True,
-                                                                  written by ``ForkChoice``): rotate in place
-                                                                  while the goal point's bearing is larger,
-                                                                  then follow the path back to the fork.
-    ``rotate_gain``                     1.5              1/s      omega = gain * bearing while rotating.
-    ``out_key``                         "pp_action"      -        where (v, omega) is written.
-    ==================================  ===============  =======  ==========================================
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``lookahead_m`` | 1.0 | m | L_d when velocity scaling is off. Trails are 0.6-1.2 m wide with bends of a few m radius: 1 m reaches past the ~0.5 m ahead of the robot the camera never sees (that part is extrapolated by TrailCenterline), damps the heading oscillation of shorter L_d, and entering a 2 m radius bend cuts the corner by about the chord's sagitta, L_d^2 / (8 R) ~ 6 cm. |
+    | ``desired_speed_mps`` | 0.8 | m/s | cruise v before regulation: 2/3 of the robot's 1.2 m/s, leaving SAC room above; at 5 Hz perception the robot moves 16 cm per frame, under the 0.1-0.4 m lateral margin of a 0.4 m wide robot on the trail. |
+    | ``max_linear_speed_mps`` | 1.2 | m/s | v clipped to [0, this] (robot v_max). |
+    | ``max_angular_speed_radps`` | 2.0 | rad/s | abs(omega) limit (robot omega_max); v is reduced to keep kappa when it binds. |
+    | ``use_velocity_scaled_lookahead`` | False | - | L_d = clamp(abs(v_measured) * ``lookahead_time_s``, min, max): look further when faster (reads ``velocity``). |
+    | ``lookahead_time_s`` | 1.25 | s | at cruise speed gives 1.0 m, the fixed L_d. |
+    | ``min_lookahead_m`` | 0.6 | m | floor of the scaled L_d (at standstill). |
+    | ``max_lookahead_m`` | 1.5 | m | cap of the scaled L_d (at 1.2 m/s). |
+    | ``use_curvature_regulation`` | False | - | if the arc radius r = 1/abs(kappa) is below ``curvature_min_radius_m``, v is scaled by r / r_min (slower in tight bends). |
+    | ``curvature_min_radius_m`` | 1.0 | m | r_min: bends tighter than this slow down. |
+    | ``regulated_min_speed_mps`` | 0.25 | m/s | floor of the curvature-regulated v (so a hairpin is not crawled at ~0 m/s). |
+    | ``use_proximity_regulation`` | False | - | v (trail and creep) is scaled by clamp((d - stop) / (slow - stop), 0, 1), d = min LiDAR range in the forward sector (reads ``lidar``). |
+    | ``proximity_slow_m`` | 1.0 | m | obstacles nearer than this start slowing. |
+    | ``proximity_stop_m`` | 0.3 | m | v = 0 at this range: 0.25 m half-length of the chassis plus 5 cm. |
+    | ``proximity_sector_rad`` | 0.35 | rad | half-width of the forward sector (+-20 deg: ~0.7 m wide at 1 m, the trail itself), so trees beside the trail do not slow it. |
+    | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count. |
+    | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
+    | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
+    | ``goal_heading_gain`` | 1.0 | 1/s | omega = gain * goal bearing (rad) in the "*_to_goal" behaviours, clipped. |
+    | ``turn_back_rotate_rad`` | 0.6 | rad | dead-end fallback (``fork_turn_back`` True, written by ``ForkChoice``): rotate in place while the goal point's bearing is larger, then follow the path back to the fork. |
+    | ``rotate_gain`` | 1.5 | 1/s | omega = gain * bearing while rotating. |
+    | ``out_key`` | "pp_action" | - | where (v, omega) is written. |
 
     Keys read (only those the configuration needs): ``centerline`` [..., K, 2] float (robot frame, metres,
     ordered from the robot outward), ``centerline_valid`` [..., 1] bool, ``velocity`` [..., 2] (with

@@ -155,18 +155,15 @@ def make_sac_actor(
 ) -> ProbabilisticActor:
     """Build the SAC actor: ``observation`` -> TanhNormal over the action box -> ``sac_action``.
 
-    Args:
-        observation: the observation size, or a spec whose last dim is it (a Composite such as
-            ``env.observation_spec`` is searched for its ``"observation"`` entry).
-        action_spec: a ``Bounded`` spec for (v m/s, omega rad/s) (or a Composite holding ``"action"``); the
-            TanhNormal is squashed to exactly these bounds, so samples always respect them.
-        hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
-        scale_lb: lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing.
-        controller: ``None`` (the paper's actor: an MLP of ``observation``), or a module writing ``pp_action``
-            (``PurePursuit``, ``NaiveWaypointController``): the actor then runs it first and centres its
-            distribution on that command (``ControllerPriorNet``). The controller becomes part of the actor, so
-            SACLoss recomputes ``pp_action`` on ``next`` states too, and the policy chain is
-            ``make_policy(actor, None, blend)``.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``observation`` | (required) | - | the observation size, or a spec whose last dim is it (a Composite such as ``env.observation_spec`` is searched for its ``"observation"`` entry). |
+    | ``action_spec`` | (required) | - | a ``Bounded`` spec for (v m/s, omega rad/s) (or a Composite holding ``"action"``); the TanhNormal is squashed to exactly these bounds, so samples always respect them. |
+    | ``hidden`` | (256, 256, 256) | - | hidden layer widths; the paper's three layers of 256 ReLU units. |
+    | ``scale_lb`` | 0.1 | - | lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing. |
+    | ``controller`` | None | - | ``None`` (the paper's actor: an MLP of ``observation``), or a module writing ``pp_action`` (``PurePursuit``, ``NaiveWaypointController``): the actor then runs it first and centres its distribution on that command (``ControllerPriorNet``). The controller becomes part of the actor, so SACLoss recomputes ``pp_action`` on ``next`` states too, and the policy chain is ``make_policy(actor, None, blend)``. |
 
     Returns:
         A ``ProbabilisticActor`` reading ``observation`` (plus the controller's inputs) and writing ``loc``,
@@ -222,14 +219,14 @@ def make_qvalue(
     ``SACLoss`` copies it into ``num_qvalue_nets`` (two, as in the paper) independently initialised,
     vmapped critics and keeps their target copies.
 
-    Args:
-        observation: the observation size or a spec (see ``make_sac_actor``).
-        action: the action size or the action spec (its last dim is used).
-        hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
-        observe_controller: also read ``pp_action``, i.e. Q(observation, sac_action, pp_action). Use it with a
-            controller-prior actor (``make_sac_actor(controller=...)``), which writes ``pp_action`` on every
-            state SACLoss scores, ``next`` included: the critic then sees directly how far SAC's action is
-            from the controller's, instead of having to infer the controller's command from the observation.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``observation`` | (required) | - | the observation size or a spec (see ``make_sac_actor``). |
+    | ``action`` | (required) | - | the action size or the action spec (its last dim is used). |
+    | ``hidden`` | (256, 256, 256) | - | hidden layer widths; the paper's three layers of 256 ReLU units. |
+    | ``observe_controller`` | False | - | also read ``pp_action``, i.e. Q(observation, sac_action, pp_action). Use it with a controller-prior actor (``make_sac_actor(controller=...)``), which writes ``pp_action`` on every state SACLoss scores, ``next`` included: the critic then sees directly how far SAC's action is from the controller's, instead of having to infer the controller's command from the observation. |
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_dim = _feature_dim(action, "action", "action")
@@ -258,20 +255,19 @@ def make_sac_loss(
 ) -> tuple[SACLoss, SoftUpdate]:
     """Build the SAC v2 loss (no V-network) trained on ``sac_action``, and its Polyak target updater.
 
-    Args:
-        actor: from ``make_sac_actor``.
-        qnet: from ``make_qvalue``; the loss holds two copies (the paper's twin critics, min of both in eq. 7).
-        action_spec: the action spec; used by ``target_entropy="auto"`` (= -action_dim).
-        gamma: discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)``
-            raises in TorchRL 0.14.
-        alpha_init: initial entropy temperature; alpha is learned (the paper's automatic tuning).
-        target_entropy: ``"auto"`` or a float.
-        loss_function: critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6).
-        tau: Polyak rate of the target critics (target <- (1 - tau) target + tau online).
-        vmap_critics: True (TorchRL's default): SACLoss runs the two critics as one ``torch.vmap``-ed ensemble
-            (batched matmuls); False: a plain loop over them (``SACLoss(deactivate_vmap=True)``). The same
-            maths; on one CPU thread the loop is faster because the batched matmul of the vmapped critics'
-            transposed weights runs at about a third of the speed of a plain matmul (benchmarks/sac_speed.py).
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``actor`` | (required) | - | from ``make_sac_actor``. |
+    | ``qnet`` | (required) | - | from ``make_qvalue``; the loss holds two copies (the paper's twin critics, min of both in eq. 7). |
+    | ``action_spec`` | (required) | - | the action spec; used by ``target_entropy="auto"`` (= -action_dim). |
+    | ``gamma`` | 0.99 | - | discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)`` raises in TorchRL 0.14. |
+    | ``alpha_init`` | 1.0 | - | initial entropy temperature; alpha is learned (the paper's automatic tuning). |
+    | ``target_entropy`` | "auto" | - | ``"auto"`` or a float. |
+    | ``loss_function`` | "l2" | - | critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6). |
+    | ``tau`` | 0.005 | - | Polyak rate of the target critics (target <- (1 - tau) target + tau online). |
+    | ``vmap_critics`` | True | - | True (TorchRL's default): SACLoss runs the two critics as one ``torch.vmap``-ed ensemble (batched matmuls); False: a plain loop over them (``SACLoss(deactivate_vmap=True)``). The same maths; on one CPU thread the loop is faster because the batched matmul of the vmapped critics' transposed weights runs at about a third of the speed of a plain matmul (benchmarks/sac_speed.py). |
 
     Returns:
         ``(loss, updater)``; call ``updater.step()`` after every optimiser step (``sac_update`` does).
@@ -334,12 +330,13 @@ def make_replay_buffer(
 ) -> TensorDictReplayBuffer:
     """Uniform replay buffer of transitions (paper: 1M capacity, batches of 128).
 
-    Args:
-        size: capacity in transitions.
-        batch_size: transitions per ``sample()``.
-        scratch_dir: if given, a ``LazyMemmapStorage`` backed by files there (1M transitions need not fit in
-            RAM; files are sparse until written). ``existsok=True`` so a re-run with the same directory does
-            not fail. ``None`` keeps everything in memory (``LazyTensorStorage``, fastest to sample).
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``size`` | 1000000 | - | capacity in transitions. |
+    | ``batch_size`` | 128 | - | transitions per ``sample()``. |
+    | ``scratch_dir`` | None | - | if given, a ``LazyMemmapStorage`` backed by files there (1M transitions need not fit in RAM; files are sparse until written). ``existsok=True`` so a re-run with the same directory does not fail. ``None`` keeps everything in memory (``LazyTensorStorage``, fastest to sample). |
 
     Extend it with ``data.reshape(-1).select(*loss.in_keys)``: only the keys the loss reads are worth 1M
     copies. ``sample()`` returns a TensorDict of ``[batch_size]`` with an extra ``index`` entry.

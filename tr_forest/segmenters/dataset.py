@@ -53,18 +53,15 @@ def _atomic_write(path: Path, write) -> None:
 class DatasetWriter:
     """Write frames into a dataset folder (see the module docstring for the layout).
 
-    Parameters
-    ----------
-    root : path
-        Dataset folder; created if missing.
-    shard_size : int, default 256
-        Frames per shard file (about 15 MB of images at 160 x 120 before compression).
-    compress : bool, default True
-        ``np.savez_compressed``: simulator frames shrink two to four times; readers decode each shard once.
-    overwrite : bool, default False
-        Allow writing into a folder that already holds a manifest (its old shards are removed first).
-    attrs : mapping, optional
-        JSON-serialisable settings of whatever produced the frames, kept in the manifest.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``root`` | (required) | - | Dataset folder; created if missing. |
+    | ``shard_size`` | 256 | - | Frames per shard file (about 15 MB of images at 160 x 120 before compression). |
+    | ``compress`` | True | - | ``np.savez_compressed``: simulator frames shrink two to four times; readers decode each shard once. |
+    | ``overwrite`` | False | - | Allow writing into a folder that already holds a manifest (its old shards are removed first). |
+    | ``attrs`` | None | - | JSON-serialisable settings of whatever produced the frames, kept in the manifest. |
 
     Use as a context manager or call :meth:`close`; the manifest is written only on a clean close.
     """
@@ -221,14 +218,13 @@ class TrailSegDataset(Dataset):
     ``frame_info(i)`` gives its map, seed and the writer's ``info``. Shards are decoded on first use and kept
     in memory (160 x 120 frames take about 77 KB each, so 10 000 frames fit in under 1 GB).
 
-    Parameters
-    ----------
-    root : path
-        Dataset folder.
-    split : str, sequence of str, or None
-        Split(s) to read; None reads all.
-    maps : sequence of str, optional
-        Keep only frames of these maps (``["A"]``); None keeps all.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``root`` | (required) | - | Dataset folder. |
+    | ``split`` | "train" | - | Split(s) to read; None reads all. |
+    | ``maps`` | None | - | Keep only frames of these maps (``["A"]``); None keeps all. |
     """
 
     def __init__(

@@ -28,18 +28,16 @@ class HSVSegmenter:
     that do not reach the bottom of the image (the robot stands on the trail, so the trail it follows enters the
     image from the bottom; colour look-alikes floating in the scene do not).
 
-    Parameters (default, unit: effect):
+    Parameters:
 
-    * ``ranges`` (brown dirt, see ``DEFAULT_RANGES``): sequence of ``((h_lo, s_lo, v_lo), (h_hi, s_hi, v_hi))`` in
-      OpenCV HSV units (H 0-179, S and V 0-255), bounds inclusive. Several ranges are OR-ed (e.g. dirt and gravel).
-    * ``blur_px`` (3 px): Gaussian blur kernel before thresholding; 0 or 1 disables.
-    * ``open_px`` (3 px) / ``close_px`` (7 px): elliptical kernel diameters of the opening (removes specks) and
-      closing (fills holes, bridges thin occluders); 0 or 1 disables.
-    * ``min_area_frac`` (0.002 of the image): smaller components are dropped.
-    * ``anchor_rows_frac`` (0.35 of the image height): keep only components with pixels in this bottom band;
-      None keeps all.
-    * ``full_confidence_area_frac`` (0.05 of the image): kept area at which the area factor of the confidence
-      saturates.
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``ranges`` | brown dirt, see ``DEFAULT_RANGES`` | OpenCV HSV | sequence of ``((h_lo, s_lo, v_lo), (h_hi, s_hi, v_hi))`` in OpenCV HSV units (H 0-179, S and V 0-255), bounds inclusive. Several ranges are OR-ed (e.g. dirt and gravel). |
+    | ``blur_px`` | 3 | px | Gaussian blur kernel before thresholding; 0 or 1 disables. |
+    | ``open_px`` / ``close_px`` | 3 / 7 | px | elliptical kernel diameters of the opening (removes specks) and closing (fills holes, bridges thin occluders); 0 or 1 disables. |
+    | ``min_area_frac`` | 0.002 | of the image | smaller components are dropped. |
+    | ``anchor_rows_frac`` | 0.35 | of the image height | keep only components with pixels in this bottom band; None keeps all. |
+    | ``full_confidence_area_frac`` | 0.05 | of the image | kept area at which the area factor of the confidence saturates. |
 
     Confidence, in [0, 1]: ``min(1, kept / (full_confidence_area_frac * H * W)) * kept / in_range`` — enough trail,
     and most of the colour response in the kept trail rather than scattered over the scene. 0 when nothing is kept.

@@ -91,41 +91,25 @@ def train_segmenter(
 ) -> dict[str, Any]:
     """Train ``model`` (from :func:`~tr_forest.segmenters.maskrcnn.build_maskrcnn`) on ``train_ds``.
 
-    Parameters
-    ----------
-    model : MaskRCNN
-        Trained in place, on the device its weights are on.
-    train_ds, val_ds : Dataset
-        Items ``(pixels uint8 [H, W, 3], mask bool [H, W])``
-        (:class:`~tr_forest.segmenters.dataset.TrailSegDataset`); ``val_ds`` (or None) is scored with
-        :func:`evaluate_segmenter` after every epoch.
-    epochs, lr, batch_size : int, float, int
-        Paper: 40 epochs, Adam at 1e-3. Batch size is not stated there.
-    seed : int
-        Seeds the global torch RNG (torchvision samples anchors and RoIs with it), the shuffles and the flips.
-    weight_decay : float, default 0
-        Adam's (L2) weight decay.
-    warmup_steps : int, default 100
-        Steps of linear learning-rate warm-up from lr/1000; 0 disables.
-    grad_clip_norm : float or None, default 10
-        Clip the gradient's global norm; None disables.
-    hflip : bool, default True
-        Flip each training frame left-right with probability 1/2.
-    min_instance_area_px : int, default 16
-        Smallest connected trail component that becomes an instance target.
-    segmenter_kwargs : mapping, optional
-        ``score_threshold`` / ``mask_threshold`` / ``morph_kernel_px`` of the validation segmenter.
-    logger : torchrl Logger, optional
-        Receives ``train/*`` losses every ``log_every`` steps and ``val/*`` metrics every epoch.
-    checkpoint_dir : path, optional
-        Where ``last.pt`` and ``best.pt`` go; None saves nothing.
-    resume : bool, default False
-        Continue from ``checkpoint_dir/last.pt`` if it exists (its architecture must match ``model``'s).
-    save_half : bool, default True
-        Store ``best.pt`` in fp16.
-    max_steps : int, optional
-        Stop after this many optimiser steps in total (short smoke runs); the cut epoch still validates and
-        checkpoints, and a resumed run starts at the next one.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``model`` | (required) | - | Trained in place, on the device its weights are on. |
+    | ``train_ds`` / ``val_ds`` | (required) / (required) | - | Items ``(pixels uint8 [H, W, 3], mask bool [H, W])`` (:class:`~tr_forest.segmenters.dataset.TrailSegDataset`); ``val_ds`` (or None) is scored with :func:`evaluate_segmenter` after every epoch. |
+    | ``epochs`` / ``lr`` / ``batch_size`` | 40 / 0.001 / 8 | - | Paper: 40 epochs, Adam at 1e-3. Batch size is not stated there. |
+    | ``seed`` | 0 | - | Seeds the global torch RNG (torchvision samples anchors and RoIs with it), the shuffles and the flips. |
+    | ``weight_decay`` | 0.0 | - | Adam's (L2) weight decay. |
+    | ``warmup_steps`` | 100 | - | Steps of linear learning-rate warm-up from lr/1000; 0 disables. |
+    | ``grad_clip_norm`` | 10.0 | - | Clip the gradient's global norm; None disables. |
+    | ``hflip`` | True | - | Flip each training frame left-right with probability 1/2. |
+    | ``min_instance_area_px`` | 16 | px | Smallest connected trail component that becomes an instance target. |
+    | ``segmenter_kwargs`` | None | - | ``score_threshold`` / ``mask_threshold`` / ``morph_kernel_px`` of the validation segmenter. |
+    | ``logger`` | None | - | Receives ``train/*`` losses every ``log_every`` steps and ``val/*`` metrics every epoch. |
+    | ``checkpoint_dir`` | None | - | Where ``last.pt`` and ``best.pt`` go; None saves nothing. |
+    | ``resume`` | False | - | Continue from ``checkpoint_dir/last.pt`` if it exists (its architecture must match ``model``'s). |
+    | ``save_half`` | True | - | Store ``best.pt`` in fp16. |
+    | ``max_steps`` | None | - | Stop after this many optimiser steps in total (short smoke runs); the cut epoch still validates and checkpoints, and a resumed run starts at the next one. |
 
     Returns the history: ``{"epochs": [per-epoch dicts], "best_epoch", "best_val_iou", "best_checkpoint",
     "steps"}``.

@@ -50,19 +50,21 @@ def make_perception_chain(
 ) -> Compose:
     """The perception chain in pipeline order, as a ``Compose`` (iterable: ``Compose(InitTracker(), *chain)``).
 
-    Args:
-        segmenter: any :class:`~tr_forest.segmenters.Segmenter` (``tr_forest.factories.make_segmenter`` builds
-            one from the ``perception`` config: "gt", "hsv", "maskrcnn").
-        camera: the env's :class:`CameraModel`; None lets ``TrailCenterline`` read ``base_env.camera``.
-        reuse_stale_masks: ``TrailSegmentation(reuse_stale=...)``.
-        centerline_kwargs: ``TrailCenterline`` keyword arguments (``num_points``, ``max_range_m``, ...).
-        carry_over: False leaves ``CenterlineCarryOver`` out (the "no memory" ablation).
-        carry_over_kwargs: ``CenterlineCarryOver`` keyword arguments (``max_age_steps``).
-        fork: False leaves ``ForkChoice`` out (the extractor's per-frame goal choice, no hysteresis, no turn-back).
-        fork_kwargs: ``ForkChoice`` keyword arguments (``switch_margin``, ``dead_end_range_m``, ...).
-        features_kwargs: ``TrailFeatures`` keyword arguments. Its ``max_age_steps`` defaults to the carry-over's.
-        reward: False leaves ``TrailReward`` out (the env's reward stays 0).
-        reward_kwargs: ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ``d_min_m``, ...).
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``segmenter`` | (required) | - | any :class:`~tr_forest.segmenters.Segmenter` (``tr_forest.factories.make_segmenter`` builds one from the ``perception`` config: "gt", "hsv", "maskrcnn"). |
+    | ``camera`` | None | - | the env's :class:`CameraModel`; None lets ``TrailCenterline`` read ``base_env.camera``. |
+    | ``reuse_stale_masks`` | True | - | ``TrailSegmentation(reuse_stale=...)``. |
+    | ``centerline_kwargs`` | None | - | ``TrailCenterline`` keyword arguments (``num_points``, ``max_range_m``, ...). |
+    | ``carry_over`` | True | - | False leaves ``CenterlineCarryOver`` out (the "no memory" ablation). |
+    | ``carry_over_kwargs`` | None | - | ``CenterlineCarryOver`` keyword arguments (``max_age_steps``). |
+    | ``fork`` | False | - | False leaves ``ForkChoice`` out (the extractor's per-frame goal choice, no hysteresis, no turn-back). |
+    | ``fork_kwargs`` | None | - | ``ForkChoice`` keyword arguments (``switch_margin``, ``dead_end_range_m``, ...). |
+    | ``features_kwargs`` | None | - | ``TrailFeatures`` keyword arguments. Its ``max_age_steps`` defaults to the carry-over's. |
+    | ``reward`` | True | - | False leaves ``TrailReward`` out (the env's reward stays 0). |
+    | ``reward_kwargs`` | None | - | ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ``d_min_m``, ...). |
     """
     carry_kw = dict(carry_over_kwargs or {})
     features_kw = dict(features_kwargs or {})

@@ -45,16 +45,14 @@ class CenterlineCarryOver(Transform):
     * past ``max_age_steps`` (or with nothing stored) the centerline is invalid: zeros, ``centerline_valid``
       False, and ``centerline_age`` keeps counting the steps since the last valid measurement.
 
-    Parameters (default, unit: effect):
+    Parameters:
 
-    * ``max_age_steps`` (10 control steps, 1 s at 10 Hz): oldest centerline still trusted. Longer bridges longer
-      occlusions but lets odometry drift and trail changes (a fork appearing) go unseen longer.
-    * ``smoothing_m`` (1.5 m) / ``smoothing_gain`` (0.4) / ``outlier_m`` (0.4 m): temporal smoothing of a fresh
-      measurement's near part with the previous one moved by odometry (see ``_smooth``); ``smoothing_m=0``
-      turns it off (a fresh measurement then passes through unchanged).
-    * ``enabled`` (True): False passes everything through (the "no memory" ablation), leaving the age written by
-      ``TrailCenterline`` (steps since its camera frame).
-    * ``odom_key`` ("odom"): odometry pose (x, y, theta) in the start frame.
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``max_age_steps`` | 10 | control steps | oldest centerline still trusted (1 s at 10 Hz). Longer bridges longer occlusions but lets odometry drift and trail changes (a fork appearing) go unseen longer. |
+    | ``smoothing_m`` / ``smoothing_gain`` / ``outlier_m`` | 1.5 / 0.4 / 0.4 | m / - / m | temporal smoothing of a fresh measurement's near part with the previous one moved by odometry (see ``_smooth``); ``smoothing_m=0`` turns it off (a fresh measurement then passes through unchanged). |
+    | ``enabled`` | True | - | False passes everything through (the "no memory" ablation), leaving the age written by ``TrailCenterline`` (steps since its camera frame). |
+    | ``odom_key`` | "odom" | - | odometry pose (x, y, theta) in the start frame. |
 
     Keys read and overwritten: ``centerline``, ``centerline_valid``, ``centerline_branches``,
     ``centerline_branches_valid``, ``centerline_half_width``, ``centerline_age`` (no new keys, so no spec change).

@@ -52,56 +52,41 @@ class TrailCenterline(Transform):
 
     Keys written (``*B`` = batch dims of the env):
 
-    ============================== ===================== ==========================================================
-    key                            shape / dtype         meaning
-    ============================== ===================== ==========================================================
-    ``centerline``                 ``[*B, K, 2]`` f32    chosen branch, K points equally spaced in arc length from
-                                                         the robot's foot on it to the far visible end (m)
-    ``centerline_valid``           ``[*B, 1]`` bool      a trail was found
-    ``centerline_branches``        ``[*B, N, K, 2]`` f32 candidate branches at forks; ``[0]`` is ``centerline``
-    ``centerline_branches_valid``  ``[*B, N]`` bool      which slots hold a branch
-    ``centerline_half_width``      ``[*B, 1]`` f32       trail half width (m): median of the two-edge measurements
-                                                         along the chosen branch, 0 if none
-    ``centerline_age``             ``[*B, 1]`` f32       control steps since the camera frame the centerline was
-                                                         measured in (0 on a fresh frame)
-    ============================== ===================== ==========================================================
+    | key | shape / dtype | meaning |
+    |---|---|---|
+    | ``centerline`` | ``[*B, K, 2]`` f32 | chosen branch, K points equally spaced in arc length from the robot's foot on it to the far visible end (m) |
+    | ``centerline_valid`` | ``[*B, 1]`` bool | a trail was found |
+    | ``centerline_branches`` | ``[*B, N, K, 2]`` f32 | candidate branches at forks; ``[0]`` is ``centerline`` |
+    | ``centerline_branches_valid`` | ``[*B, N]`` bool | which slots hold a branch |
+    | ``centerline_half_width`` | ``[*B, 1]`` f32 | trail half width (m): median of the two-edge measurements along the chosen branch, 0 if none |
+    | ``centerline_age`` | ``[*B, 1]`` f32 | control steps since the camera frame the centerline was measured in (0 on a fresh frame) |
 
-    Parameters (default, unit: effect):
+    Parameters:
 
-    * ``camera`` (None → ``parent.base_env.camera``): the :class:`CameraModel` the mask was rendered with.
-    * ``num_points`` (20): K, points per centerline.
-    * ``max_branches`` (3): N, branch slots kept at forks.
-    * ``max_range_m`` (5.0 m): forward extent of the ground grid. At 160x120 an image row covers ~0.5 m of ground
-      at 5 m (0.8 m at 6 m); beyond 5 m the measured centerline degrades to ~10 cm errors.
-    * ``lateral_range_m`` (4.0 m): half the sideways extent of the ground grid.
-    * ``resolution_m`` (0.04 m): ground-grid cell size. Smaller is more precise and slower (cost ~ 1/res²).
-    * ``open_px`` (3 px) / ``close_px`` (5 px): image-space opening / closing kernel diameters, 0 disables.
-    * ``ground_close_m`` (0.2 m): closing on the ground grid; bridges gaps in the trail up to about this size.
-    * ``min_area_m2`` (0.2 m²): smaller trail pieces on the ground are noise.
-    * ``min_branch_length_m`` (1.0 m): how far a fork arm must reach beyond the fork to count as a branch (shorter
-      ones are skeleton spurs or trail-edge bumps).
-    * ``min_length_m`` (0.5 m): shorter visible trails are not valid.
-    * ``spline_rms_m`` (0.02 m): RMS distance the smoothing spline may keep from the skeleton.
-    * ``max_extension_m`` (1.5 m): longest extrapolation of the near end back to the robot.
-    * ``near_curvature_window_m`` (1.5 m) / ``max_abs_curvature`` (0.5 1/m): the extrapolation follows the
-      curvature of the first ``near_curvature_window_m`` of the fit, clipped to ``max_abs_curvature``.
-    * ``half_width_range_m`` (None): the known range of the trail's half width, m, as ``[low, high]``, or ``"map"``
-      for the env's map family (``MapSpec.trail_width_m`` / 2, +-5 cm, read at every reset): a measured or guessed
-      half width outside it is clipped into it, so the centres of one-edge probes (a wide trail, an edge out of
-      view) sit at a plausible width. None: no prior.
-    * ``narrow_ratio`` (0.7): a two-edge half width below this fraction of the one measured in earlier frames is
-      taken for an occluder cutting the trail (a log, a trunk): the earlier width is used instead.
-    * ``bite_window_m`` (0.75 m) / ``bite_ratio`` (0.9): a two-edge width below ``bite_ratio`` times the local
-      width (80th percentile over +-``bite_window_m`` along the trail) is a bite or a notch: the centre is taken
-      one local half width inside the farther edge.
-    * ``second_pass`` (True): probe the edges a second time along the normals of a spline through the first
-      pass's centres (the skeleton's normals are tilted where it bends: wide trails cut by the view, bites).
-    * ``outlier_m`` (0.05 m): measured centres farther than this from a stiff spline through them (beside a bite,
-      a notch or an occluder) are dropped before the final fit; 0 keeps them all.
-    * ``width_smoothing`` (0.3): weight of a new two-edge half width in the running (exponential) average kept
-      across frames, the prior for one-edge frames and for ``narrow_ratio``; 1 keeps only the last measurement.
-    * ``reuse_stale`` (True): when ``camera_fresh`` is False, reuse the last result instead of recomputing it from
-      the same (stale) mask; ``centerline_age`` counts those steps either way.
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``camera`` | None → ``parent.base_env.camera`` | - | the :class:`CameraModel` the mask was rendered with. |
+    | ``num_points`` | 20 | - | K, points per centerline. |
+    | ``max_branches`` | 3 | - | N, branch slots kept at forks. |
+    | ``max_range_m`` | 5.0 | m | forward extent of the ground grid. At 160x120 an image row covers ~0.5 m of ground at 5 m (0.8 m at 6 m); beyond 5 m the measured centerline degrades to ~10 cm errors. |
+    | ``lateral_range_m`` | 4.0 | m | half the sideways extent of the ground grid. |
+    | ``resolution_m`` | 0.04 | m | ground-grid cell size. Smaller is more precise and slower (cost ~ 1/res²). |
+    | ``open_px`` / ``close_px`` | 3 / 5 | px | image-space opening / closing kernel diameters, 0 disables. |
+    | ``ground_close_m`` | 0.2 | m | closing on the ground grid; bridges gaps in the trail up to about this size. |
+    | ``min_area_m2`` | 0.2 | m² | smaller trail pieces on the ground are noise. |
+    | ``min_branch_length_m`` | 1.0 | m | how far a fork arm must reach beyond the fork to count as a branch (shorter ones are skeleton spurs or trail-edge bumps). |
+    | ``min_length_m`` | 0.5 | m | shorter visible trails are not valid. |
+    | ``spline_rms_m`` | 0.02 | m | RMS distance the smoothing spline may keep from the skeleton. |
+    | ``max_extension_m`` | 1.5 | m | longest extrapolation of the near end back to the robot. |
+    | ``near_curvature_window_m`` / ``max_abs_curvature`` | 1.5 / 0.5 | m / 1/m | the extrapolation follows the curvature of the first ``near_curvature_window_m`` of the fit, clipped to ``max_abs_curvature``. |
+    | ``half_width_range_m`` | None | m | the known range of the trail's half width as ``[low, high]``, or ``"map"`` for the env's map family (``MapSpec.trail_width_m`` / 2, +-5 cm, read at every reset): a measured or guessed half width outside it is clipped into it, so the centres of one-edge probes (a wide trail, an edge out of view) sit at a plausible width. None: no prior. |
+    | ``narrow_ratio`` | 0.7 | - | a two-edge half width below this fraction of the one measured in earlier frames is taken for an occluder cutting the trail (a log, a trunk): the earlier width is used instead. |
+    | ``bite_window_m`` / ``bite_ratio`` | 0.75 / 0.9 | m / - | a two-edge width below ``bite_ratio`` times the local width (80th percentile over +-``bite_window_m`` along the trail) is a bite or a notch: the centre is taken one local half width inside the farther edge. |
+    | ``second_pass`` | True | - | probe the edges a second time along the normals of a spline through the first pass's centres (the skeleton's normals are tilted where it bends: wide trails cut by the view, bites). |
+    | ``outlier_m`` | 0.05 | m | measured centres farther than this from a stiff spline through them (beside a bite, a notch or an occluder) are dropped before the final fit; 0 keeps them all. |
+    | ``width_smoothing`` | 0.3 | - | weight of a new two-edge half width in the running (exponential) average kept across frames, the prior for one-edge frames and for ``narrow_ratio``; 1 keeps only the last measurement. |
+    | ``reuse_stale`` | True | - | when ``camera_fresh`` is False, reuse the last result instead of recomputing it from the same (stale) mask; ``centerline_age`` counts those steps either way. |
+    | ``mask_key``, ``goal_key``, ``camera_fresh_key`` | "trail_mask", "goal_rel", "camera_fresh" | - | key names read. |
 
     The transform keeps per-env state, cleared on reset for the envs being reset: the last result and its age, and
     the running average of the half widths measured between two seen edges (the prior for frames where only one

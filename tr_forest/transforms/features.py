@@ -75,24 +75,22 @@ class TrailFeatures(Transform):
     ``observation`` layout (L = ``len(lookahead_m)``, S = ``lidar_sectors``; D = 14 + L + S, 33 by default). The
     first entries are the paper's state vector (eq. 3) in its order, pose from odometry:
 
-    ==================  =========================================  ========================================
-    index               value                                      unit / scaling
-    ==================  =========================================  ========================================
-    0, 1                odometry x, y (start frame)                m / ``pose_scale_m``
-    2                   odometry theta                             rad, wrapped to [-pi, pi]
-    3                   heading error Δθ = θ − ψ                   rad
-    4                   distance to the centerline (eq. 3)         m
-    5                   signed lateral offset (left +)             m
-    6 .. 5+L            curvature at ``lookahead_m``               1/m (left +)
-    6+L                 goal distance ‖goal_rel‖                   m / ``goal_scale_m``
-    7+L                 goal bearing atan2(y, x) of goal_rel       rad
-    8+L, 9+L            measured v, ω (``velocity``)               m/s, rad/s
-    10+L                trail visible (``centerline_valid``)       0 / 1
-    11+L                centerline age                             min(age, ``max_age_steps``) / ``max_age_steps``
-    12+L                trail half width (``centerline_half_width``) m
-    13+L                trail confidence (``trail_confidence``)     [0, 1], 0 if absent
-    14+L .. 13+L+S      LiDAR sector minima                        min range in sector / ``lidar_max_range_m``
-    ==================  =========================================  ========================================
+    | index | value | unit / scaling |
+    |---|---|---|
+    | 0, 1 | odometry x, y (start frame) | m / ``pose_scale_m`` |
+    | 2 | odometry theta | rad, wrapped to [-pi, pi] |
+    | 3 | heading error Δθ = θ − ψ | rad |
+    | 4 | distance to the centerline (eq. 3) | m |
+    | 5 | signed lateral offset (left +) | m |
+    | 6 .. 5+L | curvature at ``lookahead_m`` | 1/m (left +) |
+    | 6+L | goal distance ‖goal_rel‖ | m / ``goal_scale_m`` |
+    | 7+L | goal bearing atan2(y, x) of goal_rel | rad |
+    | 8+L, 9+L | measured v, ω (``velocity``) | m/s, rad/s |
+    | 10+L | trail visible (``centerline_valid``) | 0 / 1 |
+    | 11+L | centerline age | min(age, ``max_age_steps``) / ``max_age_steps`` |
+    | 12+L | trail half width (``centerline_half_width`` | ) m |
+    | 13+L | trail confidence (``trail_confidence``) | [0, 1], 0 if absent |
+    | 14+L .. 13+L+S | LiDAR sector minima | min range in sector / ``lidar_max_range_m`` |
 
     With the defaults: 0-2 pose, 3 Δθ, 4 distance, 5 lateral, 6-8 curvature at 1/2/3 m, 9 goal distance,
     10 goal bearing, 11 v, 12 ω, 13 visible, 14 age, 15 half width, 16 confidence, 17-32 LiDAR (16 sectors): D = 33.
@@ -102,18 +100,18 @@ class TrailFeatures(Transform):
     smallest angle (straight behind for the env's 360° scan, going counter-clockwise). Non-finite ranges read as
     ``lidar_max_range_m``; the result is clipped to [0, 1].
 
-    Parameters (default, unit: effect):
+    Parameters:
 
-    * ``lookahead_m`` ((1.0, 2.0, 3.0) m): arc lengths ahead of the closest point where curvature is measured.
-    * ``curvature_window_m`` (1.0 m): half length of the arc the curvature circle is fitted on. Longer is
-      smoother, shorter reacts to tighter bends.
-    * ``lidar_sectors`` (16): S, number of LiDAR sectors.
-    * ``lidar_max_range_m`` (None → ``parent.base_env.lidar_max_range_m``, else 12.0 m): normalisation range.
-    * ``lidar_angles_rad`` (None → ``parent.base_env.lidar_angles_rad``, else evenly spaced from -pi): ray angles,
-      only used to sort rays into sectors.
-    * ``pose_scale_m`` (10.0 m) / ``goal_scale_m`` (10.0 m): divide odometry x, y / goal distance, so that
-      the observation stays of order 1 over a 20 m route. 1.0 gives raw metres.
-    * ``max_age_steps`` (10 steps): age normalisation (match ``CenterlineCarryOver.max_age_steps``).
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``lookahead_m`` | (1.0, 2.0, 3.0) | m | arc lengths ahead of the closest point where curvature is measured. |
+    | ``curvature_window_m`` | 1.0 | m | half length of the arc the curvature circle is fitted on. Longer is smoother, shorter reacts to tighter bends. |
+    | ``lidar_sectors`` | 16 | - | S, number of LiDAR sectors. |
+    | ``lidar_max_range_m`` | None → ``parent.base_env.lidar_max_range_m``, else 12.0 | m | normalisation range. |
+    | ``lidar_angles_rad`` | None → ``parent.base_env.lidar_angles_rad``, else evenly spaced from -pi | rad | ray angles, only used to sort rays into sectors. |
+    | ``pose_scale_m`` / ``goal_scale_m`` | 10.0 / 10.0 | m | divide odometry x, y / goal distance, so that the observation stays of order 1 over a 20 m route. 1.0 gives raw metres. |
+    | ``max_age_steps`` | 10 | steps | age normalisation (match ``CenterlineCarryOver.max_age_steps``). |
+    | ``observation_key`` | "observation" | - | where the feature vector is written. |
     """
 
     def __init__(

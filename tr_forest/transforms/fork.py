@@ -18,19 +18,16 @@ Keys read: ``centerline_branches`` [*B, N, K, 2], ``centerline_branches_valid`` 
 [*B, 1], ``centerline_age`` [*B, 1], ``goal_rel`` [*B, 2], ``odom`` [*B, 3], ``trail_mask`` [*B, H, W] (optional:
 the dead-end check). Keys written:
 
-========================== ================= ==================================================================
-key                        shape / dtype     meaning
-========================== ================= ==================================================================
-``centerline``             [*B, K, 2] f32    overwritten: the chosen branch (or the turn-back path)
-``centerline_valid``       [*B, 1] bool      overwritten: True also while a turn-back path is followed
-``fork_choice``            [*B, 1] int64     slot of ``centerline_branches`` chosen, -1 when none (no trail, or
-                                             the turn-back path, which is not a slot)
-``fork_scores``            [*B, N] f32       goal score of each candidate slot in [-1, 1], -2 for empty slots
-``fork_num_candidates``    [*B, 1] int64     valid candidate slots this step
-``fork_dead_end``          [*B, 1] bool      a dead end is recognised on this step
-``fork_turn_back``         [*B, 1] bool      the turn-back to the last fork is being driven
-``fork_known``             [*B, 1] bool      a fork (with a branch not taken) is remembered
-========================== ================= ==================================================================
+| key | shape / dtype | meaning |
+|---|---|---|
+| ``centerline`` | [*B, K, 2] f32 | overwritten: the chosen branch (or the turn-back path) |
+| ``centerline_valid`` | [*B, 1] bool | overwritten: True also while a turn-back path is followed |
+| ``fork_choice`` | [*B, 1] int64 | slot of ``centerline_branches`` chosen, -1 when none (no trail, or the turn-back path, which is not a slot) |
+| ``fork_scores`` | [*B, N] f32 | goal score of each candidate slot in [-1, 1], -2 for empty slots |
+| ``fork_num_candidates`` | [*B, 1] int64 | valid candidate slots this step |
+| ``fork_dead_end`` | [*B, 1] bool | a dead end is recognised on this step |
+| ``fork_turn_back`` | [*B, 1] bool | the turn-back to the last fork is being driven |
+| ``fork_known`` | [*B, 1] bool | a fork (with a branch not taken) is remembered |
 """
 
 from __future__ import annotations
@@ -61,31 +58,26 @@ class ForkChoice(Transform):
     """Choose the branch at forks, hold it through the fork, turn back from dead ends (see the module doc).
 
     Place it after :class:`~tr_forest.transforms.CenterlineCarryOver` (or ``TrailCenterline``) and before
-    ``TrailFeatures``. Parameters (default, unit: effect):
+    ``TrailFeatures``.
 
-    * ``camera`` (None → ``parent.base_env.camera``): to tell a trail that ends from one that leaves the image.
-    * ``switch_margin`` (0.3): how much better (goal score) another candidate must be to replace the held one.
-    * ``switch_frames`` (3 fresh frames): on how many consecutive frames it must be, for the switch to happen.
-    * ``hold_frames`` (20 fresh frames): while no candidate matches the held branch (a merged, cut or occluded
-      view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate
-      is taken instead; and only while no candidate in view scores ``switch_margin`` better than it.
-    * ``continuity_weight`` (1.0): weight of the straight-on term (cosine of the robot → branch-end bearing) beside
-      the goal terms in the score: a trail continues smoothly, a side trail leaves it at an angle. On Map C's true
-      geometry (234 forks of worlds 200000-200099) the goal alone picks the route at 228, goal + straightness at
-      all (in the simulator, see the README's fork results, 1 did better than 0 and 2).
-    * ``match_max_m`` (1.0 m): a candidate farther than this from the held branch is not the held branch.
-    * ``dead_end_range_m`` (4.0 m): a centerline whose far end is nearer than this may be a dead end ...
-    * ``dead_end_goal_margin_m`` (1.5 m): ... when the goal is at least this much farther than that end ...
-    * ``dead_end_border_px`` (12 px): ... and the end lies this far inside the image border ...
-    * ``dead_end_frames`` (4 fresh frames): ... on this many consecutive frames.
-    * ``fork_reached_m`` (0.6 m): the turn-back ends this far past the fork point, on the other branch.
-    * ``stitch_m`` (0.4 m): a candidate starting farther than this from the robot (at a fork, the stem before the
-      junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held
-      branch's near part where it meets it.
-    * ``max_turn_back_steps`` (150 control steps): a turn-back that has not reached the fork by then, or that
-      has moved more than 1 m away from it again, is abandoned.
-    * ``max_range_m`` (5.0 m): ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end).
-    * ``enabled`` (True): False passes everything through (the extractor's per-frame goal choice, no memory).
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``camera`` | None → ``parent.base_env.camera`` | - | to tell a trail that ends from one that leaves the image. |
+    | ``switch_margin`` | 0.3 | - | how much better (goal score) another candidate must be to replace the held one. |
+    | ``switch_frames`` | 3 | fresh frames | on how many consecutive frames it must be, for the switch to happen. |
+    | ``hold_frames`` | 20 | fresh frames | while no candidate matches the held branch (a merged, cut or occluded view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate is taken instead; and only while no candidate in view scores ``switch_margin`` better than it. |
+    | ``continuity_weight`` | 1.0 | - | weight of the straight-on term (cosine of the robot → branch-end bearing) beside the goal terms in the score: a trail continues smoothly, a side trail leaves it at an angle (how 1.0 was chosen: `artifacts/fork_targets/README.md`). |
+    | ``match_max_m`` | 1.0 | m | a candidate farther than this from the held branch is not the held branch. |
+    | ``dead_end_range_m`` | 4.0 | m | a centerline whose far end is nearer than this may be a dead end ... |
+    | ``dead_end_goal_margin_m`` | 1.5 | m | ... when the goal is at least this much farther than that end ... |
+    | ``dead_end_border_px`` | 12 | px | ... and the end lies this far inside the image border ... |
+    | ``dead_end_frames`` | 4 | fresh frames | ... on this many consecutive frames. |
+    | ``fork_reached_m`` | 0.6 | m | the turn-back ends this far past the fork point, on the other branch. |
+    | ``stitch_m`` | 0.4 | m | a candidate starting farther than this from the robot (at a fork, the stem before the junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held branch's near part where it meets it. |
+    | ``max_turn_back_steps`` | 150 | control steps | a turn-back that has not reached the fork by then, or that has moved more than 1 m away from it again, is abandoned. |
+    | ``max_range_m`` | 5.0 | m | ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end). |
+    | ``enabled`` | True | - | False passes everything through (the extractor's per-frame goal choice, no memory). |
+    | ``odom_key``, ``goal_key``, ``mask_key`` | "odom", "goal_rel", "trail_mask" | - | key names read. |
     """
 
     OUT_KEYS = ("centerline", "centerline_valid", *FORK_KEYS)

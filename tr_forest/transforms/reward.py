@@ -28,53 +28,36 @@ class TrailReward(Transform):
 
     Where each quantity comes from, by ``source``:
 
-    ====================  ===================================================  ===================================
-    quantity              ``source="privileged"`` (simulator truth)            ``source="perception"`` (robot only)
-    ====================  ===================================================  ===================================
-    x_t ∈ M_trail         ``("privileged", "on_trail")``                       ``centerline_valid`` and
-                                                                               \|``trail_lateral_offset``\| ≤
-                                                                               ``centerline_half_width`` (the robot
-                                                                               within the estimated half width of
-                                                                               the perceived centerline)
-    v_t                   ``("privileged", "speed")``                          ``velocity[..., 0]`` (wheel odometry)
-    θ_t − ψ_t             ``("privileged", "heading_error")``                  ``trail_heading_error``; φ_progress
-                                                                               = 0 while the trail is not visible
-    ‖x_t − x_g‖ < ε       ``("privileged", "goal_reached")`` (env: ε =         ‖``goal_rel``‖ < ``goal_radius_m``
-                          ``goal_radius_m``)                                   (odometry)
-    d_i ≤ d_min           ``lidar`` (both sources: it is the paper's           ``lidar``
-                          proximity sensor)
-    d⊥                    ``("privileged", "lateral_offset")``                 ``trail_lateral_offset``; d⊥ = d_max
-                                                                               (φ_deviation = 1) while the trail is
-                                                                               not visible
-    ====================  ===================================================  ===================================
+    | quantity | ``source="privileged"`` (simulator truth) | ``source="perception"`` (robot only) |
+    |---|---|---|
+    | x_t ∈ M_trail | ``("privileged", "on_trail")`` | ``centerline_valid`` and \|``trail_lateral_offset``\| ≤ ``centerline_half_width`` (the robot within the estimated half width of the perceived centerline) |
+    | v_t | ``("privileged", "speed")`` | ``velocity[..., 0]`` (wheel odometry) |
+    | θ_t − ψ_t | ``("privileged", "heading_error")`` | ``trail_heading_error``; φ_progress = 0 while the trail is not visible |
+    | ‖x_t − x_g‖ < ε | ``("privileged", "goal_reached")`` (env: ε = ``goal_radius_m``) | ‖``goal_rel``‖ < ``goal_radius_m`` (odometry) |
+    | d_i ≤ d_min | ``lidar`` (both sources: it is the paper's proximity sensor) | ``lidar`` |
+    | d⊥ | ``("privileged", "lateral_offset")`` | ``trail_lateral_offset``; d⊥ = d_max (φ_deviation = 1) while the trail is not visible |
 
     "privileged" is the default for training: the reward may use the simulator's truth (the policy never sees it),
     which keeps perception errors out of the learning signal. "perception" is what a robot could compute on its
     own (reward from the robot's own estimates, e.g. for fine-tuning without a simulator).
 
-    Parameters (default, unit: effect):
+    Parameters:
 
-    * ``w_trail``, ``w_progress``, ``w_goal``, ``w_collision``, ``w_deviation`` (1.0, 0.5, 5.0, 1.0, 0.75): the
-      paper's weights w1..w5, all >= 0.
-    * ``source`` ("privileged"): see the table.
-    * ``d_min_m`` (0.45 m): collision threshold on the LiDAR ranges. The env's rays start 0.34 m from the chassis
-      centre (outside the 0.5 x 0.4 m body, half-diagonal 0.32 m), so no reading is shorter and a threshold at or
-      below 0.34 m could never fire; 0.45 m means an obstacle about 0.1 m from the body's corners and 0.2 m from the
-      bumper, i.e. contact is imminent.
-    * ``d_max_m`` (1.0 m): maximum allowed deviation; φ_deviation = 1 at d⊥ = d_max. The env ends an episode when
-      the robot centre is ``off_trail_limit_m`` = 1.0 m outside the trail edge; on the maps' trails (half widths
-      0.3-1.1 m) 1 m from the centerline is at or past the edge, so the penalty reaches its weight there.
-    * ``goal_radius_m`` (None → ``parent.base_env.goal_radius_m`` (0.75 m in the env), else 0.75 m): the paper's ε
-      for ``source="perception"`` (the privileged flag uses the env's own radius).
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``w_trail``, ``w_progress``, ``w_goal``, ``w_collision``, ``w_deviation`` | 1.0, 0.5, 5.0, 1.0, 0.75 | - | the paper's weights w1..w5, all >= 0. |
+    | ``source`` | "privileged" | - | see the table. |
+    | ``d_min_m`` | 0.45 | m | collision threshold on the LiDAR ranges. The env's rays start 0.34 m from the chassis centre (outside the 0.5 x 0.4 m body, half-diagonal 0.32 m), so no reading is shorter and a threshold at or below 0.34 m could never fire; 0.45 m means an obstacle about 0.1 m from the body's corners and 0.2 m from the bumper, i.e. contact is imminent. |
+    | ``d_max_m`` | 1.0 | m | maximum allowed deviation; φ_deviation = 1 at d⊥ = d_max. The env ends an episode when the robot centre is ``off_trail_limit_m`` = 1.0 m outside the trail edge; on the maps' trails (half widths 0.3-1.1 m) 1 m from the centerline is at or past the edge, so the penalty reaches its weight there. |
+    | ``goal_radius_m`` | None → ``parent.base_env.goal_radius_m`` (0.75 in the env), else 0.75 | m | the paper's ε for ``source="perception"`` (the privileged flag uses the env's own radius). |
+    | ``goal_absorbing_gamma`` | None | - | None is the paper's reward, term by term. A discount γ (the recipe passes ``optim.gamma``) treats the goal as an *absorbing* state in which the paper's indicators keep holding, and pays its discounted value once, on arrival: r += (w1 + w3)·γ/(1 − γ) (= 594 at γ = 0.99, the weights above). See below why. |
+    | ``terms_key`` | "reward_terms" | - | where the unweighted terms are written (``(terms_key, name)``). |
 
-    * ``goal_absorbing_gamma`` (None): None is the paper's reward, term by term. A discount γ (the recipe passes
-      ``optim.gamma``) treats the goal as an *absorbing* state in which the paper's indicators keep holding, and
-      pays its discounted value once, on arrival: r += (w1 + w3)·γ/(1 − γ) (= 594 at γ = 0.99, the weights above).
-      Why: ``ForestTrailEnv`` ends the episode at the goal, so φ_goal fires once (+5) while φ_trail pays +1 on every
-      step the robot stays on the trail. With γ = 0.99 an on-trail step is worth 1/(1 − γ) = 100 if it never ends,
-      so twenty steps from the goal, arriving at 0.8 m/s is worth ≈ 30 and crawling on the trail until the time
-      limit ≈ 100: the literal reward teaches SAC to dawdle before the goal. With the absorbing value, arriving is
-      worth ≈ 510 from there, and the episode semantics (stop at the goal) stay the env's.
+    Why ``goal_absorbing_gamma``: ``ForestTrailEnv`` ends the episode at the goal, so φ_goal fires once (+5) while
+    φ_trail pays +1 on every step the robot stays on the trail. With γ = 0.99 an on-trail step is worth
+    1/(1 − γ) = 100 if it never ends, so twenty steps from the goal, arriving at 0.8 m/s is worth ≈ 30 and crawling
+    on the trail until the time limit ≈ 100: the literal reward teaches SAC to dawdle before the goal. With the
+    absorbing value, arriving is worth ≈ 510 from there, and the episode semantics (stop at the goal) stay the env's.
 
     Writes ``reward`` [*B, 1] on steps, and on steps and resets the unweighted terms
     ``("reward_terms", name)`` [*B, 1] float32 for name in ``trail, progress, goal, collision, deviation`` (these

@@ -17,16 +17,13 @@ class TrailSegmentation(Transform):
     """``segmenter.input_key`` (``pixels`` uint8 ``[*B, H, W, 3]``, or ``trail_mask_gt`` for the oracle) →
     ``trail_mask`` (bool ``[*B, H, W]``) and ``trail_confidence`` (float32 ``[*B, 1]`` in [0, 1]).
 
-    Parameters (default: effect):
+    Parameters:
 
-    * ``segmenter``: any object following :class:`~tr_forest.segmenters.Segmenter` (``input_key`` plus
-      ``__call__(x) -> (mask, confidence)`` on batched tensors). An ``nn.Module`` segmenter (Mask R-CNN) becomes a
-      submodule, so ``.to(device)``, ``state_dict`` and ``eval()`` reach it.
-    * ``reuse_stale`` (True): when ``camera_fresh`` is False the image did not change, so the last mask of that
-      env is reused instead of running the segmenter again (this matters for a network). Needs ``camera_fresh``;
-      without it every step is treated as fresh.
-    * ``mask_key`` ("trail_mask"), ``confidence_key`` ("trail_confidence"), ``camera_fresh_key``
-      ("camera_fresh"): key names.
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``segmenter`` | (required) | - | any object following :class:`~tr_forest.segmenters.Segmenter` (``input_key`` plus ``__call__(x) -> (mask, confidence)`` on batched tensors). An ``nn.Module`` segmenter (Mask R-CNN) becomes a submodule, so ``.to(device)``, ``state_dict`` and ``eval()`` reach it. |
+    | ``reuse_stale`` | True | - | when ``camera_fresh`` is False the image did not change, so the last mask of that env is reused instead of running the segmenter again (this matters for a network). Needs ``camera_fresh``; without it every step is treated as fresh. |
+    | ``mask_key``, ``confidence_key``, ``camera_fresh_key`` | "trail_mask", "trail_confidence", "camera_fresh" | - | key names. |
 
     Works on reset and step, and on batched envs (the segmenter sees the images of the envs that need a new mask
     as one batch ``[n, H, W, 3]``). ``forward`` (replay buffers, datasets) segments every image, statelessly.

@@ -18,20 +18,13 @@ from tr_forest.segmenters.maskrcnn.model import pixels_to_model_input
 class MaskRCNNSegmenter(nn.Module):
     """Trail segmenter over a Mask R-CNN: union of confident instance masks, cleaned by morphology.
 
-    ===================  ===========  ====  ===================================================================
-    parameter            default      unit  effect
-    ===================  ===========  ====  ===================================================================
-    ``model``            (required)   -     a torchvision ``MaskRCNN``, or a checkpoint path loaded with
-                                            :func:`load_maskrcnn_checkpoint`
-    ``score_threshold``  0.5          -     instances scoring below this are ignored
-    ``mask_threshold``   0.5          -     a pixel belongs to an instance when its mask probability reaches
-                                            this
-    ``morph_kernel_px``  3            px    side of the elliptical kernel of the opening (drops specks) and
-                                            closing (fills pin holes) applied to the union mask; 0 or 1
-                                            switches the morphology off
-    ``device``           None         -     where the network runs (None: where its weights are); outputs come
-                                            back on the input's device
-    ===================  ===========  ====  ===================================================================
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``model`` | (required) | - | a torchvision ``MaskRCNN``, or a checkpoint path loaded with :func:`load_maskrcnn_checkpoint` |
+    | ``score_threshold`` | 0.5 | - | instances scoring below this are ignored |
+    | ``mask_threshold`` | 0.5 | - | a pixel belongs to an instance when its mask probability reaches this |
+    | ``morph_kernel_px`` | 3 | px | side of the elliptical kernel of the opening (drops specks) and closing (fills pin holes) applied to the union mask; 0 or 1 switches the morphology off |
+    | ``device`` | None | - | where the network runs (None: where its weights are); outputs come back on the input's device |
 
     ``__call__(pixels)`` takes uint8 ``[..., H, W, 3]`` and returns ``(mask bool [..., H, W], confidence
     float32 [..., 1])``; confidence is the best kept instance score, 0 when none passed ``score_threshold``.
