@@ -58,8 +58,7 @@ perception:
     half_width_range_m: map  # the trail's known half-width range: [low, high] m, or map (the map family's), or null
     max_abs_curvature: 0.0  # 1/m bound of the curvature the near end is extended back to the robot with (0: straight on)
     near_curvature_window_m: 0.8  # m of the fit whose heading (and curvature) that extension follows
-    # (these four, against 5.0 / null / 0.5 / 1.5 before: centerline lateral error median A 4.6 -> 3.8 cm,
-    #  B 15.2 -> 11 cm, C 8.3 -> 6.1 cm on held-out worlds, recipes/eval_centerline.py; see the README)
+    # (why these four: the centerline lateral error they gave, README "Forks, dead ends and rugged trails")
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   # tr_forest.transforms.CenterlineCarryOver keyword arguments, e.g. {max_age_steps: 10}: odometry carries the
   # centerline over camera gaps / short losses; null leaves it out (the "no memory" ablation)

@@ -116,8 +116,7 @@ class MeshFiles:
 
     pybullet never frees a mesh passed in memory (``createVisualShape``/``createCollisionShape`` with
     ``vertices=``): about 6 MiB per 121 x 121 ground grid, kept after ``disconnect`` and after ``resetSimulation``
-    alike (measured: 6.1 MiB per connect/create/disconnect cycle, 0.003 MiB with the same mesh loaded from a file).
-    So every mesh goes through a file: identical meshes share one, and the directory is removed at exit."""
+    alike (see artifacts/soak/README.md). So every mesh goes through a file: identical meshes share one, and the directory is removed at exit."""
 
     _dir: ClassVar[str | None] = None
     _paths: ClassVar[dict[str, str]] = {}  # content hash -> file

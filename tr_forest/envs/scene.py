@@ -77,8 +77,8 @@ class Scene:
     # re-tints the bodies it needs, and parks the rest far below the ground (out of the camera's far plane), each
     # on its own spot so the broadphase sees no overlapping pairs. Sizes are quantised (`_q`) so a bounded set of
     # shapes serves every world. The pool holds, per shape, the most bodies any one world needed, so it still
-    # grows slowly with the number of worlds seen (Map A: 571 bodies after 1 world, 2005 after 200, 2340 after
-    # 1000, with RSS +21 MiB over those last 800 worlds); benchmarks/soak.py and tests/test_leaks.py measure it.
+    # grows slowly with the number of worlds seen; benchmarks/soak.py and tests/test_leaks.py measure it
+    # (numbers in artifacts/soak/README.md).
     @staticmethod
     def _park_position(k: int) -> tuple[float, float, float]:
         return (5000.0 + 25.0 * (k % 200), 5000.0 + 25.0 * (k // 200), -500.0)

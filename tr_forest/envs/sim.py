@@ -20,7 +20,7 @@ the map seed changes.
 | ``lidar_noise_std_m`` | 0.005 | m | Gaussian range noise |
 | ``wheel_force_n`` | 30 | N·m | motor torque limit per wheel |
 | ``lighting_effects`` | True | – | draw canopy shade, trunk shadows, sun flecks, wet soil, leaf litter and exposure changes over each frame (`tr_forest.envs.lighting`); False: pybullet's plain shading |
-| ``track_scale`` | 1.2 | – | effective track width / geometric track, calibrated on flat ground so the yaw rate follows the command (0.8, 1.06, 2.4, 0.27 rad/s measured for (v, omega) = (0, 1), (0.5, 1), (0.8, 2), (0.5, 0.3)) |
+| ``track_scale`` | 1.2 | – | effective track width / geometric track, calibrated on flat ground so the yaw rate follows the command (the calibration: README, "The worlds: the robot's limits") |
 | ``wheel_axle_friction`` | 0.3 | – | anisotropic friction along the wheel axle, relative to rolling direction: skid-steer wheels must slide sideways when turning, and with isotropic friction pybullet's stick-slip made the yaw response erratic. It also sets the cross-slope limit: at 0.15 the robot slid sideways off any slope over ~9° (measured, `tr_forest.envs.limits`), at 0.3 it holds 15° |
 """
 

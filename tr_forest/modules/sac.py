@@ -368,8 +368,8 @@ def sac_update(
     ``train_actor=False`` backpropagates the critic loss only, so the actor and alpha keep their values (Adam
     skips parameters without a gradient): the recipe's critic warm-up (``optim.actor_delay_frames``). Why:
     Adam moves every parameter by about lr per step whatever the gradient's size, so an actor following the
-    action-gradient of a critic that has seen a few hundred transitions drifts fast, e.g. a controller-prior
-    actor's speed went from Pure Pursuit's 0.8 m/s to -0.2 m/s in 400 updates.
+    action-gradient of a critic that has seen a few hundred transitions drifts fast (an example in
+    ``artifacts/SAC_RESULTS.md``, "Why the critic warm-up").
 
     ``amp_dtype`` (e.g. ``torch.bfloat16``): run the loss forward under ``torch.autocast`` with that dtype, so
     the matmuls run in it (bfloat16 uses the CPU's AMX/AVX-512-BF16 units where it has them) while parameters,

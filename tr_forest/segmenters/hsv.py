@@ -14,9 +14,8 @@ HSVRange = tuple[tuple[int, int, int], tuple[int, int, int]]
 
 # Tuned by `python recipes/tune_hsv.py data/trailseg --frames 300` (`tune_hsv_range` on 300 frames of the
 # training split, map seeds 0-15 of A, B and C, rendered by `recipes/make_dataset.py splits.train=[0,16]
-# splits.val=[5000,4]` with the lighting layer); H in OpenCV units (0-179). IoU on the held-out test split
-# (seeds 100000-100009): A 0.611, B 0.787, C 0.662, pooled 0.696 (before shade, wet soil, litter and exposure
-# changes it was 0.901: colour alone no longer finds the trail).
+# splits.val=[5000,4]` with the lighting layer); H in OpenCV units (0-179). Its IoU on the held-out test split is
+# in artifacts/hsv/tuning.json and the README: with the lighting layer, colour alone no longer finds the trail.
 DEFAULT_RANGES: tuple[HSVRange, ...] = (((0, 59, 25), (27, 158, 255)),)
 
 
