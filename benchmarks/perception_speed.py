@@ -21,6 +21,7 @@ import time
 import numpy as np
 import torch
 from tensordict import TensorDict
+from torchrl.envs import Compose
 
 from tr_forest.camera import CameraModel
 from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
@@ -93,17 +94,22 @@ def frames(camera: CameraModel, n: int, seed: int = 0) -> list[TensorDict]:
     return out
 
 
-def _ms_per_frame(transform, inputs: list[TensorDict], prepare=None) -> float:
-    """Median ms of ``transform._call`` over the frames (after one warm-up pass)."""
+def _ms_per_frame(transforms, inputs: list[TensorDict], prepare=None) -> float:
+    """Median ms of one step of ``transforms`` (a ``PerceptionTransform`` or a chain of them, in order) over the
+    frames, after one warm-up pass; each pass starts from a reset."""
+    chain = list(transforms) if isinstance(transforms, Compose) else [transforms]
     times = []
     for warm in (True, False):
-        transform._reset(TensorDict({}, []), inputs[0].clone())
+        td = inputs[0].clone()
+        for transform in chain:
+            td = transform.transform_reset(td)
         for td in inputs:
             td = td.clone()
             if prepare is not None:
                 td = prepare(td)
             t0 = time.perf_counter()
-            transform._call(td)
+            for transform in chain:
+                td = transform.transform_step(td)
             if not warm:
                 times.append(time.perf_counter() - t0)
     return round(1000.0 * statistics.median(times), 3)
@@ -122,13 +128,12 @@ def main() -> None:
         # the downstream transforms get their inputs from the upstream ones, computed once, outside the timing
         seg = TrailSegmentation(GroundTruthSegmenter())
         centerline = TrailCenterline(camera)
-        masked = [seg._call(td.clone()) for td in inputs]
-        seg._reset(TensorDict({}, []), inputs[0].clone())
-        with_centerline = [centerline._call(td.clone()) for td in masked]
+        masked = [seg.transform_step(td.clone()) for td in inputs]
+        with_centerline = [centerline.transform_step(td.clone()) for td in masked]
         carry = CenterlineCarryOver()
-        carried = [carry._call(td.clone()) for td in with_centerline]
+        carried = [carry.transform_step(td.clone()) for td in with_centerline]
         features = TrailFeatures(lidar_max_range_m=12.0)
-        with_features = [features._call(td.clone()) for td in carried]
+        with_features = [features.transform_step(td.clone()) for td in carried]
 
         def stale(td):  # a step between camera frames: the carry-over moves the stored centerline
             td["centerline_age"] = torch.ones(1)

@@ -16,6 +16,7 @@ from torchrl.envs import Compose
 
 from tr_forest.camera import CameraModel
 from tr_forest.segmenters.base import Segmenter
+from tr_forest.transforms._common import PerceptionTransform
 from tr_forest.transforms.carry_over import CenterlineCarryOver
 from tr_forest.transforms.centerline import TrailCenterline
 from tr_forest.transforms.features import TrailFeatures
@@ -26,6 +27,7 @@ from tr_forest.transforms.segmentation import TrailSegmentation
 __all__ = [
     "CenterlineCarryOver",
     "ForkChoice",
+    "PerceptionTransform",
     "TrailCenterline",
     "TrailFeatures",
     "TrailReward",

@@ -1,13 +1,35 @@
-"""Plumbing the stateful perception transforms share: the centerline keys, the mask of the envs being reset, and
-the lookup of an attribute of the env under a transform. Private to ``tr_forest.transforms``."""
+"""Plumbing the stateful perception transforms share: their base class, the centerline keys, the mask of the envs
+being reset, and the lookup of an attribute of the env under a transform. Private to ``tr_forest.transforms``
+(``PerceptionTransform`` is exported there)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import Transform
 from torchrl.envs.batched_envs import BatchedEnvBase
+
+
+class PerceptionTransform(Transform):
+    """Base of the perception transforms: TorchRL's ``Transform`` plus a public door to what it does on an env's
+    step and reset, for benchmarks and scripts that drive a transform on TensorDicts without an env.
+
+    ``forward`` stays TorchRL's offline path (replay buffers), which for a stateful transform is not what a step
+    does: ``transform_step`` is."""
+
+    def transform_step(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        """What the transform does to one step's output (the ``"next"`` TensorDict), its per-env state included."""
+        return self._call(next_tensordict)
+
+    def transform_reset(self, tensordict_reset: TensorDictBase, tensordict: TensorDictBase | None = None
+                        ) -> TensorDictBase:
+        """What the transform does on a reset: clears the state of the envs being reset (all of them unless
+        ``tensordict`` holds a ``"_reset"`` mask) and writes its keys into ``tensordict_reset``."""
+        if tensordict is None:
+            tensordict = TensorDict({}, batch_size=tensordict_reset.batch_size)
+        return self._reset(tensordict, tensordict_reset)
+
 
 # What TrailCenterline writes (its OUT_KEYS) and CenterlineCarryOver carries over: one tuple for both.
 CENTERLINE_KEYS = (

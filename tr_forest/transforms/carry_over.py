@@ -14,10 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import Transform
 
 from tr_forest.geometry import arc_length, move_points, resample_polyline, trim_to_foot
-from tr_forest.transforms._common import CENTERLINE_KEYS, base_env_attribute, batch_reset_mask
+from tr_forest.transforms._common import (
+    CENTERLINE_KEYS,
+    PerceptionTransform,
+    base_env_attribute,
+    batch_reset_mask,
+)
 
 __all__ = ["CENTERLINE_KEYS", "CenterlineCarryOver", "base_env_attribute", "batch_reset_mask", "move_points"]
 
@@ -30,7 +34,7 @@ class _Memory:
     age: int = 0  # control steps since the measurement
 
 
-class CenterlineCarryOver(Transform):
+class CenterlineCarryOver(PerceptionTransform):
     """Bridge camera gaps and short trail losses with the last measured centerline, moved by odometry.
 
     Placed right after :class:`~tr_forest.transforms.TrailCenterline`. On each step, per env:

@@ -13,7 +13,6 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
-from torchrl.envs import Transform
 
 from tr_forest.camera import CameraModel, GroundGrid
 from tr_forest.centerline_extractor import CenterlineExtractor, CenterlineResult
@@ -25,7 +24,12 @@ from tr_forest.geometry import (
     trim_to_foot,
 )
 from tr_forest.testing import render_trail_mask
-from tr_forest.transforms._common import CENTERLINE_KEYS, base_env_attribute, batch_reset_mask
+from tr_forest.transforms._common import (
+    CENTERLINE_KEYS,
+    PerceptionTransform,
+    base_env_attribute,
+    batch_reset_mask,
+)
 
 # half_width_range_m="map": the map family's half-width range widened by this much, for the segmentation's blur
 _WIDTH_MARGIN_M = 0.05
@@ -44,7 +48,7 @@ __all__ = [
 ]
 
 
-class TrailCenterline(Transform):
+class TrailCenterline(PerceptionTransform):
     """``trail_mask`` → ``centerline`` and fork ``centerline_branches`` in the robot frame (see the module doc).
 
     Keys read: ``trail_mask`` (bool ``[*B, H, W]``), ``goal_rel`` (``[*B, 2]``, optional: branch choice),

@@ -8,10 +8,9 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
-from torchrl.envs import Transform
 
 from tr_forest.geometry import arc_length, nearest_on_polyline, path_curvature
-from tr_forest.transforms._common import base_env_attribute
+from tr_forest.transforms._common import PerceptionTransform, base_env_attribute
 
 __all__ = ["TrailFeatures", "trail_geometry"]
 
@@ -60,7 +59,7 @@ def trail_geometry(
     return heading_error, lateral, distance, curvatures
 
 
-class TrailFeatures(Transform):
+class TrailFeatures(PerceptionTransform):
     """Trail geometry + proprioception → per-feature keys and one flat float32 ``observation``.
 
     Keys read: ``centerline`` [*B, K, 2], ``centerline_valid`` [*B, 1], ``centerline_age`` [*B, 1] (optional, 0 if

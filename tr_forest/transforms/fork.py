@@ -36,11 +36,10 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
-from torchrl.envs import Transform
 
 from tr_forest.camera import CameraModel
 from tr_forest.fork_decider import ForkDecider
-from tr_forest.transforms._common import base_env_attribute, batch_reset_mask
+from tr_forest.transforms._common import PerceptionTransform, base_env_attribute, batch_reset_mask
 
 __all__ = ["FORK_KEYS", "ForkChoice", "ForkDecider"]
 
@@ -54,7 +53,7 @@ FORK_KEYS = (
 )
 
 
-class ForkChoice(Transform):
+class ForkChoice(PerceptionTransform):
     """Choose the branch at forks, hold it through the fork, turn back from dead ends (see the module doc).
 
     Place it after :class:`~tr_forest.transforms.CenterlineCarryOver` (or ``TrailCenterline``) and before

@@ -6,16 +6,15 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import Transform
 
-from tr_forest.transforms._common import base_env_attribute
+from tr_forest.transforms._common import PerceptionTransform, base_env_attribute
 
 __all__ = ["TERMS", "TrailReward"]
 
 TERMS = ("trail", "progress", "goal", "collision", "deviation")
 
 
-class TrailReward(Transform):
+class TrailReward(PerceptionTransform):
     r"""r = w1·φ_trail + w2·φ_progress + w3·φ_goal − w4·φ_collision − w5·φ_deviation (paper, "Reward function").
 
     The terms, exactly as in the paper:

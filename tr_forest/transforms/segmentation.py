@@ -5,15 +5,14 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Composite
-from torchrl.envs import Transform
 
 from tr_forest.segmenters.base import Segmenter
-from tr_forest.transforms._common import batch_reset_mask
+from tr_forest.transforms._common import PerceptionTransform, batch_reset_mask
 
 __all__ = ["TrailSegmentation"]
 
 
-class TrailSegmentation(Transform):
+class TrailSegmentation(PerceptionTransform):
     """``segmenter.input_key`` (``pixels`` uint8 ``[*B, H, W, 3]``, or ``trail_mask_gt`` for the oracle) →
     ``trail_mask`` (bool ``[*B, H, W]``) and ``trail_confidence`` (float32 ``[*B, 1]`` in [0, 1]).
 
