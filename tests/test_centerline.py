@@ -327,7 +327,7 @@ def test_half_width_range_is_checked_and_map_reads_the_map_family():
     from tr_forest.transforms import TrailSegmentation
 
     for bad in ([0.5], [0.9, 0.5], [0, 1], "B", [True, 1.0]):
-        with pytest.raises(ValueError, match="half_width_range_m must be null or \\[low, high\\]"):
+        with pytest.raises(ValueError, match=r"half_width_range_m must be a pair \[low, high\] .* in \(0, 5\] \(or null\)"):
             CenterlineExtractor(CAM, half_width_range_m=bad)
     assert CenterlineExtractor(CAM, half_width_range_m=[0.3, 0.6]).half_width_range_m == (0.3, 0.6)
     env = TransformedEnv(ForestTrailEnv(map="B", map_seeds=1), TrailSegmentation(GroundTruthSegmenter()))

@@ -179,3 +179,22 @@ def test_validation_helpers_do_not_coerce():
             V.check_int("n", bad)
     with pytest.raises(ValueError, match=r"p must be a finite number in \(0, 1\], got 0"):
         V.check_float("p", 0, 0, 1, low_open=True)
+
+
+def test_interval_and_list_checks_name_the_parameter_and_what_is_allowed():
+    from tr_forest import validation as V
+
+    assert V.check_interval("r", (0.3, 0.6), 0, 5, low_open=True) == (0.3, 0.6)
+    assert V.check_interval("r", None, allow_none=True) is None
+    for bad in ((0.6, 0.3), (0, 1), (1, 6), "ab", (1,), (True, 1.0)):
+        with pytest.raises(ValueError, match=r"r must be a pair \[low, high\] of finite numbers with low <= high, "
+                                             r"both in \(0, 5\], got"):
+            V.check_interval("r", bad, 0, 5, low_open=True)
+    assert V.check_float_list("w", (1, 0.2), 0, 1) == [1.0, 0.2]
+    for bad in ([], [1.5], "1", [float("nan")], None):
+        with pytest.raises(ValueError, match=r"w must be a non-empty list of finite numbers in \[0, 1\], got"):
+            V.check_float_list("w", bad, 0, 1)
+    assert V.check_int_list("hidden", [256, 256], low=1) == [256, 256]
+    for bad in ([], [0], [2.0], [True], 3):
+        with pytest.raises(ValueError, match=r"hidden must be a non-empty list of ints >= 1, got"):
+            V.check_int_list("hidden", bad, low=1)

@@ -137,14 +137,8 @@ class CenterlineExtractor:
         half_width_range_m: tuple[float, float] | None = None,
     ):
         V.check_int("num_points", num_points, low=2)
-        if half_width_range_m is not None:
-            lo_hi = tuple(half_width_range_m) if isinstance(half_width_range_m, (list, tuple)) else ()
-            if (len(lo_hi) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in lo_hi)
-                    or not 0.0 < lo_hi[0] <= lo_hi[1] <= 5.0):
-                raise ValueError(f"half_width_range_m must be null or [low, high] with 0 < low <= high <= 5 m, "
-                                 f"got {half_width_range_m!r}")
-            half_width_range_m = (float(lo_hi[0]), float(lo_hi[1]))
-        self.half_width_range_m = half_width_range_m
+        self.half_width_range_m = V.check_interval("half_width_range_m", half_width_range_m, 0, 5, low_open=True,
+                                                   allow_none=True)
         V.check_int("max_branches", max_branches, low=1)
         V.check_int("open_px", open_px, low=0)
         V.check_int("close_px", close_px, low=0)

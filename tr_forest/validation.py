@@ -118,3 +118,43 @@ def check_pair(name: str, value) -> tuple[float, float]:
         return check_float(name, value[0]), check_float(name, value[1])
     except ValueError:
         raise _fail(name, allowed, value) from None
+
+
+def check_interval(name: str, value, low: float | None = None, high: float | None = None, *,
+                   low_open: bool = False, allow_none: bool = False) -> tuple[float, float] | None:
+    """A ``[lo, hi]`` pair of finite numbers with lo <= hi, both within the range (``low_open``: lo > low); None
+    when allowed."""
+    bounds = _range_text(low, high, low_open)
+    allowed = (f"a pair [low, high] of finite numbers with low <= high{', both ' + bounds if bounds else ''}"
+               + (" (or null)" if allow_none else ""))
+    if value is None and allow_none:
+        return None
+    try:
+        lo, hi = check_pair(name, value)
+    except ValueError:
+        raise _fail(name, allowed, value) from None
+    if lo > hi or (low is not None and (lo < low or (low_open and lo == low))) or (high is not None and hi > high):
+        raise _fail(name, allowed, value)
+    return lo, hi
+
+
+def check_float_list(name: str, value, low: float | None = None, high: float | None = None) -> list[float]:
+    """A non-empty sequence of finite numbers, each within [low, high]."""
+    allowed = " ".join(filter(None, ["a non-empty list of finite numbers", _range_text(low, high)]))
+    if isinstance(value, (str, bytes)) or not _is_sequence(value) or len(value) == 0:
+        raise _fail(name, allowed, value)
+    try:
+        return [check_float(name, v, low, high) for v in value]
+    except ValueError:
+        raise _fail(name, allowed, value) from None
+
+
+def check_int_list(name: str, value, low: int | None = None) -> list[int]:
+    """A non-empty sequence of ints, each >= low (bools and floats refused)."""
+    allowed = " ".join(filter(None, ["a non-empty list of ints", _range_text(low, None)]))
+    if isinstance(value, (str, bytes)) or not _is_sequence(value) or len(value) == 0:
+        raise _fail(name, allowed, value)
+    try:
+        return [check_int(name, v, low) for v in value]
+    except ValueError:
+        raise _fail(name, allowed, value) from None

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, TensorSpec
+
+from tr_forest import validation as V
 
 BLEND_MODES = ("static", "confidence", "curvature")
 
@@ -53,22 +53,13 @@ class ActionBlend(TensorDictModuleBase):
         out_key: str = "action",
     ) -> None:
         super().__init__()
-        if mode not in BLEND_MODES:
-            raise ValueError(f"mode must be one of {BLEND_MODES}, got {mode!r}")
-        for name, value in (
-            ("lambda_static", lambda_static),
-            ("lambda_min", lambda_min),
-            ("lambda_max", lambda_max),
-        ):
-            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+        V.check_choice("mode", mode, BLEND_MODES)
+        for name, value in (("lambda_static", lambda_static), ("lambda_min", lambda_min), ("lambda_max", lambda_max)):
+            V.check_float(name, value, 0, 1)
         if lambda_min > lambda_max:
             raise ValueError(f"lambda_min ({lambda_min}) must be <= lambda_max ({lambda_max})")
-        if not (math.isfinite(curvature_ref_inv_m) and curvature_ref_inv_m > 0):
-            raise ValueError(f"curvature_ref_inv_m must be a finite number > 0, got {curvature_ref_inv_m!r}")
-        weights = list(sac_dim_weights)
-        if not weights or any(not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0 for w in weights):
-            raise ValueError(f"sac_dim_weights must be a non-empty list of numbers in [0, 1], got {sac_dim_weights!r}")
+        V.check_float("curvature_ref_inv_m", curvature_ref_inv_m, 0, low_open=True)
+        weights = V.check_float_list("sac_dim_weights", sac_dim_weights, 0, 1)
         if action_spec is not None and not isinstance(action_spec, Bounded):
             raise ValueError(f"action_spec must be a Bounded spec or None, got {type(action_spec).__name__}")
 

@@ -44,6 +44,8 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
+from tr_forest import validation as V
+
 OBSERVATION_KEY = "observation"
 SAC_ACTION_KEY = "sac_action"
 CONTROLLER_ACTION_KEY = "pp_action"
@@ -93,13 +95,6 @@ def _bounded_action_spec(action_spec: TensorSpec) -> Bounded:
     return action_spec
 
 
-def _check_hidden(hidden: Sequence[int]) -> list[int]:
-    hidden = list(hidden)
-    if not hidden or any(not isinstance(h, int) or isinstance(h, bool) or h <= 0 for h in hidden):
-        raise ValueError(f"hidden must be a non-empty sequence of positive ints, got {hidden}")
-    return hidden
-
-
 class ControllerPriorNet(nn.Module):
     """(observation, controller command) -> (loc, scale) of a TanhNormal centred on the controller's command.
 
@@ -126,8 +121,7 @@ class ControllerPriorNet(nn.Module):
         prior_margin: float = 1e-3,
     ) -> None:
         super().__init__()
-        if not 0.0 < prior_margin < 0.5:
-            raise ValueError(f"prior_margin must be in (0, 0.5), got {prior_margin}")
+        V.check_float("prior_margin", prior_margin, 0, 0.5, low_open=True, high_open=True)
         action_dim = action_spec.shape[-1]
         self.mlp = MLP(in_features=obs_dim + action_dim, out_features=2 * action_dim, num_cells=list(hidden),
                        activation_class=nn.ReLU)
@@ -172,9 +166,8 @@ def make_sac_actor(
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_spec = _bounded_action_spec(action_spec)
-    hidden = _check_hidden(hidden)
-    if scale_lb <= 0:
-        raise ValueError(f"scale_lb must be > 0, got {scale_lb}")
+    hidden = V.check_int_list("hidden", hidden, low=1)
+    V.check_float("scale_lb", scale_lb, 0, low_open=True)
     action_dim = action_spec.shape[-1]
     if controller is None:
         net = nn.Sequential(
@@ -230,7 +223,7 @@ def make_qvalue(
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_dim = _feature_dim(action, "action", "action")
-    hidden = _check_hidden(hidden)
+    hidden = V.check_int_list("hidden", hidden, low=1)
     in_keys = [OBSERVATION_KEY, SAC_ACTION_KEY] + ([CONTROLLER_ACTION_KEY] if observe_controller else [])
     return ValueOperator(
         MLP(in_features=obs_dim + action_dim * len(in_keys[1:]), out_features=1, num_cells=hidden,
@@ -272,14 +265,10 @@ def make_sac_loss(
     Returns:
         ``(loss, updater)``; call ``updater.step()`` after every optimiser step (``sac_update`` does).
     """
-    if not 0.0 < gamma <= 1.0:
-        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    if not 0.0 < tau <= 1.0:
-        raise ValueError(f"tau must be in (0, 1], got {tau}")
-    if alpha_init <= 0:
-        raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
-    if loss_function not in LOSS_FUNCTIONS:
-        raise ValueError(f"loss_function must be one of {LOSS_FUNCTIONS}, got {loss_function!r}")
+    V.check_float("gamma", gamma, 0, 1, low_open=True)
+    V.check_float("tau", tau, 0, 1, low_open=True)
+    V.check_float("alpha_init", alpha_init, 0, low_open=True)
+    V.check_choice("loss_function", loss_function, LOSS_FUNCTIONS)
     if not (target_entropy == "auto" or isinstance(target_entropy, (int, float))):
         raise ValueError(f"target_entropy must be 'auto' or a number, got {target_entropy!r}")
     loss = SACLoss(
@@ -309,10 +298,8 @@ def make_sac_optimizer(loss: SACLoss, lr: float = 3e-4, adam_impl: str = "for_lo
     benchmarks/sac_speed.py). The same Adam; the float rounding differs, so a run is not bit-identical to a
     "for_loop" run.
     """
-    if lr <= 0:
-        raise ValueError(f"lr must be > 0, got {lr}")
-    if adam_impl not in ADAM_IMPLS:
-        raise ValueError(f"adam_impl must be one of {tuple(ADAM_IMPLS)}, got {adam_impl!r}")
+    V.check_float("lr", lr, 0, low_open=True)
+    V.check_choice("adam_impl", adam_impl, tuple(ADAM_IMPLS))
     kw = {"lr": lr, **ADAM_IMPLS[adam_impl]}
     optimizers = [
         torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), **kw),
@@ -341,10 +328,8 @@ def make_replay_buffer(
     Extend it with ``data.reshape(-1).select(*loss.in_keys)``: only the keys the loss reads are worth 1M
     copies. ``sample()`` returns a TensorDict of ``[batch_size]`` with an extra ``index`` entry.
     """
-    if size <= 0:
-        raise ValueError(f"size must be > 0, got {size}")
-    if batch_size <= 0:
-        raise ValueError(f"batch_size must be > 0, got {batch_size}")
+    V.check_int("size", size, low=1)
+    V.check_int("batch_size", batch_size, low=1)
     if scratch_dir is None:
         storage = LazyTensorStorage(size)
     else:

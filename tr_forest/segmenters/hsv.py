@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import torch
 
+from tr_forest import validation as V
+
 __all__ = ["DEFAULT_RANGES", "HSVSegmenter", "tune_hsv_range"]
 
 HSVRange = tuple[tuple[int, int, int], tuple[int, int, int]]
@@ -57,14 +59,11 @@ class HSVSegmenter:
     ):
         self.ranges = _check_ranges(ranges)
         for name, value in (("blur_px", blur_px), ("open_px", open_px), ("close_px", close_px)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-        if not 0.0 <= min_area_frac < 1.0:
-            raise ValueError(f"min_area_frac must be within [0, 1), got {min_area_frac!r}")
-        if anchor_rows_frac is not None and not 0.0 < anchor_rows_frac <= 1.0:
-            raise ValueError(f"anchor_rows_frac must be None or within (0, 1], got {anchor_rows_frac!r}")
-        if not 0.0 < full_confidence_area_frac <= 1.0:
-            raise ValueError(f"full_confidence_area_frac must be within (0, 1], got {full_confidence_area_frac!r}")
+            V.check_int(name, value, low=0)
+        V.check_float("min_area_frac", min_area_frac, 0, 1, high_open=True)
+        if anchor_rows_frac is not None:
+            V.check_float("anchor_rows_frac", anchor_rows_frac, 0, 1, low_open=True)
+        V.check_float("full_confidence_area_frac", full_confidence_area_frac, 0, 1, low_open=True)
         # Gaussian kernels must be odd
         self.blur_px = int(blur_px) | 1 if blur_px > 1 else 0
         self.open_kernel = _ellipse(int(open_px))
