@@ -44,6 +44,8 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
+from tr_forest import validation as V
+
 OBSERVATION_KEY = "observation"
 SAC_ACTION_KEY = "sac_action"
 CONTROLLER_ACTION_KEY = "pp_action"
@@ -93,13 +95,6 @@ def _bounded_action_spec(action_spec: TensorSpec) -> Bounded:
     return action_spec
 
 
-def _check_hidden(hidden: Sequence[int]) -> list[int]:
-    hidden = list(hidden)
-    if not hidden or any(not isinstance(h, int) or isinstance(h, bool) or h <= 0 for h in hidden):
-        raise ValueError(f"hidden must be a non-empty sequence of positive ints, got {hidden}")
-    return hidden
-
-
 class ControllerPriorNet(nn.Module):
     """(observation, controller command) -> (loc, scale) of a TanhNormal centred on the controller's command.
 
@@ -126,8 +121,7 @@ class ControllerPriorNet(nn.Module):
         prior_margin: float = 1e-3,
     ) -> None:
         super().__init__()
-        if not 0.0 < prior_margin < 0.5:
-            raise ValueError(f"prior_margin must be in (0, 0.5), got {prior_margin}")
+        V.check_float("prior_margin", prior_margin, 0, 0.5, low_open=True, high_open=True)
         action_dim = action_spec.shape[-1]
         self.mlp = MLP(in_features=obs_dim + action_dim, out_features=2 * action_dim, num_cells=list(hidden),
                        activation_class=nn.ReLU)
@@ -155,18 +149,15 @@ def make_sac_actor(
 ) -> ProbabilisticActor:
     """Build the SAC actor: ``observation`` -> TanhNormal over the action box -> ``sac_action``.
 
-    Args:
-        observation: the observation size, or a spec whose last dim is it (a Composite such as
-            ``env.observation_spec`` is searched for its ``"observation"`` entry).
-        action_spec: a ``Bounded`` spec for (v m/s, omega rad/s) (or a Composite holding ``"action"``); the
-            TanhNormal is squashed to exactly these bounds, so samples always respect them.
-        hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
-        scale_lb: lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing.
-        controller: ``None`` (the paper's actor: an MLP of ``observation``), or a module writing ``pp_action``
-            (``PurePursuit``, ``NaiveWaypointController``): the actor then runs it first and centres its
-            distribution on that command (``ControllerPriorNet``). The controller becomes part of the actor, so
-            SACLoss recomputes ``pp_action`` on ``next`` states too, and the policy chain is
-            ``make_policy(actor, None, blend)``.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``observation`` | (required) | - | the observation size, or a spec whose last dim is it (a Composite such as ``env.observation_spec`` is searched for its ``"observation"`` entry). |
+    | ``action_spec`` | (required) | - | a ``Bounded`` spec for (v m/s, omega rad/s) (or a Composite holding ``"action"``); the TanhNormal is squashed to exactly these bounds, so samples always respect them. |
+    | ``hidden`` | (256, 256, 256) | - | hidden layer widths; the paper's three layers of 256 ReLU units. |
+    | ``scale_lb`` | 0.1 | - | lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing. |
+    | ``controller`` | None | - | ``None`` (the paper's actor: an MLP of ``observation``), or a module writing ``pp_action`` (``PurePursuit``, ``NaiveWaypointController``): the actor then runs it first and centres its distribution on that command (``ControllerPriorNet``). The controller becomes part of the actor, so SACLoss recomputes ``pp_action`` on ``next`` states too, and the policy chain is ``make_policy(actor, None, blend)``. |
 
     Returns:
         A ``ProbabilisticActor`` reading ``observation`` (plus the controller's inputs) and writing ``loc``,
@@ -175,9 +166,8 @@ def make_sac_actor(
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_spec = _bounded_action_spec(action_spec)
-    hidden = _check_hidden(hidden)
-    if scale_lb <= 0:
-        raise ValueError(f"scale_lb must be > 0, got {scale_lb}")
+    hidden = V.check_int_list("hidden", hidden, low=1)
+    V.check_float("scale_lb", scale_lb, 0, low_open=True)
     action_dim = action_spec.shape[-1]
     if controller is None:
         net = nn.Sequential(
@@ -222,18 +212,18 @@ def make_qvalue(
     ``SACLoss`` copies it into ``num_qvalue_nets`` (two, as in the paper) independently initialised,
     vmapped critics and keeps their target copies.
 
-    Args:
-        observation: the observation size or a spec (see ``make_sac_actor``).
-        action: the action size or the action spec (its last dim is used).
-        hidden: hidden layer widths; the paper's three layers of 256 ReLU units.
-        observe_controller: also read ``pp_action``, i.e. Q(observation, sac_action, pp_action). Use it with a
-            controller-prior actor (``make_sac_actor(controller=...)``), which writes ``pp_action`` on every
-            state SACLoss scores, ``next`` included: the critic then sees directly how far SAC's action is
-            from the controller's, instead of having to infer the controller's command from the observation.
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``observation`` | (required) | - | the observation size or a spec (see ``make_sac_actor``). |
+    | ``action`` | (required) | - | the action size or the action spec (its last dim is used). |
+    | ``hidden`` | (256, 256, 256) | - | hidden layer widths; the paper's three layers of 256 ReLU units. |
+    | ``observe_controller`` | False | - | also read ``pp_action``, i.e. Q(observation, sac_action, pp_action). Use it with a controller-prior actor (``make_sac_actor(controller=...)``), which writes ``pp_action`` on every state SACLoss scores, ``next`` included: the critic then sees directly how far SAC's action is from the controller's, instead of having to infer the controller's command from the observation. |
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_dim = _feature_dim(action, "action", "action")
-    hidden = _check_hidden(hidden)
+    hidden = V.check_int_list("hidden", hidden, low=1)
     in_keys = [OBSERVATION_KEY, SAC_ACTION_KEY] + ([CONTROLLER_ACTION_KEY] if observe_controller else [])
     return ValueOperator(
         MLP(in_features=obs_dim + action_dim * len(in_keys[1:]), out_features=1, num_cells=hidden,
@@ -258,32 +248,27 @@ def make_sac_loss(
 ) -> tuple[SACLoss, SoftUpdate]:
     """Build the SAC v2 loss (no V-network) trained on ``sac_action``, and its Polyak target updater.
 
-    Args:
-        actor: from ``make_sac_actor``.
-        qnet: from ``make_qvalue``; the loss holds two copies (the paper's twin critics, min of both in eq. 7).
-        action_spec: the action spec; used by ``target_entropy="auto"`` (= -action_dim).
-        gamma: discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)``
-            raises in TorchRL 0.14.
-        alpha_init: initial entropy temperature; alpha is learned (the paper's automatic tuning).
-        target_entropy: ``"auto"`` or a float.
-        loss_function: critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6).
-        tau: Polyak rate of the target critics (target <- (1 - tau) target + tau online).
-        vmap_critics: True (TorchRL's default): SACLoss runs the two critics as one ``torch.vmap``-ed ensemble
-            (batched matmuls); False: a plain loop over them (``SACLoss(deactivate_vmap=True)``). The same
-            maths; on one CPU thread the loop is faster because the batched matmul of the vmapped critics'
-            transposed weights runs at about a third of the speed of a plain matmul (benchmarks/sac_speed.py).
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``actor`` | (required) | - | from ``make_sac_actor``. |
+    | ``qnet`` | (required) | - | from ``make_qvalue``; the loss holds two copies (the paper's twin critics, min of both in eq. 7). |
+    | ``action_spec`` | (required) | - | the action spec; used by ``target_entropy="auto"`` (= -action_dim). |
+    | ``gamma`` | 0.99 | - | discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)`` raises in TorchRL 0.14. |
+    | ``alpha_init`` | 1.0 | - | initial entropy temperature; alpha is learned (the paper's automatic tuning). |
+    | ``target_entropy`` | "auto" | - | ``"auto"`` or a float. |
+    | ``loss_function`` | "l2" | - | critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6). |
+    | ``tau`` | 0.005 | - | Polyak rate of the target critics (target <- (1 - tau) target + tau online). |
+    | ``vmap_critics`` | True | - | True (TorchRL's default): SACLoss runs the two critics as one ``torch.vmap``-ed ensemble (batched matmuls); False: a plain loop over them (``SACLoss(deactivate_vmap=True)``). The same maths; on one CPU thread the loop is faster because the batched matmul of the vmapped critics' transposed weights runs at about a third of the speed of a plain matmul (benchmarks/sac_speed.py). |
 
     Returns:
         ``(loss, updater)``; call ``updater.step()`` after every optimiser step (``sac_update`` does).
     """
-    if not 0.0 < gamma <= 1.0:
-        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    if not 0.0 < tau <= 1.0:
-        raise ValueError(f"tau must be in (0, 1], got {tau}")
-    if alpha_init <= 0:
-        raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
-    if loss_function not in LOSS_FUNCTIONS:
-        raise ValueError(f"loss_function must be one of {LOSS_FUNCTIONS}, got {loss_function!r}")
+    V.check_float("gamma", gamma, 0, 1, low_open=True)
+    V.check_float("tau", tau, 0, 1, low_open=True)
+    V.check_float("alpha_init", alpha_init, 0, low_open=True)
+    V.check_choice("loss_function", loss_function, LOSS_FUNCTIONS)
     if not (target_entropy == "auto" or isinstance(target_entropy, (int, float))):
         raise ValueError(f"target_entropy must be 'auto' or a number, got {target_entropy!r}")
     loss = SACLoss(
@@ -313,10 +298,8 @@ def make_sac_optimizer(loss: SACLoss, lr: float = 3e-4, adam_impl: str = "for_lo
     benchmarks/sac_speed.py). The same Adam; the float rounding differs, so a run is not bit-identical to a
     "for_loop" run.
     """
-    if lr <= 0:
-        raise ValueError(f"lr must be > 0, got {lr}")
-    if adam_impl not in ADAM_IMPLS:
-        raise ValueError(f"adam_impl must be one of {tuple(ADAM_IMPLS)}, got {adam_impl!r}")
+    V.check_float("lr", lr, 0, low_open=True)
+    V.check_choice("adam_impl", adam_impl, tuple(ADAM_IMPLS))
     kw = {"lr": lr, **ADAM_IMPLS[adam_impl]}
     optimizers = [
         torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), **kw),
@@ -334,20 +317,19 @@ def make_replay_buffer(
 ) -> TensorDictReplayBuffer:
     """Uniform replay buffer of transitions (paper: 1M capacity, batches of 128).
 
-    Args:
-        size: capacity in transitions.
-        batch_size: transitions per ``sample()``.
-        scratch_dir: if given, a ``LazyMemmapStorage`` backed by files there (1M transitions need not fit in
-            RAM; files are sparse until written). ``existsok=True`` so a re-run with the same directory does
-            not fail. ``None`` keeps everything in memory (``LazyTensorStorage``, fastest to sample).
+    Parameters:
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``size`` | 1000000 | - | capacity in transitions. |
+    | ``batch_size`` | 128 | - | transitions per ``sample()``. |
+    | ``scratch_dir`` | None | - | if given, a ``LazyMemmapStorage`` backed by files there (1M transitions need not fit in RAM; files are sparse until written). ``existsok=True`` so a re-run with the same directory does not fail. ``None`` keeps everything in memory (``LazyTensorStorage``, fastest to sample). |
 
     Extend it with ``data.reshape(-1).select(*loss.in_keys)``: only the keys the loss reads are worth 1M
     copies. ``sample()`` returns a TensorDict of ``[batch_size]`` with an extra ``index`` entry.
     """
-    if size <= 0:
-        raise ValueError(f"size must be > 0, got {size}")
-    if batch_size <= 0:
-        raise ValueError(f"batch_size must be > 0, got {batch_size}")
+    V.check_int("size", size, low=1)
+    V.check_int("batch_size", batch_size, low=1)
     if scratch_dir is None:
         storage = LazyTensorStorage(size)
     else:
@@ -371,8 +353,8 @@ def sac_update(
     ``train_actor=False`` backpropagates the critic loss only, so the actor and alpha keep their values (Adam
     skips parameters without a gradient): the recipe's critic warm-up (``optim.actor_delay_frames``). Why:
     Adam moves every parameter by about lr per step whatever the gradient's size, so an actor following the
-    action-gradient of a critic that has seen a few hundred transitions drifts fast, e.g. a controller-prior
-    actor's speed went from Pure Pursuit's 0.8 m/s to -0.2 m/s in 400 updates.
+    action-gradient of a critic that has seen a few hundred transitions drifts fast (an example in
+    ``artifacts/SAC_RESULTS.md``, "Why the critic warm-up").
 
     ``amp_dtype`` (e.g. ``torch.bfloat16``): run the loss forward under ``torch.autocast`` with that dtype, so
     the matmuls run in it (bfloat16 uses the CPU's AMX/AVX-512-BF16 units where it has them) while parameters,

@@ -8,15 +8,16 @@ import cv2
 import numpy as np
 import torch
 
+from tr_forest import validation as V
+
 __all__ = ["DEFAULT_RANGES", "HSVSegmenter", "tune_hsv_range"]
 
 HSVRange = tuple[tuple[int, int, int], tuple[int, int, int]]
 
 # Tuned by `python recipes/tune_hsv.py data/trailseg --frames 300` (`tune_hsv_range` on 300 frames of the
 # training split, map seeds 0-15 of A, B and C, rendered by `recipes/make_dataset.py splits.train=[0,16]
-# splits.val=[5000,4]` with the lighting layer); H in OpenCV units (0-179). IoU on the held-out test split
-# (seeds 100000-100009): A 0.611, B 0.787, C 0.662, pooled 0.696 (before shade, wet soil, litter and exposure
-# changes it was 0.901: colour alone no longer finds the trail).
+# splits.val=[5000,4]` with the lighting layer); H in OpenCV units (0-179). Its IoU on the held-out test split is
+# in artifacts/hsv/tuning.json and the README: with the lighting layer, colour alone no longer finds the trail.
 DEFAULT_RANGES: tuple[HSVRange, ...] = (((0, 59, 25), (27, 158, 255)),)
 
 
@@ -28,18 +29,16 @@ class HSVSegmenter:
     that do not reach the bottom of the image (the robot stands on the trail, so the trail it follows enters the
     image from the bottom; colour look-alikes floating in the scene do not).
 
-    Parameters (default, unit: effect):
+    Parameters:
 
-    * ``ranges`` (brown dirt, see ``DEFAULT_RANGES``): sequence of ``((h_lo, s_lo, v_lo), (h_hi, s_hi, v_hi))`` in
-      OpenCV HSV units (H 0-179, S and V 0-255), bounds inclusive. Several ranges are OR-ed (e.g. dirt and gravel).
-    * ``blur_px`` (3 px): Gaussian blur kernel before thresholding; 0 or 1 disables.
-    * ``open_px`` (3 px) / ``close_px`` (7 px): elliptical kernel diameters of the opening (removes specks) and
-      closing (fills holes, bridges thin occluders); 0 or 1 disables.
-    * ``min_area_frac`` (0.002 of the image): smaller components are dropped.
-    * ``anchor_rows_frac`` (0.35 of the image height): keep only components with pixels in this bottom band;
-      None keeps all.
-    * ``full_confidence_area_frac`` (0.05 of the image): kept area at which the area factor of the confidence
-      saturates.
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``ranges`` | brown dirt, see ``DEFAULT_RANGES`` | OpenCV HSV | sequence of ``((h_lo, s_lo, v_lo), (h_hi, s_hi, v_hi))`` in OpenCV HSV units (H 0-179, S and V 0-255), bounds inclusive. Several ranges are OR-ed (e.g. dirt and gravel). |
+    | ``blur_px`` | 3 | px | Gaussian blur kernel before thresholding; 0 or 1 disables. |
+    | ``open_px`` / ``close_px`` | 3 / 7 | px | elliptical kernel diameters of the opening (removes specks) and closing (fills holes, bridges thin occluders); 0 or 1 disables. |
+    | ``min_area_frac`` | 0.002 | of the image | smaller components are dropped. |
+    | ``anchor_rows_frac`` | 0.35 | of the image height | keep only components with pixels in this bottom band; None keeps all. |
+    | ``full_confidence_area_frac`` | 0.05 | of the image | kept area at which the area factor of the confidence saturates. |
 
     Confidence, in [0, 1]: ``min(1, kept / (full_confidence_area_frac * H * W)) * kept / in_range`` — enough trail,
     and most of the colour response in the kept trail rather than scattered over the scene. 0 when nothing is kept.
@@ -60,14 +59,11 @@ class HSVSegmenter:
     ):
         self.ranges = _check_ranges(ranges)
         for name, value in (("blur_px", blur_px), ("open_px", open_px), ("close_px", close_px)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-        if not 0.0 <= min_area_frac < 1.0:
-            raise ValueError(f"min_area_frac must be within [0, 1), got {min_area_frac!r}")
-        if anchor_rows_frac is not None and not 0.0 < anchor_rows_frac <= 1.0:
-            raise ValueError(f"anchor_rows_frac must be None or within (0, 1], got {anchor_rows_frac!r}")
-        if not 0.0 < full_confidence_area_frac <= 1.0:
-            raise ValueError(f"full_confidence_area_frac must be within (0, 1], got {full_confidence_area_frac!r}")
+            V.check_int(name, value, low=0)
+        V.check_float("min_area_frac", min_area_frac, 0, 1, high_open=True)
+        if anchor_rows_frac is not None:
+            V.check_float("anchor_rows_frac", anchor_rows_frac, 0, 1, low_open=True)
+        V.check_float("full_confidence_area_frac", full_confidence_area_frac, 0, 1, low_open=True)
         # Gaussian kernels must be odd
         self.blur_px = int(blur_px) | 1 if blur_px > 1 else 0
         self.open_kernel = _ellipse(int(open_px))
