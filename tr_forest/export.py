@@ -196,14 +196,21 @@ class OnnxMaskRCNNSegmenter:
     """``MaskRCNNSegmenter`` from an exported ``MaskRCNNCore`` (a :class:`~tr_forest.segmenters.Segmenter`, so
     ``TrailSegmentation`` takes it): the same thresholds and morphology, with onnxruntime instead of torch.
 
-    ``score_threshold`` (0.5), ``mask_threshold`` (0.5), ``morph_kernel_px`` (3): as ``MaskRCNNSegmenter``.
-    ``threads`` (1): onnxruntime intra-op threads. Frames must have the size the file was exported for."""
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``model`` | – | – | the exported ``segmenter_<H>x<W>.onnx`` (``recipes/export_policy.py``); frames must have its size |
+    | ``score_threshold`` | 0.5 | – | as ``MaskRCNNSegmenter`` |
+    | ``mask_threshold`` | 0.5 | – | as ``MaskRCNNSegmenter`` |
+    | ``morph_kernel_px`` | 3 | px | as ``MaskRCNNSegmenter`` |
+    | ``threads`` | 1 | – | onnxruntime intra-op threads |
+
+    ``model`` is named as ``MaskRCNNSegmenter``'s, so ``perception.onnx`` is a block of keyword arguments."""
 
     input_key = "pixels"
 
-    def __init__(self, path: str | os.PathLike, score_threshold: float = 0.5, mask_threshold: float = 0.5,
+    def __init__(self, model: str | os.PathLike, score_threshold: float = 0.5, mask_threshold: float = 0.5,
                  morph_kernel_px: int = 3, threads: int = 1):
-        self.session = _session(path, threads)
+        self.session = _session(model, threads)
         shape = self.session.get_inputs()[0].shape
         self.image_hw = (int(shape[0]), int(shape[1]))
         self.score_threshold, self.mask_threshold = float(score_threshold), float(mask_threshold)

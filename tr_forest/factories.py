@@ -76,10 +76,10 @@ def make_segmenter(perception_cfg: Mapping):
     if name == "onnx":
         from tr_forest.export import OnnxMaskRCNNSegmenter
 
-        kw = dict(cfg.get("onnx", {}))
+        kw = cfg.get("onnx", {})
         if "model" not in kw:
             raise ValueError("perception.onnx.model must name an exported segmenter (recipes/export_policy.py)")
-        return OnnxMaskRCNNSegmenter(kw.pop("model"), **kw)
+        return OnnxMaskRCNNSegmenter(**kw)
     raise ValueError(f"perception.segmenter must be 'gt', 'hsv', 'maskrcnn' or 'onnx', got {name!r}")
 
 
