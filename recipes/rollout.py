@@ -11,7 +11,6 @@ blend; a top-down inset with the robot's path). With ``logger.backend=wandb`` th
 videos and trajectory plots also go to wandb (offline by default).
 """
 
-import warnings
 from pathlib import Path
 
 import hydra
@@ -22,43 +21,22 @@ from omegaconf import DictConfig, OmegaConf
 from tr_forest import factories as F
 from tr_forest import validation as V
 from tr_forest.evaluation import evaluate, records_to_json
-from tr_forest.io import (
-    check_run_dir,
-    dumps_json,
-    load_json_or_none,
-    prepare_run_dir,
-    save_json,
-)
+from tr_forest.io import check_run_dir, dumps_json, prepare_run_dir, save_json
 from tr_forest.media import episode_video, log_image, log_video
+from tr_forest.trained_policy import POLICY_BLOCKS, build_policy, with_training_config
 from tr_forest.viz import trajectory_figure
 
 
-def sac_has_no_say(cfg) -> bool:
-    return not F.policy_is_trained(cfg) or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
-
-
-# The blocks that shape the policy a checkpoint was trained with; rollout takes them from the run's config.yaml.
-POLICY_BLOCKS = ("policy", "network", "controller", "blend")
-
-
-def with_training_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
-    """``cfg`` with the policy blocks of the training run beside ``checkpoint`` (its ``config.yaml``, written by
-    train_sac.py), then this command line's overrides on top: a checkpoint rolls out as it was trained (same
-    network, controller prior, blend) unless the user says otherwise, e.g. ``blend.lambda_static=0.3``."""
+def with_run_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
+    """``cfg`` with the policy blocks of the training run beside ``checkpoint`` (its ``config.yaml``), then this
+    command line's overrides on top (``tr_forest.trained_policy.with_training_config``); unchanged when the
+    checkpoint has no ``config.yaml`` beside it."""
     trained_file = Path(checkpoint).parent / "config.yaml"
     if not trained_file.is_file():
         return cfg
-    trained = OmegaConf.load(trained_file)
-    if "network" in trained and "controller_prior" not in trained.network:
-        trained.network.controller_prior = False  # runs from before the key existed used the paper's actor
-    if "blend" in trained and "clip_to_action_spec" in trained.blend:
-        # runs from before the key was deleted: the blend of two in-bounds commands never needed the clip
-        trained.blend.pop("clip_to_action_spec")
-    merged = OmegaConf.merge(cfg, {k: trained[k] for k in POLICY_BLOCKS if k in trained})
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("+", "~"))]
-    merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(overrides))
     print(f"policy blocks {POLICY_BLOCKS} from {trained_file}, command-line overrides on top")
-    return merged
+    return with_training_config(cfg, trained_file, overrides)
 
 
 def validate_rollout_config(cfg) -> None:
@@ -81,26 +59,14 @@ def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     if cfg.rollout.checkpoint:
-        cfg = with_training_config(cfg, hydra.utils.to_absolute_path(cfg.rollout.checkpoint))
+        cfg = with_run_config(cfg, hydra.utils.to_absolute_path(cfg.rollout.checkpoint))
     r = cfg.rollout
     seeds = list(range(r.map_seeds_first, r.map_seeds_first + r.episodes))
     env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map_seeds": seeds, "seed_mode": "cycle"}
     env = F.make_env(env_cfg, cfg.perception, cfg.reward)
     env.set_seed(cfg.seed)
-    actor, policy = F.make_policy_parts(cfg, env)
-    policy(env.fake_tensordict())
-    notes = []
-    if r.checkpoint:
-        ckpt = Path(hydra.utils.to_absolute_path(r.checkpoint))
-        state = F.load_checkpoint(ckpt)
-        actor.load_state_dict(state.get("actor", state) if isinstance(state, dict) else state)
-        trained = load_json_or_none(ckpt.parent / "history.json")
-        if trained is not None and trained.get("actor_trained") is False:
-            notes.append(f"{ckpt} holds an untrained actor (its run's history.json: actor_trained=false)")
-            warnings.warn(notes[-1], stacklevel=1)
-    elif not sac_has_no_say(cfg):
-        raise ValueError("rollout.checkpoint is required when SAC drives (policy.name=sac and blend lambda > 0); "
-                         "for Pure Pursuit alone pass blend.mode=static blend.lambda_static=0.0")
+    ckpt = Path(hydra.utils.to_absolute_path(r.checkpoint)) if r.checkpoint else None
+    _, policy, notes = build_policy(cfg, env, ckpt, what="rollout.checkpoint")
 
     prepare_run_dir(out, overwrite=cfg.rollout.get("overwrite", False), what="rollout.out_dir")
     fps = round(1.0 / env.base_env.control_dt_s)

@@ -9,7 +9,15 @@ Definitions (the paper's, made exact):
   the true route centerline (the simulator's truth; the paper's "predicted trail centerline" would score a
   segmenter against itself);
 * **collisions per episode**: new contacts with obstacles (each onset counts once), averaged over episodes;
-* **reward per episode**: the undiscounted sum of ``reward`` (whatever reward transform the env carries).
+* **reward per episode**: the undiscounted sum of ``reward`` (whatever reward transform the env carries);
+* **SPL** (beyond the paper): S · ℓ / max(ℓ, p) per episode, ℓ the true route's arc length from the start to the
+  goal (``World.goal_s - World.start_s``), p the path driven (from the start pose, ``nav_metrics.path_length``);
+* **time score** (beyond the paper, BARN style): S · (ℓ / v_ref) / clip(t, 2 ℓ / v_ref, 8 ℓ / v_ref) per episode,
+  t the episode's duration, with the reference speed ``v_ref_mps`` the caller states.
+
+:func:`summarize` gives each rate with its Wilson interval and each per-episode metric as mean and (population)
+standard deviation over the episodes; the lateral deviation's mean is pooled over steps, its std is that of the
+per-episode means.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tr_forest.envs.forest_env import STATUS_GOAL, STATUS_NAMES, base_env
+from tr_forest.nav_metrics import barn_time_score, path_length, spl, wilson_interval
 
 
 def is_success(status, collision_count):
@@ -40,8 +49,23 @@ class EpisodeRecord:
     reward: float
     mean_abs_lateral_m: float
     success: bool
-    trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y
-    abs_lateral_m: np.ndarray = field(repr=False)  # (T,) |lateral offset| per step, for the pooled mean
+    route_length_m: float  # ℓ: the true route from the start to the goal
+    path_length_m: float  # p: the path driven, from the start pose
+    trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y after each step
+
+    @property
+    def spl(self) -> float:
+        return spl(self.success, self.route_length_m, self.path_length_m)
+
+    def time_score(self, v_ref_mps: float) -> float:
+        return barn_time_score(self.success, self.route_length_m, self.duration_s, v_ref_mps)
+
+    @classmethod
+    def from_json(cls, d: dict) -> EpisodeRecord:
+        """The record of one of :func:`records_to_json`'s dicts (its trajectory, if it kept one)."""
+        names = [f for f in cls.__dataclass_fields__ if f != "trajectory"]
+        xy = np.asarray(d.get("trajectory_xy", np.zeros((0, 2))), dtype=np.float64).reshape(-1, 2)
+        return cls(**{f: d[f] for f in names}, trajectory=xy)
 
 
 def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecord, TensorDictBase]:
@@ -54,6 +78,8 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
     collisions = int(priv["collision_count"][-1].item())
     steps = td.shape[-1]
     lateral = priv["lateral_offset"].abs().squeeze(-1)
+    xy = priv["pose"][:, :2].numpy().copy()
+    start_xy = td["privileged", "pose"][:1, :2].numpy()
     record = EpisodeRecord(
         map_seed=int(priv["map_seed"][-1].item()),
         status=STATUS_NAMES[status],
@@ -63,28 +89,56 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
         reward=float(nxt["reward"].sum().item()),
         mean_abs_lateral_m=float(lateral.mean().item()),
         success=bool(is_success(status, collisions)),
-        trajectory=priv["pose"][:, :2].numpy().copy(),
-        abs_lateral_m=lateral.numpy().copy(),
+        route_length_m=float(base.world.goal_s - base.world.start_s),
+        path_length_m=path_length(np.concatenate([start_xy, xy])),
+        trajectory=xy,
     )
     return record, td
 
 
-def summarize(records: list[EpisodeRecord]) -> dict:
+def _mean_std(values) -> tuple[float, float]:
+    """Mean and population std; NaN, NaN for no values (JSON writes null: there is nothing to average)."""
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    return float(np.mean(values)), float(np.std(values))
+
+
+def summarize(records: list[EpisodeRecord], v_ref_mps: float | None = None, confidence: float = 0.95) -> dict:
+    """The metrics of the module docstring over ``records``. ``success_interval`` is the Wilson interval at
+    ``confidence``; ``time_score`` is there only with a reference speed ``v_ref_mps``."""
     n = len(records)
     if n == 0:
         raise ValueError("summarize needs at least one episode record")
     succ = [r for r in records if r.success]
-    all_lat = np.concatenate([r.abs_lateral_m for r in records])
+    steps = np.array([r.steps for r in records], dtype=np.float64)
+    lateral = np.array([r.mean_abs_lateral_m for r in records])
     statuses = {name: sum(r.status == name for r in records) for name in STATUS_NAMES.values()}
-    return {
+    time_mean, time_std = _mean_std([r.duration_s for r in succ])
+    col_mean, col_std = _mean_std([r.collisions for r in records])
+    rew_mean, rew_std = _mean_std([r.reward for r in records])
+    spl_mean, spl_std = _mean_std([r.spl for r in records])
+    out = {
         "episodes": n,
+        "successes": len(succ),
         "success_rate": len(succ) / n,
-        "time_to_goal_s": float(np.mean([r.duration_s for r in succ])) if succ else float("nan"),
-        "lateral_deviation_m": float(all_lat.mean()),
-        "collisions_per_episode": float(np.mean([r.collisions for r in records])),
-        "reward_per_episode": float(np.mean([r.reward for r in records])),
+        "success_interval": list(wilson_interval(len(succ), n, confidence)),
+        "confidence": confidence,
+        "time_to_goal_s": time_mean,
+        "time_to_goal_std_s": time_std,
+        "lateral_deviation_m": float((lateral * steps).sum() / steps.sum()),  # the mean over all steps
+        "lateral_deviation_std_m": float(np.std(lateral)),
+        "collisions_per_episode": col_mean,
+        "collisions_std": col_std,
+        "reward_per_episode": rew_mean,
+        "reward_std": rew_std,
+        "spl": spl_mean,
+        "spl_std": spl_std,
         "status_counts": {k: v for k, v in statuses.items() if v},
     }
+    if v_ref_mps is not None:
+        out["time_score"], out["time_score_std"] = _mean_std([r.time_score(v_ref_mps) for r in records])
+        out["v_ref_mps"] = float(v_ref_mps)
+    return out
 
 
 @torch.no_grad()
@@ -121,11 +175,18 @@ def evaluate(env, policy, episodes: int, deterministic: bool = True, *, progress
     return summarize(records), records
 
 
-def records_to_json(records: list[EpisodeRecord]) -> list[dict]:
+def records_to_json(records: list[EpisodeRecord], v_ref_mps: float | None = None,
+                    trajectories: bool = False) -> list[dict]:
+    """Plain dicts of ``records`` with their SPL (and time score with ``v_ref_mps``); the per-step arrays are
+    left out, except the trajectory as ``trajectory_xy`` (mm rounded) with ``trajectories``."""
     out = []
     for r in records:
         d = asdict(r)
-        d.pop("trajectory")
-        d.pop("abs_lateral_m")
+        xy = d.pop("trajectory")
+        d["spl"] = r.spl
+        if v_ref_mps is not None:
+            d["time_score"] = r.time_score(v_ref_mps)
+        if trajectories:
+            d["trajectory_xy"] = np.round(xy.astype(np.float64), 3).tolist()
         out.append(d)
     return out

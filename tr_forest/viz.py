@@ -53,6 +53,13 @@ def draw_map(ax, world, trajectories=None) -> None:
     ax.legend(loc="best", fontsize=7)
 
 
+def mask_overlay(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The camera image (H, W, 3) uint8 as floats in [0, 1], with the trail ``mask`` (H, W) tinted magenta."""
+    overlay = rgb.astype(float) / 255
+    overlay[mask] = 0.45 * overlay[mask] + 0.55 * np.array([1.0, 0.1, 0.8])
+    return overlay
+
+
 def preview_figure(env, td, path: str) -> None:
     """One PNG: top-down map, camera image, ground-truth mask over it, LiDAR scan.
 
@@ -89,9 +96,7 @@ def preview_figure(env, td, path: str) -> None:
     ax_cam.imshow(rgb)
     ax_cam.set_title("camera")
     ax_cam.axis("off")
-    overlay = rgb.astype(float) / 255
-    overlay[mask] = 0.45 * overlay[mask] + 0.55 * np.array([1.0, 0.1, 0.8])
-    ax_mask.imshow(overlay)
+    ax_mask.imshow(mask_overlay(rgb, mask))
     ax_mask.set_title("ground-truth trail mask")
     ax_mask.axis("off")
     ax_lidar.plot(np.r_[env.lidar_angles_rad, env.lidar_angles_rad[:1]],

@@ -1,0 +1,104 @@
+# python recipes/evaluate.py [evaluate.rows=[pure_pursuit,oracle]] [evaluate.maps=[A,B,C]] [evaluate.episodes=30]
+# Every row of the paper's tables on the same held-out worlds. Everything of train_sac.yaml applies to every row
+# (a command-line override such as perception.segmenter=gt or env.max_episode_s=20 reaches all of them); a row
+# adds its own overrides (row_specs below), and a row with a checkpoint or config_from first takes the policy
+# blocks (evaluate.trained_blocks) of that training run's config.yaml. Precedence, last wins: this file and
+# train_sac.yaml, the training run's policy blocks, the row's overrides, the command line.
+defaults:
+  - train_sac
+  - _self_
+
+evaluate:
+  # names of row_specs to run, in this order
+  rows: [full_system, no_sac, no_maskrcnn, no_pure_pursuit, oracle, pure_pursuit, sac_alone, gap_follower, image_steering]
+  maps: [A, B, C]           # map families; each row drives every map
+  episodes: 30              # episodes per row and map
+  world_seed_first: 400000  # held-out worlds: episode i of every map and row drives world world_seed_first + i
+                            # (training draws from [0, 10000); 100000+, 200000+ and 300000+ are other evaluations')
+  workers: 2                # spawned processes running episodes (one torch thread each); results never depend on it
+  deterministic: true       # the actor's tanh(loc), not a sample
+  # BARN time score's reference speed, m/s: twice the robot's speed command limit (env.v_limits_mps[1] = 1.2),
+  # so the score's cap of 0.5 (t <= 2 l / v_ref) means the whole route at the speed limit. With v_ref = 1.2 the
+  # cap is an average of 0.6 m/s, which Pure Pursuit at its 0.8 m/s cruise already beats: every success would
+  # score 0.5 and the score would only repeat the success rate.
+  v_ref_mps: 2.4
+  confidence: 0.95          # of the Wilson interval of every success rate
+  out_dir: results/eval     # <row>_<map>.json per row and map, and summary.csv over every row file there
+  overwrite: false          # an existing <row>_<map>.json of a selected row and map is refused; true replaces it
+  full_system_dir: artifacts/full_system  # the full system's run (actor.pt, config.yaml); rows derived from it follow
+  trained_blocks: [policy, network, controller, blend]  # blocks a row takes from its training run's config.yaml
+
+# The rows. Per row: doc (what it is), checkpoint (actor weights, or null), config_from (a training run's
+# config.yaml whose policy blocks the row starts from; null: the checkpoint's own, or none) and overrides
+# (train_sac.yaml keys). A checkpoint or config_from that does not exist is an error naming the row.
+# The segmenter is stated in each row: rows whose policy never reads the mask (oracle, gap follower, image
+# steering) use the free ground truth so they do not pay for Mask R-CNN frames nobody looks at.
+row_specs:
+  full_system:
+    doc: "The full system: Mask R-CNN -> centerline -> SAC blended with Pure Pursuit, trained on all three maps"
+    checkpoint: ${evaluate.full_system_dir}/actor.pt
+    config_from: null
+    overrides: [perception.segmenter=maskrcnn]
+  no_sac:
+    doc: >-
+      Without SAC: the rule-based policy in the actor's place, with the full system's controller and blend
+      (nothing trained)
+    checkpoint: null
+    config_from: ${evaluate.full_system_dir}/config.yaml
+    overrides: [policy.name=rule_based, perception.segmenter=maskrcnn]
+  no_maskrcnn:
+    doc: "Without Mask R-CNN: SAC retrained with HSV colour-threshold segmentation, evaluated with it"
+    checkpoint: artifacts/no_maskrcnn/actor.pt
+    config_from: null
+    overrides: [perception.segmenter=hsv]
+  no_pure_pursuit:
+    doc: "Without Pure Pursuit: SAC retrained with the naive waypoint controller in the chain"
+    checkpoint: artifacts/no_pure_pursuit/actor.pt
+    config_from: null
+    overrides: [perception.segmenter=maskrcnn, controller.name=naive_waypoint]
+  oracle:
+    doc: "Oracle: the privileged planner around the true obstacles (upper bound; reads no camera)"
+    checkpoint: null
+    config_from: null
+    overrides: [policy.name=oracle, perception.segmenter=gt]
+  pure_pursuit:
+    doc: "Pure Pursuit alone (lambda = 0): the full system's controller on the Mask R-CNN centerline, no SAC"
+    checkpoint: null
+    config_from: ${evaluate.full_system_dir}/config.yaml
+    overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=maskrcnn]
+  sac_alone:
+    doc: >-
+      SAC alone (lambda = 1): the full system's own trained policy, reused (not retrained), with a static
+      blend at lambda 1; with the residual actor that is SAC's command centred on Pure Pursuit's
+    checkpoint: ${evaluate.full_system_dir}/actor.pt
+    config_from: null
+    overrides: [blend.mode=static, blend.lambda_static=1.0, perception.segmenter=maskrcnn]
+  gap_follower:
+    doc: "LiDAR-only reactive gap follower (no camera)"
+    checkpoint: null
+    config_from: null
+    overrides: [policy.name=gap_follower, perception.segmenter=gt]
+  image_steering:
+    doc: >-
+      Image-classification steering in the style of Giusti et al. 2016: a small CNN on the camera frame
+      classifies left / straight / right
+    checkpoint: null
+    config_from: null
+    overrides: [policy.name=image_steering, perception.segmenter=gt]
+
+logger:
+  backend: ""               # evaluations write JSON and CSV only
+
+hydra:
+  help:                 # what --help prints above and below the resolved config
+    header: |-
+      recipes/evaluate.py: run the rows of the paper's tables on the same held-out worlds of every map, in
+      parallel; writes <row>_<map>.json and summary.csv. Every key is commented in configs/evaluate.yaml
+      (evaluate and row_specs blocks) and configs/train_sac.yaml (the rest).
+    footer: |-
+      Examples:
+        python recipes/evaluate.py evaluate.rows=[pure_pursuit,oracle] evaluate.maps=[A,B,C] evaluate.episodes=30
+        python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>
+      Hydra's own options: --hydra-help
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder

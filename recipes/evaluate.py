@@ -1,0 +1,157 @@
+"""Evaluate the rows of the paper's tables (the full system, its ablations, the baselines) on the same held-out
+worlds of every map, episodes in parallel over spawned workers.
+
+    python recipes/evaluate.py                                              # every row, Maps A-C, 30 episodes
+    python recipes/evaluate.py evaluate.rows=[pure_pursuit,oracle] evaluate.maps=[A,B,C] evaluate.episodes=30
+    python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>
+
+A row is a name in ``row_specs`` of ``configs/evaluate.yaml``: train_sac.yaml overrides, and optionally a
+checkpoint whose run's ``config.yaml`` gives the policy blocks (``tr_forest.trained_policy``, as rollout.py).
+Episode i of every map drives world ``evaluate.world_seed_first + i`` with a start and noise seeded from (map, i,
+seed) alone (``tr_forest.eval_runs``), so every row meets the same worlds and ``evaluate.workers`` changes only
+the wall time. Writes ``<row>_<map>.json`` (summary, per-episode records with trajectories, resolved config,
+command, versions, hardware) and ``summary.csv`` under ``evaluate.out_dir``; ``recipes/report.py`` reads them.
+"""
+
+import re
+import shlex
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from tr_forest import validation as V
+from tr_forest.envs.forest_env import TRAIN_SEED_POOL
+from tr_forest.envs.maps import MAPS
+from tr_forest.eval_files import FORMAT, load_results, result_path, run_environment, write_summary_csv
+from tr_forest.eval_runs import check_rows, iter_results, make_tasks
+from tr_forest.evaluation import records_to_json, summarize
+from tr_forest.io import save_json
+from tr_forest.trained_policy import with_training_config
+
+EVAL_BLOCKS = ("evaluate", "row_specs")  # this recipe's own blocks: not part of a row's train_sac config
+
+
+def validate_evaluate_config(cfg) -> None:
+    e = cfg.evaluate
+    specs = cfg.row_specs
+    rows = list(e.rows)
+    if not rows or len(set(rows)) != len(rows):
+        raise ValueError(f"evaluate.rows must be a non-empty list of distinct row names, got {rows}")
+    for row in rows:
+        if row not in specs:
+            raise ValueError(f"evaluate.rows: unknown row {row!r}; allowed: {sorted(specs)} (row_specs)")
+        if not re.fullmatch(r"[A-Za-z0-9_]+", row):
+            raise ValueError(f"evaluate.rows: row name {row!r} must be letters, digits and _ (it names files)")
+    maps = list(e.maps)
+    if not maps or len(set(maps)) != len(maps) or any(m not in MAPS for m in maps):
+        raise ValueError(f"evaluate.maps must be a non-empty list of distinct map names from {sorted(MAPS)}, "
+                         f"got {maps}")
+    V.check_int("evaluate.episodes", e.episodes, low=1)
+    V.check_int("evaluate.world_seed_first", e.world_seed_first, low=TRAIN_SEED_POOL)  # never a training world
+    V.check_int("evaluate.workers", e.workers, low=1)
+    V.check_bool("evaluate.deterministic", e.deterministic)
+    V.check_bool("evaluate.overwrite", e.overwrite)
+    V.check_float("evaluate.v_ref_mps", e.v_ref_mps, 0.0, low_open=True)
+    V.check_float("evaluate.confidence", e.confidence, 0.0, 1.0, low_open=True, high_open=True)
+    V.check_int("seed", cfg.seed, low=0)
+    V.check_int("threads", cfg.threads, low=1)
+
+
+def command_line_overrides() -> list[str]:
+    """This command line's overrides of train_sac keys, re-applied over each row's own (the command line wins);
+    additions (+key) and deletions (~key) are already in the composed config."""
+    return [o for o in HydraConfig.get().overrides.task
+            if not o.startswith(("+", "~")) and o.split("=", 1)[0].split(".", 1)[0] not in EVAL_BLOCKS]
+
+
+def _row_file(row: str, what: str, value) -> Path | None:
+    if value is None:
+        return None
+    path = Path(hydra.utils.to_absolute_path(str(value)))
+    if not path.is_file():
+        raise FileNotFoundError(f"row {row}: {what} {path} does not exist (row_specs.{row}.{what} in "
+                                f"configs/evaluate.yaml; set it, or leave the row out of evaluate.rows)")
+    return path
+
+
+def row_config(cfg: DictConfig, row: str, cli: list[str]) -> dict:
+    """The row's train_sac config (plain, resolved), its checkpoint and the training config it started from."""
+    spec = cfg.row_specs[row]
+    checkpoint = _row_file(row, "checkpoint", spec.checkpoint)
+    config_from = _row_file(row, "config_from", spec.config_from)
+    if config_from is None and checkpoint is not None:
+        config_from = _row_file(row, "config_from", checkpoint.parent / "config.yaml")
+    overrides = [*spec.overrides, *cli]  # the command line last: it wins
+    if config_from is not None:
+        row_cfg = with_training_config(cfg, config_from, overrides, blocks=tuple(cfg.evaluate.trained_blocks))
+    else:
+        row_cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    plain = OmegaConf.to_container(row_cfg, resolve=True)
+    for block in EVAL_BLOCKS:
+        plain.pop(block, None)
+    return {"config": plain, "checkpoint": None if checkpoint is None else str(checkpoint),
+            "config_from": None if config_from is None else str(config_from),
+            "overrides": list(spec.overrides), "command_line_overrides": cli, "doc": spec.doc}
+
+
+def write_row_file(cell: list, spec: dict, path: Path, e, common: dict) -> None:
+    """The JSON of one row on one map (``tr_forest.eval_files``), and its summary line on stdout."""
+    records = [r.record for r in cell]
+    episodes = records_to_json(records, e.v_ref_mps, trajectories=True)
+    for d, r in zip(episodes, cell):
+        d.update(episode=r.task.episode, seed=r.task.seed, wall_s=r.wall_s, cpu_s=r.cpu_s)
+    row, m = cell[0].task.row, cell[0].task.map
+    doc = {"format": FORMAT, "row": row, "map": m, "doc": spec["doc"],
+           "summary": summarize(records, e.v_ref_mps, e.confidence), "episodes": episodes,
+           "world_seeds": [r.task.world_seed for r in cell], "episode_seeds": [r.task.seed for r in cell],
+           "checkpoint": spec["checkpoint"], "config_from": spec["config_from"], "overrides": spec["overrides"],
+           "command_line_overrides": spec["command_line_overrides"],
+           "notes": sorted({n for r in cell for n in r.notes}), "config": spec["config"], **common,
+           "workers": e.workers, "wall_s": sum(r.wall_s for r in cell), "cpu_s": sum(r.cpu_s for r in cell)}
+    save_json(doc, path, indent=None)
+    s = doc["summary"]
+    lo, hi = s["success_interval"]
+    tqdm.write(f"{row:>16} map {m}: success {s['successes']}/{s['episodes']} [{lo:.2f}, {hi:.2f}], collisions "
+          f"{s['collisions_per_episode']:.2f}/ep, lateral {s['lateral_deviation_m']:.3f} m, SPL {s['spl']:.3f}, "
+          f"{doc['wall_s'] / len(cell):.1f} s wall, {doc['cpu_s'] / len(cell):.1f} s CPU per episode")
+
+
+@hydra.main(config_path="../configs", config_name="evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    validate_evaluate_config(cfg)
+    e = cfg.evaluate
+    torch.set_num_threads(cfg.threads)
+    out = Path(hydra.utils.to_absolute_path(e.out_dir))
+    targets = {(row, m): result_path(out, row, m) for row in e.rows for m in e.maps}
+    existing = [str(p) for p in targets.values() if p.exists()]
+    if existing and not e.overwrite:
+        raise FileExistsError(f"evaluate.out_dir already holds results of the selected rows and maps: {existing}; "
+                              "pick another evaluate.out_dir, or replace them with evaluate.overwrite=true")
+    cli = command_line_overrides()
+    rows = {row: row_config(cfg, row, cli) for row in e.rows}  # every file is checked before any episode runs
+    tasks = make_tasks(list(e.rows), list(e.maps), e.episodes, e.world_seed_first, cfg.seed)
+    print(f"{len(tasks)} episodes: rows {list(e.rows)}, maps {list(e.maps)}, worlds {e.world_seed_first}.."
+          f"{e.world_seed_first + e.episodes - 1}, {e.workers} worker(s)")
+    row_configs = {k: {"config": v["config"], "checkpoint": v["checkpoint"]} for k, v in rows.items()}
+    check_rows(row_configs, e.maps[0])
+    common = {"evaluate": OmegaConf.to_container(e, resolve=True), "seed": cfg.seed,
+              "command": "python recipes/evaluate.py " + shlex.join(sys.argv[1:]), "environment": run_environment(),
+              "created_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+    cell = []
+    for res in iter_results(tasks, row_configs, workers=e.workers, deterministic=e.deterministic, progress=True):
+        cell.append(res)
+        if len(cell) == e.episodes:  # tasks come by row, then map: a row and map is done, write it now
+            write_row_file(cell, rows[res.task.row], targets[(res.task.row, res.task.map)], e, common)
+            cell = []
+    write_summary_csv(load_results(out), out / "summary.csv")
+    print(f"wrote {len(targets)} row files and summary.csv to {out}")
+
+
+if __name__ == "__main__":
+    main()

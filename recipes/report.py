@@ -1,0 +1,64 @@
+"""Write the evaluation report (``results/REPORT.md``) from the row files of ``recipes/evaluate.py``.
+
+    python recipes/report.py
+    python recipes/report.py report.eval_dir=runs/main/eval report.out=runs/main/REPORT.md report.print=[table1]
+
+The claims of the paper with a verdict each (agree / disagree / cannot tell, on Wilson intervals), Tables 1-4,
+the trajectory, training-curve and segmentation figures, and the commands, seeds, versions and hardware of the
+row files (``tr_forest.report``, ``tr_forest.report_figures``). Rows or maps not evaluated are reported missing.
+"""
+
+import shlex
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from tr_forest.eval_files import load_results
+from tr_forest.io import save_text
+from tr_forest.report import build_report
+from tr_forest.report_figures import segmentation_examples, training_curves, trajectory_figures
+
+TABLES = ("table1", "table2", "table3", "table4", "claims")
+
+
+@hydra.main(config_path="../configs", config_name="report", version_base=None)
+def main(cfg: DictConfig) -> None:
+    r = OmegaConf.to_container(cfg.report, resolve=True)
+    unknown = [t for t in r["print"] if t not in TABLES]
+    if unknown:
+        raise ValueError(f"report.print: unknown tables {unknown}; allowed: {list(TABLES)}")
+    eval_dir = Path(hydra.utils.to_absolute_path(r["eval_dir"]))
+    results = load_results(eval_dir) if eval_dir.is_dir() else {}
+    if not results:
+        raise FileNotFoundError(f"report.eval_dir={str(eval_dir)!r} holds no row files of recipes/evaluate.py")
+    for src in r["segmentation_iou"].values():
+        if "file" in src:
+            src["file"] = hydra.utils.to_absolute_path(src["file"])
+    out = Path(hydra.utils.to_absolute_path(r["out"]))
+    fig_dir = Path(hydra.utils.to_absolute_path(r["figures_dir"]))
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    known = list(r["labels"])
+    figures = {}
+    if r["figures"]["trajectories"]:
+        figures["trajectories"] = trajectory_figures(results, known, r["maps"], r["labels"], fig_dir)
+    if r["figures"]["training_curves"]:
+        figures["training_curves"] = training_curves(results, known, fig_dir, out.parent,
+                                                     OmegaConf.to_container(cfg.curve, resolve=True))
+    if r["figures"]["segmentation"]:
+        seed = min(doc["episodes"][0]["map_seed"] for doc in results.values())
+        path = fig_dir / "segmentation_examples.png"
+        perception = OmegaConf.to_container(cfg.perception, resolve=True)
+        ious = segmentation_examples(perception, r["figures"]["segmentation"], r["maps"], seed, path)
+        figures["segmentation"] = (path, ious)
+    command = "python recipes/report.py " + shlex.join(sys.argv[1:])
+    report = build_report(results, r, out, command, figures)
+    save_text(report["markdown"], out)
+    for name in r["print"]:
+        print(report[name], end="\n\n")
+    print(f"wrote {out} from {len(results)} row files of {eval_dir}")
+
+
+if __name__ == "__main__":
+    main()
