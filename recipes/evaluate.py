@@ -70,6 +70,16 @@ def command_line_overrides() -> list[str]:
             if not o.startswith(("+", "~")) and o.split("=", 1)[0].split(".", 1)[0] not in EVAL_BLOCKS]
 
 
+def check_targets(out: Path, rows: list[str], maps: list[str], overwrite: bool) -> dict:
+    """The row file of each (row, map); existing ones are refused unless ``overwrite``."""
+    targets = {(row, m): result_path(out, row, m) for row in rows for m in maps}
+    existing = [str(p) for p in targets.values() if p.exists()]
+    if existing and not overwrite:
+        raise FileExistsError(f"evaluate.out_dir already holds results of the selected rows and maps: {existing}; "
+                              "pick another evaluate.out_dir, or replace them with evaluate.overwrite=true")
+    return targets
+
+
 def _row_file(row: str, what: str, value) -> Path | None:
     if value is None:
         return None
@@ -128,11 +138,7 @@ def main(cfg: DictConfig) -> None:
     e = cfg.evaluate
     torch.set_num_threads(cfg.threads)
     out = Path(hydra.utils.to_absolute_path(e.out_dir))
-    targets = {(row, m): result_path(out, row, m) for row in e.rows for m in e.maps}
-    existing = [str(p) for p in targets.values() if p.exists()]
-    if existing and not e.overwrite:
-        raise FileExistsError(f"evaluate.out_dir already holds results of the selected rows and maps: {existing}; "
-                              "pick another evaluate.out_dir, or replace them with evaluate.overwrite=true")
+    targets = check_targets(out, list(e.rows), list(e.maps), e.overwrite)
     cli = command_line_overrides()
     rows = {row: row_config(cfg, row, cli) for row in e.rows}  # every file is checked before any episode runs
     tasks = make_tasks(list(e.rows), list(e.maps), e.episodes, e.world_seed_first, cfg.seed)
