@@ -86,7 +86,8 @@ def _row_file(row: str, what: str, value) -> Path | None:
     path = Path(hydra.utils.to_absolute_path(str(value)))
     if not path.is_file():
         raise FileNotFoundError(f"row {row}: {what} {path} does not exist (row_specs.{row}.{what} in "
-                                f"configs/evaluate.yaml; set it, or leave the row out of evaluate.rows)")
+                                "configs/evaluate.yaml; the full system's rows follow evaluate.full_system_dir): "
+                                "pass the right path, or leave the row out of evaluate.rows")
     return path
 
 

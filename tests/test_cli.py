@@ -38,7 +38,8 @@ def test_every_argparse_option_of_the_scripts_has_help():
                 assert any(k.arg == "help" for k in node.keywords), f"{path.name}:{node.lineno} has no help="
 
 
-@pytest.mark.parametrize("recipe", ["train_sac", "rollout", "make_dataset", "train_segmenter", "eval_segmenter"])
+@pytest.mark.parametrize("recipe", ["train_sac", "rollout", "make_dataset", "train_segmenter", "eval_segmenter",
+                                    "evaluate", "report"])
 def test_recipe_help_header_points_to_the_commented_config(recipe):
     """``python recipes/<recipe>.py --help`` prints ``hydra.help.header`` above the resolved config."""
     from pathlib import Path

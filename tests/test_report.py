@@ -23,7 +23,9 @@ FIXTURE = {
     **{("no_maskrcnn", m): (28, "hsv") for m in "ABC"},  # 84/90: the intervals overlap
     **{("gap_follower", m): (k, "gt") for m, k in {"A": 20, "B": 30, "C": 10}.items()},
     **{("pure_pursuit", m): (27, "maskrcnn") for m in "AB"},  # no Map C: no "all maps" figure
+    **{("sac_alone", m): (25, "maskrcnn") for m in "ABC"},  # the full system's policy at lambda 1
 }
+SHARE_THE_CHECKPOINT = ("full_system", "sac_alone")
 
 
 def row_file(row, m, successes, segmenter, n=30, checkpoint=None):
@@ -67,7 +69,7 @@ def fixture_dir(tmp_path):
                                                   "episode_reward": [float(i) for i in range(60)],
                                                   "converged_at_frames": 4200}))
     for (row, m), (k, seg) in FIXTURE.items():
-        doc = row_file(row, m, k, seg, checkpoint=str(run / "actor.pt") if row == "full_system" else None)
+        doc = row_file(row, m, k, seg, checkpoint=str(run / "actor.pt") if row in SHARE_THE_CHECKPOINT else None)
         (tmp_path / "eval").mkdir(exist_ok=True)
         (tmp_path / "eval" / f"{row}_{m}.json").write_text(json.dumps(doc))
     (tmp_path / "iou").mkdir()
@@ -90,7 +92,7 @@ def lines_of(table: str) -> dict:
 
 
 def test_interval_verdicts():
-    s = lambda lo, hi: {"success_interval": [lo, hi]}  # noqa: E731
+    s = lambda lo, hi: {"success_interval": [lo, hi]}
     assert beats(s(0.8, 0.95), s(0.5, 0.7)) == AGREE
     assert beats(s(0.5, 0.7), s(0.8, 0.95)) == DISAGREE
     assert beats(s(0.6, 0.85), s(0.5, 0.7)) == CANNOT_TELL
@@ -139,6 +141,8 @@ def test_tables_and_verdicts_of_the_fixture(fixture_dir):
     assert "**without Pure Pursuit** (`no_pure_pursuit`): missing (not evaluated)" in md
     assert "python recipes/evaluate.py evaluate.rows=[full_system]" in md and "Test CPU, 2 cores" in md
     assert "worlds 400000..400029" in md
+    sac_alone = next(line for line in md.splitlines() if line.startswith("- **SAC alone**"))
+    assert "the same trained policy as full_system (reused, not retrained)" in sac_alone
 
 
 def test_a_disagreeing_ablation_makes_the_every_ablation_claim_disagree(fixture_dir):
@@ -166,5 +170,5 @@ def test_report_recipe_writes_the_report_and_its_figures(fixture_dir):
         assert (out / f"figures/trajectories_map{m}.png").stat().st_size > 10_000
         assert f"![map {m}](figures/trajectories_map{m}.png)" in md
     assert (out / "figures/training_full_system.png").is_file()  # plotted from the run's history.json
-    assert "converged at 4200 frames" in md and "figures/segmentation_examples.png" in md
+    assert "(rows full_system, sac_alone): converged at 4200 frames" in md and "figures/segmentation_examples.png" in md
     assert "hsv" in md.split("Fig. 4")[1].split("\n")[0]

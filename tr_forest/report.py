@@ -25,6 +25,19 @@ AGREE, DISAGREE, CANNOT_TELL = "agree", "disagree", "cannot tell"
 MISSING = "missing"
 
 
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def shown_path(path) -> str:
+    """A path as the report shows it: relative to the repository when inside it (the committed report names
+    ``artifacts/...``, not one machine's checkout)."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(p)
+
+
 # ------------------------------------------------------------------------------------------------- numbers
 def row_summaries(results: dict, row: str, maps) -> dict:
     """The row's summary per map of ``maps`` (missing maps left out) and over them all (``ALL_MAPS``, only when
@@ -295,6 +308,10 @@ def _reproduction(results: dict, cfg: Mapping) -> list[str]:
 
 def _rows_section(results: dict, cfg: Mapping) -> list[str]:
     lines = ["## The rows", ""]
+    by_checkpoint: dict[str, list[str]] = {}
+    for (row, _), doc in sorted(results.items()):
+        if doc["checkpoint"] and row not in by_checkpoint.get(doc["checkpoint"], []):
+            by_checkpoint.setdefault(doc["checkpoint"], []).append(row)
     for row, label in cfg["labels"].items():
         docs = [results[(row, m)] for m in cfg["maps"] if (row, m) in results]
         if not docs:
@@ -307,10 +324,13 @@ def _rows_section(results: dict, cfg: Mapping) -> list[str]:
                  f"maps {', '.join(maps_done)}" + (f" ({MISSING}: {', '.join(absent)})" if absent else ""),
                  f"overrides `{' '.join(d['overrides'] + d.get('command_line_overrides', []))}`"]
         if d["checkpoint"]:
-            parts.append(f"checkpoint `{d['checkpoint']}`")
+            parts.append(f"checkpoint `{shown_path(d['checkpoint'])}`")
+            shared = [r for r in by_checkpoint[d["checkpoint"]] if r != row]
+            if shared:
+                parts.append(f"the same trained policy as {', '.join(shared)} (reused, not retrained)")
         own_config = d["checkpoint"] and Path(d["config_from"] or "").parent == Path(d["checkpoint"]).parent
         if d["config_from"] and not own_config:
-            parts.append(f"policy blocks from `{d['config_from']}`")
+            parts.append(f"policy blocks from `{shown_path(d['config_from'])}`")
         notes = sorted({n for doc in docs for n in doc.get("notes", [])})
         if notes:
             parts.append("notes: " + "; ".join(notes))
@@ -361,7 +381,7 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
     for rows, image, converged, run_dir in figures.get("training_curves", []):
         conv = f"converged at {converged} frames" if converged is not None else "no convergence point recorded"
         shown = f"![training curve of {run_dir.name}]({image})" if image else "(no training curve or history.json)"
-        md += [f"Fig. 6, training of `{run_dir}` (rows {', '.join(rows)}): {conv}.", "", shown, ""]
+        md += [f"Fig. 6, training of `{shown_path(run_dir)}` (rows {', '.join(rows)}): {conv}.", "", shown, ""]
     seg = figures.get("segmentation")
     if seg:
         path, ious = seg
