@@ -93,10 +93,11 @@ def test_episode_seeds_depend_on_map_episode_and_seed_only():
 
 
 def evaluate(tmp_path, name, check=True, **overrides):
-    """The recipe on short ground-truth episodes with the stand-in full system; ``overrides`` as key=value."""
+    """The recipe on short ground-truth episodes with the stand-in full system; ``overrides`` as key=value (None:
+    leave the key out)."""
     args = {"perception.segmenter": "gt", "env.max_episode_s": 1.5, "evaluate.full_system_dir": STAND_IN,
             "evaluate.out_dir": tmp_path / name, "hydra.run.dir": tmp_path / f"hydra_{name}", **overrides}
-    cmd = [sys.executable, str(ROOT / "recipes/evaluate.py"), *(f"{k}={v}" for k, v in args.items())]
+    cmd = [sys.executable, str(ROOT / "recipes/evaluate.py"), *(f"{k}={v}" for k, v in args.items() if v is not None)]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900, check=False)
     if check:
         assert proc.returncode == 0, proc.stderr[-3000:]
@@ -211,3 +212,27 @@ def test_cheap_rows_reach_the_goal_on_a_short_route(tmp_path):
         s = doc["summary"]
         assert s["successes"] == 2 and s["spl"] > 0.9 and 0 < s["time_score"] <= 0.5, row
         assert all(7.0 < e["route_length_m"] < 9.0 for e in doc["episodes"])
+
+
+@pytest.mark.slow
+def test_every_row_with_weights_runs_one_episode_per_map(tmp_path):
+    """The rows with their own segmenters (Mask R-CNN, HSV), the stand-in weights for the retrained ablations,
+    and the baselines once their policies exist."""
+    from tr_forest.factories import compose_config
+
+    rows = ["full_system", "no_sac", "no_maskrcnn", "no_pure_pursuit", "oracle", "pure_pursuit", "sac_alone"]
+    policy = compose_config("train_sac").policy
+    rows += [name for name in ("gap_follower", "image_steering") if name in policy]
+    evaluate(tmp_path, "all", **{"perception.segmenter": None, "env.max_episode_s": 3.0,
+                                 "evaluate.rows": f"[{','.join(rows)}]", "evaluate.maps": "[A,B,C]",
+                                 "evaluate.episodes": 1, "evaluate.workers": 2,
+                                 "row_specs.no_maskrcnn.checkpoint": STAND_IN / "actor.pt",
+                                 "row_specs.no_pure_pursuit.checkpoint": STAND_IN / "actor.pt"})
+    for row in rows:
+        for m in "ABC":
+            doc = json.loads((tmp_path / "all" / f"{row}_{m}.json").read_text())
+            assert doc["summary"]["episodes"] == 1 and doc["episodes"][0]["path_length_m"] > 0.5, (row, m)
+    config = lambda row: json.loads((tmp_path / "all" / f"{row}_A.json").read_text())["config"]
+    assert config("no_pure_pursuit")["controller"]["name"] == "naive_waypoint"
+    assert config("no_maskrcnn")["perception"]["segmenter"] == "hsv"
+    assert config("full_system")["perception"]["segmenter"] == "maskrcnn"

@@ -123,7 +123,10 @@ def check_rows(row_configs: dict, map_name: str) -> None:
     runner = EpisodeRunner(row_configs)
     try:
         for row in row_configs:
-            runner._build(row, map_name, world_seed=0)
+            try:
+                runner._build(row, map_name, world_seed=0)
+            except Exception as err:
+                raise RuntimeError(f"row {row} cannot be built: {err}") from err
     finally:
         runner.close()
 
