@@ -43,6 +43,8 @@ report:
     success: 0.9
     collisions_per_episode: 0.1
     lateral_deviation_m: 0.2
+    beats_on_map: B         # ... and on this map it beats these rows outside the intervals
+    beats_rows: [pure_pursuit, no_sac]
   figures:
     trajectories: true      # Fig. 5: every row's path on the first world of each map
     training_curves: true   # Fig. 6: training_curve.png of each row's checkpoint directory (or from history.json)

@@ -141,6 +141,9 @@ def test_tables_and_verdicts_of_the_fixture(fixture_dir):
     assert "**without Pure Pursuit** (`no_pure_pursuit`): missing (not evaluated)" in md
     assert "python recipes/evaluate.py evaluate.rows=[full_system]" in md and "Test CPU, 2 cores" in md
     assert "worlds 400000..400029" in md
+    assert ("Map B, full system beats Pure Pursuit alone outside the intervals (96.7 % [83.3, 99.4] vs 90.0 % "
+            "[74.4, 96.5]): not met (cannot tell (intervals overlap))") in md
+    assert "Map B, full system beats without SAC outside the intervals" in md and "): met (agree)." in md
     sac_alone = next(line for line in md.splitlines() if line.startswith("- **SAC alone**"))
     assert "the same trained policy as full_system (reused, not retrained)" in sac_alone
 

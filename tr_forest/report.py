@@ -197,6 +197,22 @@ def target_checks(results: dict, cfg: Mapping) -> list[list[str]]:
     return lines
 
 
+def target_beats(results: dict, cfg: Mapping) -> list[str]:
+    """The issue's target "on map ``beats_on_map`` the full system beats each of ``beats_rows`` outside the
+    intervals", one sentence per row."""
+    t, full_row = cfg["targets"], cfg["claims"]["full_row"]
+    m = t["beats_on_map"]
+    full = row_summaries(results, full_row, [m]).get(m)
+    out = []
+    for row in t["beats_rows"]:
+        other = row_summaries(results, row, [m]).get(m)
+        v = beats(full, other)
+        text = _why(v, None if full else f"{full_row} on map {m}", None if other else f"{row} on map {m}")
+        out.append(f"Map {m}, {cfg['labels'][full_row]} beats {cfg['labels'][row]} outside the intervals "
+                   f"({_rate(full)} vs {_rate(other)}): {'met' if v == AGREE else 'not met'} ({text}).")
+    return out
+
+
 # ------------------------------------------------------------------------------------------------- tables
 def table1(results: dict, cfg: Mapping) -> str:
     """The full system per map and over all maps."""
@@ -366,6 +382,7 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
           f"{cfg['targets']['lateral_deviation_m']} m, on each map:"), "",
           markdown_table(["map", "success", "collisions / episode", "lateral deviation"],
                          target_checks(results, cfg)),
+          "", *(f"- {line}" for line in target_beats(results, cfg)),
           "", f"## Table 1: {full_label} per map", "", tables["table1"], "",
           "## Table 2: ablations", "", tables["table2"], "",
           "## Table 3: comparisons, success per map", "", tables["table3"], "",
