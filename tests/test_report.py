@@ -67,7 +67,8 @@ def fixture_dir(tmp_path):
     run.mkdir(parents=True)
     (run / "history.json").write_text(json.dumps({"frames": list(range(100, 6100, 100)),
                                                   "episode_reward": [float(i) for i in range(60)],
-                                                  "converged_at_frames": 4200}))
+                                                  "converged_at_frames": 4200,
+                                                  "frames_to_90pct_success": {"A": 3000, "B": None}}))
     for (row, m), (k, seg) in FIXTURE.items():
         doc = row_file(row, m, k, seg, checkpoint=str(run / "actor.pt") if row in SHARE_THE_CHECKPOINT else None)
         (tmp_path / "eval").mkdir(exist_ok=True)
@@ -173,5 +174,6 @@ def test_report_recipe_writes_the_report_and_its_figures(fixture_dir):
         assert (out / f"figures/trajectories_map{m}.png").stat().st_size > 10_000
         assert f"![map {m}](figures/trajectories_map{m}.png)" in md
     assert (out / "figures/training_full_system.png").is_file()  # plotted from the run's history.json
-    assert "(rows full_system, sac_alone): converged at 4200 frames" in md and "figures/segmentation_examples.png" in md
+    assert ("(rows full_system, sac_alone): converged at 4200 frames; frames to 90 % success: A 3000, "
+            "B not reached") in md and "figures/segmentation_examples.png" in md
     assert "hsv" in md.split("Fig. 4")[1].split("\n")[0]

@@ -395,8 +395,11 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
     for m, path, seed, drawn in figures.get("trajectories", []):
         md += [f"Fig. 5, map {m}: every row on world {seed} ({', '.join(drawn)}).", "",
                f"![map {m}]({rel(path)})", ""]
-    for rows, image, converged, run_dir in figures.get("training_curves", []):
+    for rows, image, converged, run_dir, to_90 in figures.get("training_curves", []):
         conv = f"converged at {converged} frames" if converged is not None else "no convergence point recorded"
+        if isinstance(to_90, Mapping):
+            conv += "; frames to 90 % success: " + ", ".join(f"{k} {v if v is not None else 'not reached'}"
+                                                             for k, v in to_90.items())
         shown = f"![training curve of {run_dir.name}]({image})" if image else "(no training curve or history.json)"
         md += [f"Fig. 6, training of `{shown_path(run_dir)}` (rows {', '.join(rows)}): {conv}.", "", shown, ""]
     seg = figures.get("segmentation")

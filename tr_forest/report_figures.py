@@ -56,8 +56,8 @@ def trajectory_figures(results: dict, rows: list[str], maps: list[str], labels: 
 
 def training_curves(results: dict, rows: list[str], fig_dir: Path, report_dir: Path, curve_cfg: dict) -> list:
     """Per checkpoint directory of ``rows``: its ``training_curve.png`` (linked), or one plotted from its
-    ``history.json``; and the convergence frame the run recorded. Returns ``[(rows, image or None, converged
-    at frames or None, directory)]``."""
+    ``history.json``; and the convergence frame and frames to 90 % success the run recorded. Returns ``[(rows,
+    image or None, converged at frames or None, directory, frames to 90 % success by map or None)]``."""
     from tr_forest.curves import plot_training_curve
 
     by_dir: dict[Path, list[str]] = {}
@@ -78,7 +78,8 @@ def training_curves(results: dict, rows: list[str], fig_dir: Path, report_dir: P
                 plot_training_curve(history["frames"], history["episode_reward"], str(image), **curve_cfg,
                                     title=f"{', '.join(run_rows)}: {run_dir.name}")
         rel = None if image is None else Path(os.path.relpath(image, report_dir))
-        out.append((run_rows, rel, None if history is None else history.get("converged_at_frames"), run_dir))
+        history = history or {}
+        out.append((run_rows, rel, history.get("converged_at_frames"), run_dir, history.get("frames_to_90pct_success")))
     return out
 
 
