@@ -26,7 +26,7 @@ evaluate:
   out_dir: results/eval     # <row>_<map>.json per row and map, and summary.csv over every row file there
   overwrite: false          # an existing <row>_<map>.json of a selected row and map is refused; true replaces it
   full_system_dir: artifacts/full_system  # the full system's run (actor.pt, config.yaml); rows derived from it follow
-  trained_blocks: [policy, network, controller, blend]  # blocks a row takes from its training run's config.yaml
+  trained_blocks: [policy, network, controller, blend, perception]  # blocks a row takes from its training run's config.yaml
 
 # The rows. Per row: doc (what it is), checkpoint (actor weights, or null), config_from (a training run's
 # config.yaml whose policy blocks the row starts from; null: the checkpoint's own, or none) and overrides

@@ -20,8 +20,10 @@ from omegaconf import DictConfig, OmegaConf
 from tr_forest import factories as F
 from tr_forest.io import load_json_or_none
 
-# The blocks that shape the policy a checkpoint was trained with; they come from the run's config.yaml.
-POLICY_BLOCKS = ("policy", "network", "controller", "blend")
+# The blocks that shape the policy a checkpoint was trained with, and what it saw (segmenter, centerline,
+# carry-over, fork choice, features); they come from the run's config.yaml. The env block does not: where it
+# drives is the caller's choice (held-out worlds, one map).
+POLICY_BLOCKS = ("policy", "network", "controller", "blend", "perception")
 
 
 def sac_has_no_say(cfg) -> bool:
@@ -37,6 +39,11 @@ def _upgrade_old_keys(trained: DictConfig) -> None:
     if "blend" in trained and "clip_to_action_spec" in trained.blend:
         # runs from before the key was deleted: the blend of two in-bounds commands never needed the clip
         trained.blend.pop("clip_to_action_spec")
+    perception = trained.get("perception")
+    if perception is not None and isinstance(perception.get("carry_over"), bool):
+        # runs from before carry_over became a block of keyword arguments (true + carry_over_kwargs, or false)
+        kwargs = perception.pop("carry_over_kwargs", None) or {}
+        perception.carry_over = OmegaConf.create(dict(kwargs)) if perception.carry_over else None
 
 
 def with_training_config(cfg: DictConfig, config_file: str | Path, overrides: Sequence[str] = (),
