@@ -165,9 +165,15 @@ def policy_is_trained(cfg) -> bool:
     return cfg.policy.name == "sac"
 
 
+POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "image_steering")
+
+
 def make_actor(cfg, env, controller=None):
-    """``policy.name``: "sac" (trained actor), "rule_based" (the "without SAC" ablation, nothing trained) or
-    "oracle" (`OraclePlanner`: privileged, plans around the true obstacles; the upper bound of every table).
+    """``policy.name``: "sac" (trained actor), "rule_based" (the "without SAC" ablation, nothing trained),
+    "oracle" (`OraclePlanner`: privileged, plans around the true obstacles; the upper bound of every table),
+    "gap_follower" (`GapFollower`: LiDAR and goal direction only) or "image_steering" (`ImageSteeringPolicy`:
+    a CNN classifies the camera frame as left / straight / right, Giusti et al. 2016). The last three drive alone
+    (``POLICIES_DRIVING_ALONE``); the env's LiDAR angles and action bounds are passed by this factory.
 
     With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
     distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
@@ -190,7 +196,26 @@ def make_actor(cfg, env, controller=None):
         base = base_env(env)
         kw = {"omega_limit_rps": float(base.action_high[1]), **_plain(cfg.policy.get("oracle", {}))}
         return OraclePlanner(base.map_spec, **kw)
-    raise ValueError(f"policy.name must be 'sac', 'rule_based' or 'oracle', got {name!r}")
+    if name == "gap_follower":
+        from tr_forest.modules import GapFollower
+
+        base = base_env(env)
+        return GapFollower(lidar_angles_rad=base.lidar_angles_rad.tolist(),
+                           max_linear_speed_mps=float(base.action_high[0]),
+                           max_angular_speed_radps=float(base.action_high[1]),
+                           **_plain(cfg.policy.get("gap_follower", {})))
+    if name == "image_steering":
+        from tr_forest.modules import ImageSteeringPolicy
+
+        base = base_env(env)
+        kw = _plain(cfg.policy.get("image_steering", {}))
+        if kw.get("checkpoint") is None:
+            raise ValueError("policy.image_steering.checkpoint must name a model (recipes/train_image_steering.py "
+                             "writes model.pt; artifacts/image_steering/model.pt is committed)")
+        return ImageSteeringPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
+                                                   omega_limit_rps=float(base.action_high[1]), **kw)
+    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower' or 'image_steering', "
+                     f"got {name!r}")
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
@@ -203,9 +228,9 @@ def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
 def make_policy_parts(cfg, env) -> tuple:
     """``(actor, policy)`` from the ``policy``, ``network``, ``controller`` and ``blend`` blocks: the actor is
     what SACLoss trains and checkpoints save, the policy is what collectors and evaluation run."""
-    if cfg.policy.name == "oracle":  # drives on its own: no controller, no blend
-        oracle = make_actor(cfg, env)
-        return oracle, oracle
+    if cfg.policy.name in POLICIES_DRIVING_ALONE:  # they write `action` themselves: no controller, no blend
+        policy = make_actor(cfg, env)
+        return policy, policy
     controller = make_controller(cfg.controller, env)
     actor = make_actor(cfg, env, controller)
     return actor, make_policy_chain(actor, controller, make_blend(cfg.blend))

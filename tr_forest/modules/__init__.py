@@ -2,7 +2,8 @@
 
 ``make_policy(actor, controller, blend)`` is what a collector runs. Each ablation swaps one element:
 ``RuleBasedPolicy`` for the actor ("without SAC"), ``NaiveWaypointController`` for ``PurePursuit``
-("without Pure Pursuit"); the SAC loss is only ever built on a real actor.
+("without Pure Pursuit"); the SAC loss is only ever built on a real actor. ``OraclePlanner``, ``GapFollower``
+(LiDAR only) and ``ImageSteeringPolicy`` (camera classifier) are the comparison rows: each drives alone.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
 from tr_forest.modules.baselines import NaiveWaypointController, RuleBasedPolicy
 from tr_forest.modules.blend import BLEND_MODES, ActionBlend
+from tr_forest.modules.gap_follower import GapFollower
+from tr_forest.modules.image_steering import ImageSteeringNet, ImageSteeringPolicy
 from tr_forest.modules.oracle import OraclePlanner
 from tr_forest.modules.pure_pursuit import INVALID_BEHAVIORS, PurePursuit, fallback_command, lookahead_point
 from tr_forest.modules.sac import (
@@ -64,6 +67,9 @@ __all__ = [
     "INVALID_BEHAVIORS",
     "ActionBlend",
     "ControllerPriorNet",
+    "GapFollower",
+    "ImageSteeringNet",
+    "ImageSteeringPolicy",
     "NaiveWaypointController",
     "OraclePlanner",
     "PurePursuit",
