@@ -17,7 +17,7 @@ right cameras, here a continuous yaw offset), the label is the bearing of the ro
 | parameter | default | unit | effect |
 |---|---|---|---|
 | ``input_hw`` | (60, 80) | px | frames are area-resized to this (rows, columns) before the first convolution |
-| ``channels`` | (16, 32, 64, 64) | – | output channels of the four 3x3 conv + batch-norm + ReLU blocks (the first has stride 2, the next two a 2x2 max-pool after them) |
+| ``channels`` | (8, 16, 32, 32) | – | output channels of the four 3x3 conv + batch-norm + ReLU blocks (the first has stride 2, the next two a 2x2 max-pool after them) |
 | ``pool_hw`` | (3, 4) | cells | adaptive average pool before the classifier: keeps where in the image the trail is |
 | ``hidden`` | 128 | – | width of the hidden fully connected layer |
 | ``dropout`` | 0.3 | – | dropout before the last layer (training only) |
@@ -58,7 +58,7 @@ LEFT, STRAIGHT, RIGHT = range(3)
 
 # ------------------------------------------------------------------------------------------------- the classifier
 class ImageSteeringNet(nn.Module):
-    def __init__(self, input_hw: Sequence[int] = (60, 80), channels: Sequence[int] = (16, 32, 64, 64),
+    def __init__(self, input_hw: Sequence[int] = (60, 80), channels: Sequence[int] = (8, 16, 32, 32),
                  pool_hw: Sequence[int] = (3, 4), hidden: int = 128, dropout: float = 0.3) -> None:
         super().__init__()
         if len(input_hw) != 2 or len(pool_hw) != 2:
