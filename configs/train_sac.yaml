@@ -174,6 +174,22 @@ collector:
   init_random_frames: 0
   num_workers: 1        # >1: MultiSyncCollector over spawned workers (each builds its own pybullet client, one env each)
   device: cpu           # device the collector writes batches to
+  # local: the collectors above, on this machine | ray: TorchRL's RayCollector over collector.ray.num_collectors
+  # Ray workers, each building its own env and perception chain (pip install -e '.[distributed]'; README,
+  # "Scaling out with Ray"); the learner stays here and extends its local replay buffer from their batches
+  backend: local
+  ray:                  # tr_forest.distributed.make_ray_collector (used with backend: ray only)
+    # null: start a private local cluster for this run (127.0.0.1 only, no dashboard), shut down at the end;
+    # a mapping: ray.init keyword arguments, e.g. {address: "ray://head:10001"} to join an existing cluster
+    ray_init_config: null
+    num_collectors: 2   # Ray workers (actors), one env each
+    remote_cpus: 1.0    # CPUs each worker reserves in Ray's scheduler (a reservation, not a core pinning)
+    remote_memory_gib: 2.0  # GiB of memory each worker reserves in Ray's scheduler
+    local_num_cpus: null  # logical CPUs of the local cluster; null: num_collectors * remote_cpus (rounded up)
+    # true: each batch is frames_per_batch split evenly over all workers (it must divide), workers wait for the
+    # learner: reproducible, and a resumed run continues exactly. false: each batch is one worker's
+    # frames_per_batch, the other workers keep collecting during the update (not bit-reproducible)
+    sync: false
 
 logger:
   backend: wandb        # wandb | csv | "" (none)
