@@ -4,7 +4,8 @@ Each Ray worker is an actor holding one TorchRL :class:`~torchrl.collectors.Coll
 env factory the recipe already has (``factories.env_factory``, a ``functools.partial`` of module-level
 functions, so cloudpickle ships it by reference) builds the pybullet client and the perception chain inside
 the worker. The policy is pickled to every worker once; after each update phase the recipe's
-``collector.update_policy_weights_()`` sends the learner's weights (TorchRL's ``RayWeightSyncScheme``). The
+``collector.update_policy_weights_()`` sends the learner's weights through Ray's object store (TorchRL's
+``RayWeightUpdater``; a worker applies them before its next batch, after the one it is collecting). The
 learner extends its own, local replay buffer from the yielded batches: TorchRL's Ray collectors reject an
 in-process buffer as ``replay_buffer=``, and the recipe keeps the same loop for both backends.
 
@@ -35,7 +36,8 @@ from collections.abc import Mapping
 
 import numpy as np
 import torch
-from torchrl.collectors import Collector
+from tensordict import TensorDict
+from torchrl.collectors import Collector, RayWeightUpdater
 from torchrl.collectors.distributed import RayCollector
 from torchrl.envs.utils import ExplorationType
 
@@ -79,6 +81,25 @@ class SeededRayCollector(RayCollector):
         ray.get([c.reset.remote() for c in self.remote_collectors])
 
 
+class ObjectStoreWeightUpdater(RayWeightUpdater):
+    """TorchRL's ``RayWeightUpdater``: the learner's policy weights go through Ray's object store, and each worker
+    applies them before its next batch (Ray runs an actor's calls in order). Used instead of ``RayCollector``'s
+    default ``RayWeightSyncScheme``, which opens a torch.distributed (gloo) group on the host's network address,
+    off loopback, and took from 23 s to minutes to connect here on a loaded box. It is made before the workers
+    exist and bound to them after (:meth:`bind`), and passes the weights as TorchRL 0.14 names the argument."""
+
+    def __init__(self, policy: torch.nn.Module):
+        super().__init__(policy_weights=TensorDict.from_module(policy).data, remote_collectors=[])
+
+    def bind(self, remote_collectors: list) -> None:
+        self.remote_collectors = remote_collectors
+        self._batches_since_weight_update = [0] * len(remote_collectors)
+
+    def _sync_weights_with_worker(self, worker_id: int, server_weights) -> None:
+        self.remote_collectors[worker_id].update_policy_weights_.remote(server_weights)
+        self._batches_since_weight_update[worker_id] = 0
+
+
 def ray_available() -> bool:
     try:
         import ray  # noqa: F401
@@ -93,8 +114,8 @@ def check_backend(collector_cfg: Mapping) -> str:
     if backend != "ray":
         return backend
     r = collector_cfg.get("ray")
-    if not isinstance(r, Mapping):
-        raise ValueError(f"collector.ray must be a mapping with keys {list(RAY_KEYS)} when collector.backend=ray, "
+    if not isinstance(r, Mapping):  # a config value, so ValueError as every config check (tr_forest.validation)
+        raise ValueError(f"collector.ray must be a mapping with keys {list(RAY_KEYS)} when collector.backend=ray, "  # noqa: TRY004
                          f"got {r!r}")
     unknown = sorted(set(r) - set(RAY_KEYS))
     if unknown:
@@ -144,8 +165,11 @@ def ray_init_kwargs(ray_cfg: Mapping) -> dict:
     num_cpus = ray_cfg["local_num_cpus"]
     if num_cpus is None:
         num_cpus = max(1, int(np.ceil(ray_cfg["num_collectors"] * ray_cfg["remote_cpus"])))
+    # worker_niceness: Ray renices its workers by +15 by default; the learner waits on their batches, so they keep
+    # the niceness of the process that started the cluster (at nice 19, behind the box's other nice-10 jobs,
+    # two workers took minutes for a few hundred frames here)
     return {"num_cpus": num_cpus, "include_dashboard": False, "_node_ip_address": "127.0.0.1",
-            "log_to_driver": True, "configure_logging": False}
+            "configure_logging": False, "_system_config": {"worker_niceness": 0}}
 
 
 def make_ray_collector(collector_cfg: Mapping, policy, make_train_env) -> SeededRayCollector:
@@ -157,11 +181,12 @@ def make_ray_collector(collector_cfg: Mapping, policy, make_train_env) -> Seeded
     if r["ray_init_config"] is None:
         keep_ray_on_loopback()
     remote = {"num_cpus": float(r["remote_cpus"]), "memory": int(r["remote_memory_gib"] * 1024**3)}
+    updater = ObjectStoreWeightUpdater(policy)
     collector = SeededRayCollector(
         [make_train_env] * r["num_collectors"], policy, collector_class=SeededCollector,
         frames_per_batch=collector_cfg["frames_per_batch"], total_frames=collector_cfg["total_frames"],
         init_random_frames=collector_cfg["init_random_frames"], exploration_type=ExplorationType.RANDOM,
         device=collector_cfg["device"], sync=r["sync"], num_collectors=r["num_collectors"],
-        ray_init_config=ray_init_kwargs(r), remote_configs=remote)
-    collector.update_policy_weights_()  # connects TorchRL's weight sync now, not at the first update phase
+        ray_init_config=ray_init_kwargs(r), remote_configs=remote, weight_updater=updater)
+    updater.bind(collector.remote_collectors)
     return collector
