@@ -3,10 +3,11 @@
 Each worker count runs recipes/train_sac.py's loop on a fresh local Ray cluster (loopback only): collect →
 extend the learner's replay buffer → ``utd_ratio × frames`` SAC updates → ``update_policy_weights_()``, on
 Map A with ground-truth segmentation (override with ``--set``). ``frames_per_s`` and ``updates_per_s`` are
-wall-clock over the loop, cluster and worker start-up excluded (``startup_s``); ``collect_s`` is the time the
-learner waited for a batch, ``update_s`` the updates plus the weight sync. ``--utd 0`` times collection alone.
-Worker CPU time is not this process's, so on a shared box only the wall-clock numbers are comparable; the
-1-minute load average before each run is recorded beside them.
+wall-clock from the first request to the last batch's updates: cluster and worker start-up (``startup_s``)
+and the end of an async run, where TorchRL waits for the batches still in flight (``tail_s``), are excluded.
+``collect_s`` is the time the learner waited for a batch, ``update_s`` the updates plus the weight sync;
+``--utd 0`` times collection alone. Worker CPU time is not this process's, so on a shared box only the
+wall-clock numbers are comparable; the 1-minute load average before each run is recorded beside them.
 
     python benchmarks/ray_speed.py [--workers 1 2] [--frames 2000] [--frames-per-batch 250] [--utd 1.0]
         [--sync] [--set key=value ...]
@@ -47,9 +48,9 @@ def run(workers: int, args) -> dict:
     while True:
         t = time.perf_counter()
         data = next(it, None)
-        collect += time.perf_counter() - t
         if data is None:
             break
+        collect += time.perf_counter() - t
         data = data.reshape(-1)
         frames += data.numel()
         t = time.perf_counter()
@@ -59,12 +60,14 @@ def run(workers: int, args) -> dict:
             updates += 1
         collector.update_policy_weights_()
         update += time.perf_counter() - t
-    wall = time.perf_counter() - t_loop
+        wall = time.perf_counter() - t_loop  # up to the last batch's updates: not the wait for in-flight batches
+    tail = time.perf_counter() - t_loop - wall
     collector.shutdown()
     env.close()
     return {"frames": frames, "updates": updates, "frames_per_s": round(frames / wall, 2),
             "updates_per_s": round(updates / wall, 2), "wall_s": round(wall, 1), "collect_s": round(collect, 1),
-            "update_s": round(update, 1), "startup_s": round(startup, 1), "load_avg_1min_before": round(load, 2)}
+            "update_s": round(update, 1), "startup_s": round(startup, 1),
+            "tail_s": round(tail, 1), "load_avg_1min_before": round(load, 2)}
 
 
 def main():

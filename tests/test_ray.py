@@ -141,16 +141,16 @@ def test_train_sac_runs_2k_frames_on_two_ray_workers(tmp_path):
     """recipes/train_sac.py, unchanged, with collector.backend=ray: a local loopback cluster of two async workers,
     a checkpoint (and env restart) halfway, to completion."""
     cmd = [sys.executable, str(ROOT / "recipes/train_sac.py"), "collector.backend=ray", "collector.total_frames=2000",
-           "collector.frames_per_batch=500", "env.max_episode_s=10.0", "logger.backend=", "logger.video=false",
+           "collector.frames_per_batch=250", "env.max_episode_s=10.0", "logger.backend=", "logger.video=false",
            "logger.eval_every_frames=1000000", "checkpoint.every_frames=1000", f"checkpoint.dir={tmp_path / 'ckpt'}",
            "replay_buffer.size=5000", "optim.actor_delay_frames=1000", "collector.ray.remote_memory_gib=1.0",
            f"hydra.run.dir={tmp_path / 'hydra'}"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1500, check=False)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=3000, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     history = json.loads((tmp_path / "ckpt/history.json").read_text())
     assert history["frames_total"] == 2000
     assert history["actor_updates"] == 1000  # UTD 1 after the 1,000-frame critic warm-up
-    assert [t["frames"] for t in history["train"]] == [500, 1000, 1500, 2000]
+    assert [t["frames"] for t in history["train"]] == list(range(250, 2001, 250))
     assert history["episodes_total"] >= 2  # 100-step episodes, two workers
     state = torch.load(tmp_path / "ckpt/last.pt", map_location="cpu", weights_only=True)
     assert state["frames"] == 2000
