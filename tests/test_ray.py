@@ -49,6 +49,7 @@ def test_yaml_defaults_are_local_and_name_every_ray_key():
     (["collector.num_workers=2"], "collector.ray.num_collectors"),
     (["collector.ray.sync=true", "collector.frames_per_batch=501"], "multiple of collector.ray.num_collectors=2"),
     (["collector.init_random_frames=100"], "collector.init_random_frames must be 0"),
+    (["+collector.mode=async"], "collector.mode='async' is for collector.backend=local"),
 ])
 def test_make_collector_rejects_bad_ray_config_before_building_anything(overrides, message):
     with pytest.raises(ValueError) as err:  # policy and env factory are never touched

@@ -36,6 +36,7 @@ from collections.abc import Mapping
 
 import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.collectors import Collector, RayWeightUpdater
 from torchrl.collectors.distributed import RayCollector
@@ -136,6 +137,9 @@ def check_backend(collector_cfg: Mapping) -> str:
     if collector_cfg.get("num_workers", 1) != 1:
         raise ValueError(f"collector.num_workers={collector_cfg['num_workers']} is for collector.backend=local; with "
                          "backend=ray set collector.ray.num_collectors (one env per Ray worker) and keep num_workers=1")
+    if collector_cfg.get("mode", "sync") != "sync":
+        raise ValueError(f"collector.mode={collector_cfg['mode']!r} is for collector.backend=local; with backend=ray "
+                         "keep mode=sync and choose with collector.ray.sync (false: the workers collect during updates)")
     fpb = collector_cfg["frames_per_batch"]
     if sync and fpb % n:
         raise ValueError(f"collector.frames_per_batch={fpb} must be a multiple of collector.ray.num_collectors={n} "
@@ -172,11 +176,16 @@ def ray_init_kwargs(ray_cfg: Mapping) -> dict:
             "configure_logging": False, "_system_config": {"worker_niceness": 0}}
 
 
-def make_ray_collector(collector_cfg: Mapping, policy, make_train_env) -> SeededRayCollector:
+def make_ray_collector(collector_cfg: Mapping, policy, make_train_env,
+                       total_frames: int | None = None) -> SeededRayCollector:
     """A :class:`SeededRayCollector` over ``collector.ray.num_collectors`` workers, each running a
     :class:`SeededCollector` over ``make_train_env()``; ``collector_cfg`` is the ``collector`` block (already
-    checked here by :func:`check_backend`)."""
+    checked here by :func:`check_backend`), for ``total_frames`` frames (default ``collector.total_frames``)."""
+    collector_cfg = OmegaConf.to_container(collector_cfg, resolve=True) if isinstance(
+        collector_cfg, DictConfig) else dict(collector_cfg)
     check_backend(collector_cfg)
+    if total_frames is not None:
+        collector_cfg["total_frames"] = total_frames
     r = collector_cfg["ray"]
     if r["ray_init_config"] is None:
         keep_ray_on_loopback()

@@ -264,7 +264,7 @@ def make_collector(cfg, policy, make_train_env) -> Collector | MultiSyncCollecto
     c = cfg.collector
     if c.get("backend", "local") != "local":  # collector.backend=ray: TorchRL's RayCollector (tr_forest.distributed)
         from tr_forest.distributed import make_ray_collector
-        return make_ray_collector(_plain(c), policy, make_train_env)
+        return make_ray_collector(c, policy, make_train_env)
     common = dict(frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
                   init_random_frames=c.init_random_frames, exploration_type=ExplorationType.RANDOM,
                   device=c.device)
