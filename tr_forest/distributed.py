@@ -179,8 +179,8 @@ def ray_init_kwargs(ray_cfg: Mapping) -> dict:
 def make_ray_collector(collector_cfg: Mapping, policy, make_train_env,
                        total_frames: int | None = None) -> SeededRayCollector:
     """A :class:`SeededRayCollector` over ``collector.ray.num_collectors`` workers, each running a
-    :class:`SeededCollector` over ``make_train_env()``; ``collector_cfg`` is the ``collector`` block (already
-    checked here by :func:`check_backend`), for ``total_frames`` frames (default ``collector.total_frames``)."""
+    :class:`SeededCollector` over ``make_train_env()``; ``collector_cfg`` is the ``collector`` block (a
+    DictConfig or a dict, checked by :func:`check_backend`), for ``total_frames`` frames (default ``collector.total_frames``)."""
     collector_cfg = OmegaConf.to_container(collector_cfg, resolve=True) if isinstance(
         collector_cfg, DictConfig) else dict(collector_cfg)
     check_backend(collector_cfg)
