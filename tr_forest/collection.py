@@ -33,6 +33,7 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 from torchrl.envs import ExplorationType
 
 from tr_forest import validation as V
+from tr_forest.distributed import make_ray_collector
 from tr_forest.seeding import rng_states, set_rng_states
 
 COLLECTOR_MODES = ("sync", "async")
@@ -79,6 +80,8 @@ def make_collector(cfg, policy, make_train_env, total_frames: int | None = None)
               "total_frames": c.total_frames if total_frames is None else total_frames,
               "init_random_frames": c.init_random_frames, "exploration_type": ExplorationType.RANDOM,
               "device": c.device}
+    if c.get("backend", "local") != "local":  # collector.backend=ray: TorchRL's RayCollector (tr_forest.distributed)
+        return make_ray_collector(c, policy, make_train_env, total_frames=common["total_frames"])
     if mode == "async":
         return StagedWeightsAsyncCollector([make_train_env] * c.num_workers, copy.deepcopy(policy),
                                            update_at_each_batch=True, **common)

@@ -19,7 +19,13 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 
 from tr_forest import validation as V
-from tr_forest.collection import TrainingBatches, make_collector, restart_envs  # noqa: F401 (the recipes' one import)
+from tr_forest.collection import (  # noqa: F401 (the recipes' one import)
+    COLLECTOR_MODES,
+    TrainingBatches,
+    make_collector,
+    restart_envs,
+)
+from tr_forest.distributed import check_backend
 from tr_forest.envs import ForestTrailEnv, base_env
 from tr_forest.io import load_torch, save_torch
 from tr_forest.modules import actor_runs_controller
@@ -322,7 +328,8 @@ def validate_run_config(cfg) -> None:
     V.check_int("collector.frames_per_batch", c.frames_per_batch, low=1)
     V.check_int("collector.init_random_frames", c.init_random_frames, low=0)
     V.check_int("collector.num_workers", c.num_workers, low=1)
-    V.check_choice("collector.mode", c.mode, ("sync", "async"))
+    V.check_choice("collector.mode", c.mode, COLLECTOR_MODES)
+    check_backend(_plain(c))  # collector.backend and its ray block
     o = cfg.optim
     V.check_int("optim.actor_delay_frames", o.actor_delay_frames, low=0)
     V.check_int("optim.batch_size", o.batch_size, low=1)
