@@ -25,6 +25,10 @@ evaluate:
   confidence: 0.95          # of the Wilson interval of every success rate
   out_dir: results/eval     # <row>_<map>.json per row and map, and summary.csv over every row file there
   overwrite: false          # an existing <row>_<map>.json of a selected row and map is refused; true replaces it
+  resume: false             # true: an existing <row>_<map>.json with fewer episodes is extended to `episodes`, running
+                            # only the missing ones (each episode depends only on map, index and seed, so the file
+                            # is the one a single longer run writes); it must come from the same row config,
+                            # checkpoint (compared by content), seed, worlds and determinism, else an error
   full_system_dir: artifacts/full_system  # the full system's run (actor.pt, config.yaml); rows derived from it follow
   trained_blocks: [policy, network, controller, blend, perception]  # blocks a row takes from its training run's config.yaml
 

@@ -201,6 +201,34 @@ def test_existing_results_are_refused_and_a_missing_checkpoint_names_its_row(one
             ev.validate_evaluate_config(bad)
 
 
+def test_resume_extends_a_row_file_to_the_records_of_one_longer_run(one_worker, tmp_path):
+    """A 1-episode file extended to 2 with evaluate.resume=true holds what a 2-episode run writes; a file made with
+    another config is refused, naming it and what differs."""
+    import shutil
+
+    (tmp_path / "resumed").mkdir()
+    shutil.copy(one_worker / "w1" / "oracle_A.json", tmp_path / "resumed" / "oracle_A.json")
+    one = dict(**{"evaluate.rows": "[oracle]", "evaluate.maps": "[A]", "evaluate.episodes": 2,
+                  "evaluate.workers": 1})
+    proc = evaluate(tmp_path, "resumed", **one, **{"evaluate.resume": "true"})
+    assert "1 episodes to run (1 kept from earlier row files)" in proc.stdout
+    evaluate(tmp_path, "fresh", **one)
+    resumed, fresh = (json.loads((tmp_path / d / "oracle_A.json").read_text()) for d in ("resumed", "fresh"))
+    first = json.loads((one_worker / "w1" / "oracle_A.json").read_text())
+    assert [strip_timing(e) for e in resumed["episodes"]] == [strip_timing(e) for e in fresh["episodes"]]
+    assert resumed["episodes"][0] == first["episodes"][0]  # kept as it was, timings included
+    assert resumed["episode_seeds"] == fresh["episode_seeds"] and len(set(fresh["episode_seeds"])) == 2
+    for key in ("success_rate", "reward_per_episode", "lateral_deviation_m", "spl", "success_interval"):
+        assert resumed["summary"][key] == pytest.approx(fresh["summary"][key]), key
+    assert resumed["extends"]["episodes"] == 1 and resumed["extends"]["command"] == first["command"]
+    proc = evaluate(tmp_path, "resumed", check=False, **{**one, "evaluate.resume": "true", "env.max_episode_s": 2.0,
+                                                         "evaluate.episodes": 3})
+    assert proc.returncode != 0 and "oracle_A.json was made with other ['config.env.max_episode_s']" in proc.stderr
+    proc = evaluate(tmp_path, "resumed", check=False, **{**one, "evaluate.resume": "true",
+                                                         "evaluate.overwrite": "true"})
+    assert proc.returncode != 0 and "evaluate.overwrite and evaluate.resume are both true" in proc.stderr
+
+
 @pytest.mark.slow
 def test_cheap_rows_reach_the_goal_on_a_short_route(tmp_path):
     """Full episodes on 8 m routes: the oracle and Pure Pursuit on ground truth succeed on Map A."""
