@@ -177,3 +177,20 @@ def test_report_recipe_writes_the_report_and_its_figures(fixture_dir):
     assert ("(rows full_system, sac_alone): converged at 4200 frames; frames to 90 % success: A 3000, "
             "B not reached") in md and "figures/segmentation_examples.png" in md
     assert "hsv" in md.split("Fig. 4")[1].split("\n")[0]
+
+
+def test_frames_to_90_is_computed_from_an_older_history_with_the_runs_maps(tmp_path):
+    """A history from before frames_to_90pct_success was recorded: per map, the frames at the end of the first
+    episode whose trailing 20-episode success rate reaches 90 %, with the maps of the run's config.yaml."""
+    from tr_forest.report_figures import frames_to_90
+
+    n = 60  # episodes alternate A, B; A succeeds from its 5th episode on, B never
+    index = [i % 2 for i in range(n)]
+    success = [bool(m == 0 and i >= 8) for i, m in enumerate(index)]
+    history = {"frames": [100 * (i + 1) for i in range(n)], "success": success, "map_index": index}
+    (tmp_path / "config.yaml").write_text("env:\n  map: AB\n")
+    # A drives episodes 0, 2, 4, ... and fails its first 4; A's window of 20 holds only 2 of those failures
+    # (18/20 = 90 %) from A's episode 21 on, which is episode 42, ending at 4300 frames
+    assert frames_to_90(history, tmp_path, window=20) == {"A": 4300, "B": None}
+    assert frames_to_90({**history, "frames_to_90pct_success": {"A": 1}}, tmp_path, 20) == {"A": 1}
+    assert frames_to_90(history, tmp_path / "nowhere", 20) is None

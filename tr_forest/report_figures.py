@@ -79,8 +79,31 @@ def training_curves(results: dict, rows: list[str], fig_dir: Path, report_dir: P
                                     title=f"{', '.join(run_rows)}: {run_dir.name}")
         rel = None if image is None else Path(os.path.relpath(image, report_dir))
         history = history or {}
-        out.append((run_rows, rel, history.get("converged_at_frames"), run_dir, history.get("frames_to_90pct_success")))
+        out.append((run_rows, rel, history.get("converged_at_frames"), run_dir,
+                    frames_to_90(history, run_dir, curve_cfg.get("ma_window", 20))))
     return out
+
+
+def frames_to_90(history: dict, run_dir: Path, window: int) -> dict | None:
+    """Frames to a 90 % trailing success rate per map, as the run recorded it, else computed from its per-episode
+    history (runs from before ``frames_to_90pct_success`` was recorded) with the maps of its ``config.yaml``;
+    None without either."""
+    from omegaconf import OmegaConf
+
+    from tr_forest.curves import frames_to_success_rate
+    from tr_forest.envs.forest_env import map_families
+
+    if history.get("frames_to_90pct_success") is not None:
+        return history["frames_to_90pct_success"]
+    config = run_dir / "config.yaml"
+    if not history.get("success") or not config.is_file():
+        return None
+    env_map = OmegaConf.load(config).env.map
+    names = [str(m) for m in map_families(env_map if isinstance(env_map, str) else OmegaConf.to_container(env_map))]
+    index = history.get("map_index")
+    return frames_to_success_rate(history["frames"], history["success"],
+                                  index if index and len(index) == len(history["success"]) else None,
+                                  target=0.9, window=window, map_names=names)
 
 
 def segmentation_examples(perception: dict, segmenters: list[str], maps: list[str], world_seed: int,
