@@ -194,3 +194,20 @@ def test_frames_to_90_is_computed_from_an_older_history_with_the_runs_maps(tmp_p
     assert frames_to_90(history, tmp_path, window=20) == {"A": 4300, "B": None}
     assert frames_to_90({**history, "frames_to_90pct_success": {"A": 1}}, tmp_path, 20) == {"A": 1}
     assert frames_to_90(history, tmp_path / "nowhere", 20) is None
+
+
+def test_an_extended_row_file_names_both_commands_and_both_code_revisions(fixture_dir):
+    """A row file that evaluate.resume extended: the report says which command ran which episodes, and lists the
+    code revision of each."""
+    path = fixture_dir / "eval" / "gap_follower_A.json"
+    doc = json.loads(path.read_text())
+    old_env = {**doc["environment"], "git_commit": "0ld0c0de"}
+    doc["extends"] = {"episodes": 10, "command": "python recipes/evaluate.py evaluate.episodes=10",
+                      "created_utc": "2026-12-15T05:24:34+00:00", "environment": old_env}
+    path.write_text(json.dumps(doc))
+    md = build_report(load_results(fixture_dir / "eval"), report_config(fixture_dir), fixture_dir / "REPORT.md",
+                      "python recipes/report.py")["markdown"]
+    n = len(doc["episodes"])
+    assert "gap_follower/A (episodes 0-9)" in md.split("python recipes/evaluate.py evaluate.episodes=10\n```\n")[1]
+    assert f"gap_follower/A (episodes 10-{n - 1})" in md
+    assert "- code 0ld0c0de;" in md and f"- code {doc['environment']['git_commit']};" in md

@@ -299,7 +299,13 @@ def _reproduction(results: dict, cfg: Mapping) -> list[str]:
     lines = ["## How the numbers were made", ""]
     commands: dict[str, list[str]] = {}
     for (row, m), doc in sorted(results.items()):
-        commands.setdefault(doc["command"], []).append(f"{row}/{m}")
+        earlier = doc.get("extends")  # a file extended by evaluate.resume: its first episodes came from another run
+        if earlier:
+            n, total = earlier["episodes"], len(doc["episodes"])
+            commands.setdefault(earlier["command"], []).append(f"{row}/{m} (episodes 0-{n - 1})")
+            commands.setdefault(doc["command"], []).append(f"{row}/{m} (episodes {n}-{total - 1})")
+        else:
+            commands.setdefault(doc["command"], []).append(f"{row}/{m}")
     lines.append("Commands (run from the repository root), with the row files each wrote:")
     lines.append("")
     for command, cells in commands.items():
@@ -311,7 +317,8 @@ def _reproduction(results: dict, cfg: Mapping) -> list[str]:
                      f"{first} + i, the same for every row); each episode's env, torch, numpy and Python seed is "
                      f"`SeedSequence([{seed}, i, *map name bytes])` (`tr_forest.eval_runs.episode_seed`), so "
                      "the results do not depend on the worker count.")
-    envs = {json.dumps(doc["environment"], sort_keys=True) for doc in results.values()}
+    envs = {json.dumps(d["environment"], sort_keys=True) for doc in results.values()
+            for d in (doc, doc.get("extends") or {}) if d.get("environment")}
     for env in sorted(envs):
         e = json.loads(env)
         versions = ", ".join(f"{k} {v}" for k, v in e["versions"].items())
