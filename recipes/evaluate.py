@@ -105,20 +105,23 @@ def _differing_keys(a, b, prefix: str) -> list[str]:
     return [] if a == b else [prefix]
 
 
-def earlier_results(path: Path, row: str, map_name: str, spec: dict, e, seed: int) -> list[EpisodeResult]:
+def earlier_results(path: Path, row: str, map_name: str, spec: dict, e,
+                    seed: int) -> tuple[list[EpisodeResult], dict | None]:
     """The episodes of an existing row file that ``evaluate.resume`` keeps: all of them, when the file was made
     with the same row config (but :data:`WRITE_ONLY_BLOCKS`), checkpoint (by content), seed, worlds and
-    determinism, so they are the first episodes of this run; [] without a file. Anything else is an error naming
-    the file and what differs."""
+    determinism, so they are the first episodes of this run, with the file's provenance (kept under ``extends``);
+    ([], None) without a file. Anything else is an error naming the file and what differs."""
     if not path.exists():
-        return []
+        return [], None
     doc = json.loads(path.read_text())
     episode_config = lambda c: {k: v for k, v in c.items() if k not in WRITE_ONLY_BLOCKS}
-    ours = {"config": episode_config(json.loads(json.dumps(spec["config"]))), "checkpoint_sha256": spec["checkpoint_sha256"],
+    ours = {"config": episode_config(json.loads(json.dumps(spec["config"]))),
+            "checkpoint_sha256": spec["checkpoint_sha256"],
             "seed": seed, "evaluate.world_seed_first": e.world_seed_first,
             "evaluate.deterministic": e.deterministic, "summary.v_ref_mps": e.v_ref_mps,
             "summary.confidence": e.confidence}
-    theirs = {"config": episode_config(doc["config"]), "checkpoint_sha256": doc.get("checkpoint_sha256"), "seed": doc.get("seed"),
+    theirs = {"config": episode_config(doc["config"]), "checkpoint_sha256": doc.get("checkpoint_sha256"),
+              "seed": doc.get("seed"),
               "evaluate.world_seed_first": doc["evaluate"]["world_seed_first"],
               "evaluate.deterministic": doc["evaluate"]["deterministic"],
               "summary.v_ref_mps": doc["summary"].get("v_ref_mps"), "summary.confidence": doc["summary"]["confidence"]}
@@ -133,8 +136,9 @@ def earlier_results(path: Path, row: str, map_name: str, spec: dict, e, seed: in
     tasks = make_tasks([row], [map_name], n, e.world_seed_first, seed)
     if doc["episode_seeds"] != [t.seed for t in tasks] or doc["world_seeds"] != [t.world_seed for t in tasks]:
         raise ValueError(f"evaluate.resume: {path} holds other worlds or episode seeds than this run's first {n}")
-    return [EpisodeResult(t, EpisodeRecord.from_json(ep), ep["wall_s"], ep["cpu_s"], tuple(doc["notes"]))
+    kept = [EpisodeResult(t, EpisodeRecord.from_json(ep), ep["wall_s"], ep["cpu_s"], tuple(doc["notes"]))
             for t, ep in zip(tasks, doc["episodes"])]
+    return kept, {"episodes": n, **{k: doc.get(k) for k in ("command", "created_utc", "environment")}}
 
 
 def _row_file(row: str, what: str, value) -> Path | None:
@@ -195,11 +199,6 @@ def write_row_file(cell: list, spec: dict, path: Path, e, common: dict, earlier:
           f"{doc['wall_s'] / len(cell):.1f} s wall, {doc['cpu_s'] / len(cell):.1f} s CPU per episode")
 
 
-def _provenance(path: Path) -> dict:
-    doc = json.loads(path.read_text())
-    return {"episodes": len(doc["episodes"]), **{k: doc.get(k) for k in ("command", "created_utc", "environment")}}
-
-
 @hydra.main(config_path="../configs", config_name="evaluate", version_base=None)
 def main(cfg: DictConfig) -> None:
     validate_evaluate_config(cfg)
@@ -209,9 +208,10 @@ def main(cfg: DictConfig) -> None:
     targets = check_targets(out, list(e.rows), list(e.maps), e.overwrite, e.resume)
     cli = command_line_overrides()
     rows = {row: row_config(cfg, row, cli) for row in e.rows}  # every file is checked before any episode runs
-    cells = {(row, m): earlier_results(path, row, m, rows[row], e, cfg.seed) if e.resume else []
+    found = {(row, m): earlier_results(path, row, m, rows[row], e, cfg.seed) if e.resume else ([], None)
              for (row, m), path in targets.items()}
-    earlier = {key: _provenance(targets[key]) for key, kept in cells.items() if kept}
+    cells = {key: kept for key, (kept, _) in found.items()}
+    earlier = {key: provenance for key, (kept, provenance) in found.items() if kept}
     tasks = [t for t in make_tasks(list(e.rows), list(e.maps), e.episodes, e.world_seed_first, cfg.seed)
              if t.episode >= len(cells[(t.row, t.map)])]
     print(f"{len(tasks)} episodes to run ({sum(map(len, cells.values()))} kept from earlier row files): rows "
