@@ -75,6 +75,40 @@ def _extend(line: np.ndarray, length_m: float) -> np.ndarray:
     return np.vstack([line, line[-1] + tail / n * length_m])
 
 
+def _overlap_distance(line: np.ndarray, reference: np.ndarray) -> float:
+    """Mean distance to ``reference`` of the farthest three points of ``line`` that lie alongside it (their nearest
+    place on ``reference`` is neither before its start nor past its end); the distance of ``line``'s first point
+    to ``reference``'s far end when none does."""
+    a, b = reference[:-1], reference[1:]
+    ab = b - a
+    l2 = np.maximum((ab * ab).sum(-1), 1e-12)
+    ap = line[:, None, :] - a[None]
+    t_raw = (ap * ab[None]).sum(-1) / l2[None]
+    t = np.clip(t_raw, 0.0, 1.0)
+    d = np.sqrt(((ap - t[..., None] * ab[None]) ** 2).sum(-1))
+    seg = d.argmin(axis=1)
+    rows = np.arange(len(line))
+    beside = ~(((seg == len(ab) - 1) & (t_raw[rows, seg] > 1.0)) | ((seg == 0) & (t_raw[rows, seg] < 0.0)))
+    idx = np.nonzero(beside)[0]
+    if len(idx) == 0:
+        return float(np.linalg.norm(line[0] - reference[-1]))
+    return float(d[rows, seg][idx[-3:]].mean())
+
+
+def _extend_chord(line: np.ndarray, length_m: float, chord_m: float = 1.0) -> np.ndarray:
+    """The polyline continued straight by ``length_m`` along the chord of its last ``chord_m`` (the last segment of
+    an arm cut by the image border often hooks back)."""
+    if len(line) < 2 or length_m <= 0:
+        return line
+    s = arc_length(line)
+    j = int(np.searchsorted(s, s[-1] - chord_m, side="right")) - 1
+    tail = line[-1] - line[max(min(j, len(line) - 2), 0)]
+    n = np.linalg.norm(tail)
+    if n < 1e-9:
+        return line
+    return np.vstack([line, line[-1] + tail / n * length_m])
+
+
 def _length(line: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
 
@@ -94,6 +128,7 @@ class _State:
     turn_back_steps: int = 0
     turn_back_fork_s: float = 0.0  # arc length of the fork point along the turn-back path
     turn_back_best: float = np.inf  # nearest the robot came to the fork point during the turn-back
+    align_steps: int = -1  # >= 0: at the fork after a turn-back, rotating onto the other branch (steps so far)
 
 
 class ForkDecider:
@@ -106,8 +141,8 @@ class ForkDecider:
         *,
         switch_margin: float = 0.3,
         switch_frames: int = 3,
-        hold_frames: int = 20,
-        match_max_m: float = 1.0,
+        hold_frames: int = 40,
+        match_max_m: float = 0.5,
         dead_end_range_m: float = 4.0,
         dead_end_goal_margin_m: float = 1.5,
         dead_end_frames: int = 4,
@@ -117,6 +152,9 @@ class ForkDecider:
         max_turn_back_steps: int = 150,
         max_range_m: float = 5.0,
         continuity_weight: float = 1.0,
+        align_rad: float = 0.5,
+        max_align_steps: int = 40,
+        extension_m: float = 1.5,
     ):
         switch_margin = V.check_float("switch_margin", switch_margin, 0, 2)
         switch_frames, hold_frames, dead_end_frames = (V.check_int(name, value, low=1) for name, value in (
@@ -125,6 +163,9 @@ class ForkDecider:
                             ("fork_reached_m", fork_reached_m), ("max_range_m", max_range_m)):
             V.check_float(name, value, 0, low_open=True)
         continuity_weight = V.check_float("continuity_weight", continuity_weight, 0, 10)
+        self.align_rad = float(V.check_float("align_rad", align_rad, 0, np.pi, low_open=True))
+        self.max_align_steps = int(V.check_int("max_align_steps", max_align_steps, low=0))
+        self.extension_m = float(V.check_float("extension_m", extension_m, 0))
         self.continuity_weight = float(continuity_weight)
         self.camera = camera
         self.switch_margin, self.switch_frames = float(switch_margin), int(switch_frames)
@@ -163,16 +204,23 @@ class ForkDecider:
             out[b] = (0.5 * (c1 + c2) + w * straight) / (1.0 + w)
         return out
 
-    def _match(self, branches_odom: list[np.ndarray], reference: np.ndarray) -> tuple[int, float]:
-        """Index of the candidate nearest ``reference`` (odometry frame) and its distance."""
-        ref = _extend(reference, 3.0)
-        best, best_d = -1, np.inf
-        for i, line in enumerate(branches_odom):
-            far = line[len(line) // 2 :]
-            d = float(_polyline_distance(far, ref).mean())
-            if d < best_d:
-                best, best_d = i, d
-        return best, best_d
+    def _match(self, branches_odom: list[np.ndarray], reference: np.ndarray,
+               scores: list[float] | None = None) -> tuple[int, float]:
+        """The candidate that is ``reference`` (the held branch, odometry frame) and its distance to it.
+
+        A candidate is compared with the reference only where the reference was measured: the points whose
+        nearest place on it is not past its far end (beyond that the trail may bend either way, and a stem seen up
+        to a junction says nothing about which arm follows). Its distance is the mean over the farthest three of
+        those points. Several candidates within ``match_max_m`` of it (the reference ends before they part) are
+        all the held branch: the best-scoring one is taken, so the fork is decided by the score where the arms
+        first differ, and held from then on."""
+        dists = np.array([_overlap_distance(line, reference) for line in branches_odom])
+        within = np.nonzero(dists <= self.match_max_m)[0]
+        if len(within) > 1 and scores is not None:
+            i = int(within[np.argmax([scores[j] for j in within])])
+            return i, float(dists[i])
+        i = int(np.argmin(dists))
+        return i, float(dists[i])
 
     def _stitch(self, line: np.ndarray, held_robot: np.ndarray) -> np.ndarray:
         """A candidate whose near end starts away from the robot (at a fork the stem between the robot and the
@@ -226,6 +274,15 @@ class ForkDecider:
         m = self.dead_end_border_px
         return m <= u <= self.camera.width_px - m and m <= v <= self.camera.height_px - m
 
+    def _held_ahead(self, odom: np.ndarray, k: int) -> np.ndarray:
+        """The held branch in the robot frame (K points), followed while no candidate matches it; with less than
+        2 m of it ahead, extended straight by ``extension_m``: an arm seen only a metre past a junction would
+        otherwise end under the robot before Pure Pursuit has turned into it."""
+        held = _to_robot(self.state.held, odom)
+        if _length(held[held[:, 0] > 0.0]) >= 2.0:  # enough of it ahead: no need to guess its continuation
+            return held
+        return resample_polyline(_extend_chord(held, self.extension_m), k)
+
     # -------------------------------------------------------------- step
     def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
              goal_rel: np.ndarray, odom: np.ndarray, mask: np.ndarray | None = None) -> dict:
@@ -245,7 +302,7 @@ class ForkDecider:
         for rej in st.rejected:
             for b in list(slots):
                 far = odom_lines[b][k // 2 :]
-                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5 * self.match_max_m:
+                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5:  # m: the far half runs along the dead end
                     slots.remove(b)
         out = {"choice": -1, "scores": scores, "num": len(slots), "dead_end": False, "turn_back": False,
                "centerline": None, "valid": False}
@@ -264,19 +321,32 @@ class ForkDecider:
                 foot = nearest_on_polyline(path)
                 s_path = arc_length(path)
                 s_foot = s_path[foot[0]] + foot[1] * (s_path[foot[0] + 1] - s_path[foot[0]]) if foot else 0.0
-                if s_foot > st.turn_back_fork_s + self.fork_reached_m:
-                    # past the fork, on the other branch: follow it as the held branch
+                if s_foot > st.turn_back_fork_s + self.fork_reached_m or gap < self.fork_reached_m:
+                    # at the fork (or past it, on the other branch): the other branch becomes the held one; the
+                    # robot first rotates onto it (the align phase below), since it leaves the way back at a
+                    # sharp angle and a short remembered arm gives Pure Pursuit no steady goal point
                     st.held = resample_polyline(st.turn_back_branch, k)
                     st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+                    st.align_steps = 0
                 else:
                     # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
                     out.update(centerline=resample_polyline(trim_to_foot(path), k), valid=True, turn_back=True)
                     return out
 
+        if st.align_steps >= 0 and st.held is not None:
+            held_robot = trim_to_foot(_to_robot(st.held, odom))
+            ahead = held_robot[min(len(held_robot) - 1, max(1, len(held_robot) // 4))]
+            bearing = float(np.arctan2(ahead[1], ahead[0]))
+            st.align_steps += 1
+            if abs(bearing) > self.align_rad and st.align_steps <= self.max_align_steps and len(held_robot) >= 2:
+                out.update(centerline=resample_polyline(held_robot, k).astype(np.float32), valid=True,
+                           turn_back=True)
+                return out
+            st.align_steps = -1
         if not slots:
             st.pending_count = 0
             if st.held is not None and st.lost_count < self.hold_frames:
-                held_robot = _to_robot(st.held, odom)
+                held_robot = self._held_ahead(odom, k)
                 if _length(held_robot[held_robot[:, 0] > 0.0]) > 1.0:  # still ahead: keep following it
                     if fresh:
                         st.lost_count += 1
@@ -288,11 +358,11 @@ class ForkDecider:
         best = slots[int(np.argmax([scores[b] for b in slots]))]
         held_slot = -1
         if st.held is not None:
-            i, d = self._match(lines, st.held)
+            i, d = self._match(lines, st.held, [scores[b] for b in slots])
             if d <= self.match_max_m:
                 held_slot = slots[i]
         if held_slot < 0 and st.held is not None and st.lost_count < self.hold_frames:
-            held_robot = _to_robot(st.held, odom)
+            held_robot = self._held_ahead(odom, k)
             held_score = self.scores(held_robot[None], np.ones(1, bool), goal_rel)[0]
             # kept only while no candidate in view is clearly better: a stale held line must not lead the robot
             # off the trail it can see (at a fork seen poorly the held arm is the better-scoring one)
@@ -352,9 +422,17 @@ class ForkDecider:
         st.dead_count = 0
         if st.fork_point is None or not st.others:
             return out
-        st.rejected.append(odom_lines[chosen])
-        other = st.others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
-                                         for o in st.others]))]
+        dead_line = odom_lines[chosen]
+        # the branches not taken at the remembered fork, less the one the robot is on (the held branch may have
+        # moved onto an arm remembered as "not taken" after the fork was stored)
+        others = [o for o in st.others if len(o) >= 2 and _overlap_distance(o, dead_line) > self.match_max_m]
+        if not others:
+            st.fork_point, st.others = None, []
+            return out
+        st.rejected.append(dead_line)
+        other = others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
+                                      for o in others]))]
+        other = _extend_chord(other, self.extension_m)  # a short remembered arm: its trail goes on
         here = odom[:2][None]
         back = np.vstack([here, st.fork_point[None], other])
         st.turn_back = resample_polyline(back, max(4 * k, 40))

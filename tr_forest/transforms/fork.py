@@ -64,14 +64,16 @@ class ForkChoice(PerceptionTransform):
     | ``camera`` | None → ``parent.base_env.camera`` | - | to tell a trail that ends from one that leaves the image. |
     | ``switch_margin`` | 0.3 | - | how much better (goal score) another candidate must be to replace the held one. |
     | ``switch_frames`` | 3 | fresh frames | on how many consecutive frames it must be, for the switch to happen. |
-    | ``hold_frames`` | 20 | fresh frames | while no candidate matches the held branch (a merged, cut or occluded view), the held branch, moved by odometry, is followed for up to this many frames before the best candidate is taken instead; and only while no candidate in view scores ``switch_margin`` better than it. |
+    | ``hold_frames`` | 40 | fresh frames | while no candidate matches the held branch (a merged, cut or occluded view, or an arm that has left the image at a junction), the held branch, moved by odometry (and, with less than 2 m of it ahead, extended straight by ``extension_m``), is followed for up to this many frames before the best candidate is taken instead; and only while no candidate in view scores ``switch_margin`` better than it. |
     | ``continuity_weight`` | 1.0 | - | weight of the straight-on term (cosine of the robot → branch-end bearing) beside the goal terms in the score: a trail continues smoothly, a side trail leaves it at an angle (how 1.0 was chosen: `artifacts/fork_targets/README.md`). |
-    | ``match_max_m`` | 1.0 | m | a candidate farther than this from the held branch is not the held branch. |
+    | ``match_max_m`` | 0.5 | m | a candidate farther than this from the held branch, measured only where the held branch was seen (not past its far end), is not the held branch; several within it (the held branch ends before they part) are all the held branch, and the best-scoring one is taken. |
+    | ``extension_m`` | 1.5 | m | how far a remembered arm is continued straight (along the chord of its last metre) when it is followed without a view of it: the held branch once less than 2 m of it is ahead, and the other branch of a turn-back. |
     | ``dead_end_range_m`` | 4.0 | m | a centerline whose far end is nearer than this may be a dead end ... |
     | ``dead_end_goal_margin_m`` | 1.5 | m | ... when the goal is at least this much farther than that end ... |
     | ``dead_end_border_px`` | 12 | px | ... and the end lies this far inside the image border ... |
     | ``dead_end_frames`` | 4 | fresh frames | ... on this many consecutive frames. |
-    | ``fork_reached_m`` | 0.6 | m | the turn-back ends this far past the fork point, on the other branch. |
+    | ``fork_reached_m`` | 0.6 | m | the turn-back ends when the robot is this near the fork point, or this far past it along the path. |
+    | ``align_rad`` / ``max_align_steps`` | 0.5 / 40 | rad / control steps | after a turn-back the other branch usually leaves the way back at a sharp angle: ``fork_turn_back`` stays True (Pure Pursuit rotates in place) while the bearing of the held branch a quarter along it exceeds ``align_rad``, for at most ``max_align_steps``. |
     | ``stitch_m`` | 0.4 | m | a candidate starting farther than this from the robot (at a fork, the stem before the junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held branch's near part where it meets it. |
     | ``max_turn_back_steps`` | 150 | control steps | a turn-back that has not reached the fork by then, or that has moved more than 1 m away from it again, is abandoned. |
     | ``max_range_m`` | 5.0 | m | ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end). |
