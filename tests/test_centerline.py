@@ -337,3 +337,44 @@ def test_half_width_range_is_checked_and_map_reads_the_map_family():
     assert env.transform[-1].extractor.half_width_range_m == pytest.approx((0.65, 1.15))
     assert 0.65 <= td["centerline_half_width"].item() <= 1.15
     env.close()
+
+
+def test_carry_over_memory_beats_extrapolation_on_a_curve():
+    """Driving along a left arc (R = 3 m) 0.2 m inside it, at 0.1 m per frame, with the perception config's straight
+    near-end extension: the lateral offset at the robot's foot is extrapolated from the visible trail ahead, which
+    the curve bends away from (~3 cm off). The near part smoothed with the earlier frames moved by odometry (the
+    same ground seen from farther back: a trail memory) is within a few millimetres with the perception config's
+    gain (0.05), and better than with the class default (0.4, ~2 cm)."""
+    radius, inside, step = 3.0, 0.2, 0.1
+    phi_trail = np.arange(-0.8, 2.5, 0.003)
+    centre = np.array([0.0, radius])
+    world = centre + radius * np.column_stack([np.sin(phi_trail), -np.cos(phi_trail)])
+
+    def lateral_errors(**carry_kwargs):
+        centerline = TrailCenterline(CAM, max_range_m=3.5, max_abs_curvature=0.0, near_curvature_window_m=0.8,
+                                     half_width_range_m=[0.3, 0.5])
+        carry = CenterlineCarryOver(**carry_kwargs)
+        errors = []
+        for k in range(18):
+            phi = k * step / (radius - inside)
+            xy = centre + (radius - inside) * np.array([np.sin(phi), -np.cos(phi)])
+            c, s = np.cos(phi), np.sin(phi)
+            rel = world - xy
+            local = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]])
+            td = _frame(render_trail_mask(CAM, [local], 0.4), True, np.array([*xy, phi]))
+            if k == 0:
+                td = carry._reset(TensorDict({}, []), centerline._reset(TensorDict({}, []), td))
+            else:
+                td = carry._call(centerline._call(td))
+            assert td["centerline_valid"].item()
+            _, lateral, _, _ = trail_geometry(td["centerline"].numpy().astype(np.float64), (1.0,), 1.0)
+            if k >= 10:  # once the near trail has been seen from farther back
+                errors.append(abs(lateral - inside))
+        return float(np.mean(errors))
+
+    extrapolated = lateral_errors(smoothing_m=0.0)
+    class_default = lateral_errors(smoothing_gain=0.4)
+    config = lateral_errors(smoothing_gain=0.05)
+    assert extrapolated > 0.025
+    assert config < 0.01 < class_default
+    assert config < 0.25 * extrapolated

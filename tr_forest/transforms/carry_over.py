@@ -54,7 +54,7 @@ class CenterlineCarryOver(PerceptionTransform):
     | parameter | default | unit | effect |
     |---|---|---|---|
     | ``max_age_steps`` | 10 | control steps | oldest centerline still trusted (1 s at 10 Hz). Longer bridges longer occlusions but lets odometry drift and trail changes (a fork appearing) go unseen longer. |
-    | ``smoothing_m`` / ``smoothing_gain`` / ``outlier_m`` | 1.5 / 0.4 / 0.4 | m / - / m | temporal smoothing of a fresh measurement's near part with the previous one moved by odometry (see ``_smooth``); ``smoothing_m=0`` turns it off (a fresh measurement then passes through unchanged). |
+    | ``smoothing_m`` / ``smoothing_gain`` / ``outlier_m`` | 1.5 / 0.4 / 0.4 | m / - / m | temporal smoothing of a fresh measurement's near part with the previous one moved by odometry (see ``_smooth``): the weight of the new measurement ramps from ``smoothing_gain`` at the robot's foot to 1 at ``smoothing_m`` of arc. A small gain makes the near part a trail memory: the ground under the robot as it was seen 1-1.5 m ahead, where the view measures it best, instead of each frame's extrapolation; ``configs/train_sac.yaml`` sets 0.05 (Map B, 30 worlds: median lateral error 12.6 cm at 0.4, see ``artifacts/fork_targets/README.md``), but a small gain also takes longer to follow a real change of the near trail (a turn-back at a dead end: ``tests/test_fork.py`` runs with 0.4). ``smoothing_m=0`` turns it off (a fresh measurement then passes through unchanged). |
     | ``enabled`` | True | - | False passes everything through (the "no memory" ablation), leaving the age written by ``TrailCenterline`` (steps since its camera frame). |
     | ``odom_key`` | "odom" | - | odometry pose (x, y, theta) in the start frame. |
 
@@ -158,8 +158,10 @@ class CenterlineCarryOver(PerceptionTransform):
 
         Near the robot the trail is seen worst (the first ~0.5 m never, and on wide trails both edges leave the
         view): there the centerline is extrapolated, or measured from one edge and a half width, while the previous
-        frame saw the same ground from farther back. Points within ``smoothing_m`` of arc length from the robot are
-        blended: ``new + (1 - a) * (old - new)`` with ``a`` ramping from ``smoothing_gain`` at the robot to 1 at
+        frames saw the same ground from farther back. Applied at every fresh frame to the previous (smoothed)
+        result, a small ``smoothing_gain`` keeps the near part close to what was measured while that ground was
+        about ``smoothing_m`` ahead: a short trail memory in the odometry frame. Points within ``smoothing_m`` of
+        arc length from the robot are blended: ``new + (1 - a) * (old - new)`` with ``a`` ramping from ``smoothing_gain`` at the robot to 1 at
         ``smoothing_m``; where the two differ by more than ``outlier_m`` the old point is trusted more (``a``
         halved), since a one-frame jump of the near trail is a perception error, not motion."""
 
