@@ -154,3 +154,40 @@ def test_continuity_weight_prefers_the_arm_that_goes_straight_on():
     assert 0.03 < scores[0] - scores[1] < 0.09  # (0.905 + 1) / 2 against (0.94 + 0.85) / 2
     with pytest.raises(ValueError, match="continuity_weight must be a finite number in \\[0, 10\\], got -1"):
         ForkDecider(None, continuity_weight=-1)
+
+
+def test_held_branch_is_matched_only_where_it_was_seen():
+    """The held branch is compared with a candidate only alongside it: a stem seen up to the junction matches both
+    arms (the score decides between them); an arm seen 1.5 m past the junction does not match the other arm,
+    whose far end is 1.3 m away from it, even though their near halves coincide."""
+    from tr_forest.fork_decider import ForkDecider, _overlap_distance
+
+    k = 20
+    stem = np.linspace([0.0, 0.0], [2.0, 0.0], k)
+    left = np.vstack([np.linspace([0.0, 0.0], [2.0, 0.0], 10), np.linspace([2.0, 0.0], [3.15, 0.96], k - 10)])
+    right = np.vstack([np.linspace([0.0, 0.0], [2.0, 0.0], 10), np.linspace([2.0, 0.0], [3.15, -0.96], k - 10)])
+    assert _overlap_distance(left, stem) < 0.05 and _overlap_distance(right, stem) < 0.05
+    assert _overlap_distance(right, left) > 1.0
+    dec = ForkDecider(None)
+    goal_left = np.array([8.0, 6.0])
+    scores = dec.scores(np.stack([right, left]), np.array([True, True]), goal_left)
+    assert dec._match([right, left], stem, list(scores))[0] == 1  # both match the stem: the goal's arm
+    i, d = dec._match([right], left, [scores[0]])
+    assert i == 0 and d > dec.match_max_m  # the other arm is not the held one
+
+
+def test_an_arm_leaving_at_a_sharp_angle_is_held_while_it_is_out_of_view():
+    """The route leaves the stem at 45 degrees and bends on (radius 6 m); a side trail goes straight on to a dead end.
+    Near the junction the route's arm leaves the image: the held arm, moved by odometry and extended, is followed
+    into the turn, not the trail straight ahead (before the held branch was matched against a straight extension
+    of itself, the robot drove into the dead end and did not get back within 30 s)."""
+    stem = arc((-2.0, 0.0), 0.0, 6.0)
+    route = arc((4.0, 0.0), np.deg2rad(45), 10.0, radius_m=6.0)
+    side = arc((4.0, 0.0), 0.0, 7.0)
+    goal = route[int(len(route) * 0.9)]
+    poses, outs = drive([stem, route, side], goal, 220)
+    assert np.linalg.norm(poses[:, :2] - goal, axis=1).min() < 0.3
+    past_junction = (poses[:, 0] > 4.0) & (np.linalg.norm(poses[:, :2] - np.array([4.0, 0.0]), axis=1) > 1.0)
+    assert past_junction.sum() > 30
+    assert dist_to(poses[past_junction, :2], route).max() < HALF_WIDTH + 0.3  # cuts the bend, stays by the trail
+    assert not any(o["fork_dead_end"].item() for o in outs)

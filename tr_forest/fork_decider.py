@@ -12,11 +12,15 @@ Per env, each step:
    leaves its far end in (the goal seen from there), averaged with weight ``continuity_weight`` with how straight
    on the branch goes (the cosine of the robot → branch-end bearing).
 2. **Hysteresis.** The chosen branch is kept in the odometry frame and moved with the robot. Each frame the
-   candidate nearest to it (mean distance of its far half to the held polyline, extended straight on) is the held
-   candidate; another candidate replaces it only when its score beats the held one's by ``switch_margin`` on
+   candidate nearest to it is the held candidate, compared only where the held branch was seen (the mean
+   distance of its farthest three points alongside the held polyline, none past its far end: a stem seen up to a
+   junction matches both arms, and the score decides between them; an arm seen past the junction matches only
+   itself). Another candidate replaces it only when its score beats the held one's by ``switch_margin`` on
    ``switch_frames`` consecutive fresh frames. While the view is poor (no candidate matches the held branch: arms
-   merged, cut or occluded in this frame) the held branch itself, moved by odometry, is followed for up to
-   ``hold_frames`` frames: the choice does not flip back and forth.
+   merged, cut or occluded in this frame, or an arm that left the image at a junction) the held branch itself,
+   moved by odometry and, with less than 2 m of it ahead, extended straight by ``extension_m``, is followed for up
+   to ``hold_frames`` frames: the choice does not flip back and forth, and Pure Pursuit turns into an arm it can
+   no longer see.
 3. **Fork memory.** Whenever two or more candidates are in view, the point where the chosen branch and the others
    part and the branches not chosen are stored in the odometry frame (the last fork).
 4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
@@ -24,13 +28,16 @@ Per env, each step:
    camera image (not at its border, where a trail merely leaves the view in a bend), on ``dead_end_frames``
    consecutive fresh frames, and the ground 0.4-1 m beyond the end is in view and not trail in ``trail_mask`` (at
    a junction seen poorly the region goes on).
-5. **Turn back.** With a remembered fork, the written ``centerline`` becomes the path robot → fork point → the
-   remembered other branch (odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and
-   the dead-end branch is marked rejected (a candidate matching it is never chosen again). Pure Pursuit rotates in
-   place towards that path (its ``turn_back_rotate_rad``), then follows it. The turn-back ends when the robot is
-   ``fork_reached_m`` past the fork point along that path: the other branch becomes the held one (it is abandoned
-   after ``max_turn_back_steps`` or when the robot gets farther from the fork). Without a remembered fork a dead
-   end is only flagged.
+5. **Turn back.** With a remembered fork whose branches not taken include one other than the dead end itself,
+   the written ``centerline`` becomes the path robot → fork point → that other branch (extended by
+   ``extension_m``; odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and the
+   dead-end branch is marked rejected (a candidate matching it is never chosen again). Pure Pursuit rotates in
+   place towards that path (its ``turn_back_rotate_rad``), then follows it. At the fork (within
+   ``fork_reached_m`` of the fork point, or that far past it along the path) the other branch becomes the held
+   one, and ``fork_turn_back`` stays True while the robot rotates onto it (bearing over ``align_rad``, at most
+   ``max_align_steps``): it usually leaves the way back at a sharp angle. A turn-back is abandoned after
+   ``max_turn_back_steps`` or when the robot gets farther from the fork. Without such a fork a dead end is only
+   flagged.
 """
 
 from __future__ import annotations
