@@ -106,7 +106,8 @@ def score(args) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("mode", choices=["record", "score"], help="record: drive and store the perception; score: run a carry-over over a recording")
+    ap.add_argument("mode", choices=["record", "score"],
+                    help="record: drive and store the perception; score: run a carry-over over a recording")
     ap.add_argument("--map", default="B", help="record: map family A, B or C")
     ap.add_argument("--first-seed", type=int, default=200000, help="record: first held-out map seed")
     ap.add_argument("--episodes", type=int, default=10, help="record: episodes, one world each")
