@@ -37,6 +37,10 @@ def _eval_module():
     return module
 
 
+def _step_record(td) -> dict:
+    return {**{k: td[k].numpy().copy() for k in KEYS}, "pose": td["privileged", "pose"].numpy().copy()}
+
+
 def record(args) -> None:
     from omegaconf import OmegaConf
 
@@ -52,16 +56,11 @@ def record(args) -> None:
     with torch.no_grad():
         for _ in range(args.episodes):
             td = env.reset()
-            steps = []
-
-            def keep(td):
-                steps.append({**{k: td[k].numpy().copy() for k in KEYS}, "pose": td["privileged", "pose"].numpy().copy()})
-
-            keep(td)
+            steps = [_step_record(td)]
             for _ in range(base.max_steps):
                 td["action"] = base.route_follow_action()
                 td = env.step(td)["next"]
-                keep(td)
+                steps.append(_step_record(td))
                 if td["done"].item():
                     break
             episodes.append({"seed": int(base.world.seed), "trails": [t.points.copy() for t in base.world.trails],
