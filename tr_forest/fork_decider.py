@@ -1,6 +1,9 @@
 """The fork rule on numpy arrays, one env at a time: :class:`ForkDecider`. No TorchRL: the transform
 :class:`~tr_forest.transforms.ForkChoice` keeps one per env, feeds it each step and writes what it decides.
 
+One module because the five steps below share one per-env state (the held branch, the last fork, the rejected
+dead ends, the turn-back) and its geometry helpers, and a reader follows one fork through them top to bottom.
+
 Inputs, and only these: the branch candidates of ``TrailCenterline`` (robot frame), the odometry goal direction
 ``goal_rel``, the odometry pose ``odom`` and, for the dead-end check, the camera and ``trail_mask``. Nothing
 privileged.
