@@ -65,49 +65,41 @@ def _to_robot(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return move_points(points, np.zeros(3), pose)
 
 
-def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distance (n,) from each point to a polyline (m >= 2, 2)."""
+def _segment_distances(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (n, m-1) from each point to each segment of a polyline (m >= 2, 2), and the unclipped position
+    (n, m-1) of the point's projection along each segment (0 at its start, 1 at its end)."""
     a, b = line[:-1], line[1:]
     ab = b - a
     l2 = np.maximum((ab * ab).sum(-1), 1e-12)
     ap = points[:, None, :] - a[None]
-    t = np.clip((ap * ab[None]).sum(-1) / l2[None], 0.0, 1.0)
-    d = ap - t[..., None] * ab[None]
-    return np.sqrt((d * d).sum(-1)).min(axis=1)
+    t_raw = (ap * ab[None]).sum(-1) / l2[None]
+    d = ap - np.clip(t_raw, 0.0, 1.0)[..., None] * ab[None]
+    return np.sqrt((d * d).sum(-1)), t_raw
 
 
-def _extend(line: np.ndarray, length_m: float) -> np.ndarray:
-    """The polyline with a straight continuation of its last segment."""
-    tail = line[-1] - line[-2] if len(line) >= 2 else np.zeros(2)
-    n = np.linalg.norm(tail)
-    if n < 1e-9:
-        return line
-    return np.vstack([line, line[-1] + tail / n * length_m])
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance (n,) from each point to a polyline (m >= 2, 2)."""
+    return _segment_distances(points, line)[0].min(axis=1)
 
 
 def _overlap_distance(line: np.ndarray, reference: np.ndarray) -> float:
     """Mean distance to ``reference`` of the farthest three points of ``line`` that lie alongside it (their nearest
     place on ``reference`` is neither before its start nor past its end); the distance of ``line``'s first point
     to ``reference``'s far end when none does."""
-    a, b = reference[:-1], reference[1:]
-    ab = b - a
-    l2 = np.maximum((ab * ab).sum(-1), 1e-12)
-    ap = line[:, None, :] - a[None]
-    t_raw = (ap * ab[None]).sum(-1) / l2[None]
-    t = np.clip(t_raw, 0.0, 1.0)
-    d = np.sqrt(((ap - t[..., None] * ab[None]) ** 2).sum(-1))
+    d, t_raw = _segment_distances(line, reference)
     seg = d.argmin(axis=1)
     rows = np.arange(len(line))
-    beside = ~(((seg == len(ab) - 1) & (t_raw[rows, seg] > 1.0)) | ((seg == 0) & (t_raw[rows, seg] < 0.0)))
+    last = d.shape[1] - 1
+    beside = ~(((seg == last) & (t_raw[rows, seg] > 1.0)) | ((seg == 0) & (t_raw[rows, seg] < 0.0)))
     idx = np.nonzero(beside)[0]
     if len(idx) == 0:
         return float(np.linalg.norm(line[0] - reference[-1]))
     return float(d[rows, seg][idx[-3:]].mean())
 
 
-def _extend_chord(line: np.ndarray, length_m: float, chord_m: float = 1.0) -> np.ndarray:
-    """The polyline continued straight by ``length_m`` along the chord of its last ``chord_m`` (the last segment of
-    an arm cut by the image border often hooks back)."""
+def _extend(line: np.ndarray, length_m: float, chord_m: float = 0.0) -> np.ndarray:
+    """The polyline continued straight by ``length_m`` along the chord of its last ``chord_m`` of arc (0: its last
+    segment; the last segment of an arm cut by the image border often hooks back, so arms use 1 m)."""
     if len(line) < 2 or length_m <= 0:
         return line
     s = arc_length(line)
@@ -291,7 +283,7 @@ class ForkDecider:
         held = _to_robot(self.state.held, odom)
         if _length(held[held[:, 0] > 0.0]) >= 2.0:  # enough of it ahead: no need to guess its continuation
             return held
-        return resample_polyline(_extend_chord(held, self.extension_m), k)
+        return resample_polyline(_extend(held, self.extension_m, chord_m=1.0), k)
 
     # -------------------------------------------------------------- step
     def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
@@ -312,7 +304,8 @@ class ForkDecider:
         for rej in st.rejected:
             for b in list(slots):
                 far = odom_lines[b][k // 2 :]
-                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5:  # m: the far half runs along the dead end
+                # 0.5 m: the far half runs along the dead end
+                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5:
                     slots.remove(b)
         out = {"choice": -1, "scores": scores, "num": len(slots), "dead_end": False, "turn_back": False,
                "centerline": None, "valid": False}
@@ -442,7 +435,7 @@ class ForkDecider:
         st.rejected.append(dead_line)
         other = others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
                                       for o in others]))]
-        other = _extend_chord(other, self.extension_m)  # a short remembered arm: its trail goes on
+        other = _extend(other, self.extension_m, chord_m=1.0)  # a short remembered arm: its trail goes on
         here = odom[:2][None]
         back = np.vstack([here, st.fork_point[None], other])
         st.turn_back = resample_polyline(back, max(4 * k, 40))
