@@ -19,6 +19,7 @@ import importlib.util
 import json
 import pickle
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -42,16 +43,8 @@ def _step_record(td) -> dict:
 
 
 def record(args) -> None:
-    from omegaconf import OmegaConf
-
-    from tr_forest import factories as F
-
-    cfg = OmegaConf.merge(F.compose_config("train_sac"), OmegaConf.from_dotlist(["perception.carry_over=null"]))
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
-    env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map": args.map, "map_seeds": seeds,
-               "seed_mode": "cycle"}
-    env = F.make_env(env_cfg, cfg.perception, None)
-    env.set_seed(0)
+    env = _eval_module().route_follower_env(args.map, seeds, ["perception.carry_over=null"])
     base, episodes = env.base_env, []
     with torch.no_grad():
         for _ in range(args.episodes):
@@ -79,7 +72,7 @@ def score(args) -> dict:
     kwargs = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.set)}
     lateral = []
     for ep in rec["episodes"]:
-        trails = [type("Trail", (), {"points": p})() for p in ep["trails"]]
+        trails = [SimpleNamespace(points=p) for p in ep["trails"]]  # what true_lateral reads of a Trail
         trees = [cKDTree(p) for p in ep["trails"]]
         carry = CenterlineCarryOver(**kwargs)
         for i, step in enumerate(ep["steps"]):
@@ -92,11 +85,9 @@ def score(args) -> dict:
             x, y, yaw = (float(v) for v in step["pose"])
             truth = ev.true_lateral(np.array([x, y]), yaw, trails, trees)
             lateral.append(abs(trail_geometry(line, (1.0,), 1.0)[1] - truth))
-    v = np.asarray(lateral)
     result = {"map": rec["map"], "map_seeds": rec["map_seeds"], "episodes": len(rec["episodes"]),
               "method": "recipes/carry_over_replay.py score", "carry_over": kwargs,
-              "lateral_m": {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "mean": float(v.mean())},
-              "scored_steps": len(v)}
+              "lateral_m": ev.stats(lateral), "scored_steps": len(lateral)}
     print(json.dumps(result))
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))

@@ -57,6 +57,24 @@ def true_lateral(xy: np.ndarray, yaw: float, trails, trees) -> float:
     return float(tangent[0] * rel[1] - tangent[1] * rel[0])
 
 
+def route_follower_env(map_name: str, seeds: list[int], overrides, segmenter: str = "gt"):
+    """The env of this evaluation: ``configs/train_sac.yaml`` with the OmegaConf dotlist ``overrides``, the worlds
+    ``seeds`` in order, env seed 0 (the route follower drives it; ``recipes/carry_over_replay.py`` records on it
+    too)."""
+    cfg = OmegaConf.merge(F.compose_config("train_sac"), OmegaConf.from_dotlist(list(overrides)))
+    cfg.perception.segmenter = segmenter
+    env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map": map_name, "map_seeds": seeds,
+               "seed_mode": "cycle"}
+    env = F.make_env(env_cfg, cfg.perception, None)
+    env.set_seed(0)
+    return env
+
+
+def stats(values) -> dict:
+    v = np.asarray(values)
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "mean": float(v.mean())}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--map", default="B", help="map family A, B or C")
@@ -70,13 +88,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
 
-    cfg = OmegaConf.merge(F.compose_config("train_sac"), OmegaConf.from_dotlist(args.set))
-    cfg.perception.segmenter = args.segmenter
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
-    env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map": args.map, "map_seeds": seeds,
-               "seed_mode": "cycle"}
-    env = F.make_env(env_cfg, cfg.perception, None)
-    env.set_seed(0)
+    env = route_follower_env(args.map, seeds, args.set, args.segmenter)
     base = env.base_env
     lateral, points, valid_steps, steps = [], [], 0, 0
     per_episode = []
@@ -109,10 +122,6 @@ def main(argv=None) -> int:
             per_episode.append({"map_seed": int(base.world.seed),
                                 "lateral_median_m": float(np.median(ep_lat)) if ep_lat else None})
     env.close()
-
-    def stats(values):
-        v = np.asarray(values)
-        return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "mean": float(v.mean())}
 
     result = {"map": args.map, "segmenter": args.segmenter, "map_seeds": [seeds[0], seeds[-1]],
               "episodes": args.episodes, "steps": steps, "valid_fraction": valid_steps / max(steps, 1),
