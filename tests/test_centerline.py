@@ -343,8 +343,8 @@ def test_carry_over_memory_beats_extrapolation_on_a_curve():
     """Driving along a left arc (R = 3 m) 0.2 m inside it, at 0.1 m per frame, with the perception config's straight
     near-end extension: the lateral offset at the robot's foot is extrapolated from the visible trail ahead, which
     the curve bends away from (~3 cm off). The near part smoothed with the earlier frames moved by odometry (the
-    same ground seen from farther back: a trail memory) is within a few millimetres with the perception config's
-    gain (0.05), and better than with the class default (0.4, ~2 cm)."""
+    same ground seen from farther back: a trail memory) is within a few millimetres with gain 0.05 (the option
+    `'perception.carry_over={smoothing_gain: 0.05}'`), and better than with the default (0.4, ~2 cm)."""
     radius, inside, step = 3.0, 0.2, 0.1
     phi_trail = np.arange(-0.8, 2.5, 0.003)
     centre = np.array([0.0, radius])
@@ -374,7 +374,7 @@ def test_carry_over_memory_beats_extrapolation_on_a_curve():
 
     extrapolated = lateral_errors(smoothing_m=0.0)
     class_default = lateral_errors(smoothing_gain=0.4)
-    config = lateral_errors(smoothing_gain=0.05)
+    memory = lateral_errors(smoothing_gain=0.05)
     assert extrapolated > 0.025
-    assert config < 0.01 < class_default
-    assert config < 0.25 * extrapolated
+    assert memory < 0.01 < class_default
+    assert memory < 0.25 * extrapolated
