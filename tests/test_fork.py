@@ -43,22 +43,30 @@ def fork_world(left_len=12.0, right_len=12.0):
     return stem, left, right
 
 
-def drive(trails, goal_xy, steps, hide=None, hide_trail=None):
-    """Closed loop; ``hide(t)`` True hides ``hide_trail`` from the mask at step t. Returns the poses and outputs."""
-    chain = [TrailCenterline(CAM), CenterlineCarryOver(), ForkChoice(CAM)]
+def drive(trails, goal_xy, steps, hide=None, hide_trail=None, unresolved=None, **fork_kwargs):
+    """Closed loop; ``hide(t)`` True hides ``hide_trail`` from the mask at step t. ``unresolved``: a trail whose
+    pixels are in the ``trail_mask`` ForkChoice reads but not in the one the centerline extractor reads, until a
+    dead end is flagged (an arm seen but never resolved as a branch). Returns the poses and outputs."""
+    chain = [TrailCenterline(CAM), CenterlineCarryOver()]
+    fork = ForkChoice(CAM, **fork_kwargs)
     pp = PurePursuit()
     pose = np.zeros(3)
     poses, outs = [], []
+    flagged = False
     for t in range(steps):
         visible = [tr for tr in trails if not (hide is not None and hide(t) and tr is hide_trail)]
-        local = [move_points(tr, np.zeros(3), pose) for tr in visible]
-        mask = render_trail_mask(CAM, local, HALF_WIDTH)
+        mask = render_trail_mask(CAM, [move_points(tr, np.zeros(3), pose) for tr in visible], HALF_WIDTH)
+        resolved = [tr for tr in visible if flagged or tr is not unresolved]
+        mask_resolved = render_trail_mask(CAM, [move_points(tr, np.zeros(3), pose) for tr in resolved], HALF_WIDTH)
         goal_rel = move_points(np.asarray(goal_xy, float), np.zeros(3), pose)
-        td = TensorDict({"trail_mask": torch.as_tensor(mask), "camera_fresh": torch.tensor([True]),
+        td = TensorDict({"trail_mask": torch.as_tensor(mask_resolved), "camera_fresh": torch.tensor([True]),
                          "odom": torch.as_tensor(pose, dtype=torch.float32),
                          "goal_rel": torch.as_tensor(goal_rel, dtype=torch.float32)}, batch_size=[])
         for tr in chain:
             td = tr._reset(TensorDict({}, batch_size=[]), td) if t == 0 else tr._call(td)
+        td["trail_mask"] = torch.as_tensor(mask)
+        td = fork._reset(TensorDict({}, batch_size=[]), td) if t == 0 else fork._call(td)
+        flagged = flagged or bool(td["fork_dead_end"].item())
         td = pp(td)
         v, w = td["pp_action"].tolist()
         pose = pose + np.array([v * np.cos(pose[2]) * DT, v * np.sin(pose[2]) * DT, w * DT])
@@ -191,3 +199,56 @@ def test_an_arm_leaving_at_a_sharp_angle_is_held_while_it_is_out_of_view():
     assert past_junction.sum() > 30
     assert dist_to(poses[past_junction, :2], route).max() < HALF_WIDTH + 0.3  # cuts the bend, stays by the trail
     assert not any(o["fork_dead_end"].item() for o in outs)
+
+
+@pytest.mark.parametrize("angle_deg", [40, 60])
+def test_dead_end_without_a_remembered_fork_turns_back_to_the_arm_seen_in_the_trail_map(angle_deg):
+    """The route's arm leaves the junction at 40 or 60 degrees; the centerline extractor never resolves it as a
+    branch beside the straight-on arm (it reaches the trail mask only), so no fork is remembered and the robot
+    takes the straight-on arm, a dead end 6 m long. Without the trail map the dead end is only flagged and the robot
+    drives off its end (more than 1.5 m from every trail centreline); with it the robot turns
+    back along its own path to where the seen arm leaves it, takes that arm, and gets to the goal on the trails."""
+    stem = arc((-2.0, 0.0), 0.0, 6.0)
+    dead = arc((4.0, 0.0), 0.0, 6.0)
+    route = arc((4.0, 0.0), np.deg2rad(angle_deg), 14.0)
+    goal = route[240]  # 12 m along the arm: the trail goes on past the goal
+
+    def off_trail(poses):
+        return np.minimum.reduce([dist_to(poses[:, :2], tr) for tr in (stem, dead, route)]).max()
+
+    poses, outs = drive([stem, dead, route], goal, 300, unresolved=route)
+    dead_at = [t for t, o in enumerate(outs) if o["fork_dead_end"].item()]
+    assert dead_at and dist_to(poses[: dead_at[0], :2], dead).min() < 0.1  # it did go up the dead end first
+    assert outs[dead_at[0]]["fork_turn_back"].item()
+    at_goal = np.nonzero(np.linalg.norm(poses[:, :2] - goal, axis=1) < 0.5)[0]
+    assert len(at_goal), "the goal was not reached"
+    # the trails are 0.5 m half-wide: on the way it cuts the hairpin's inside corner by < 0.3 m
+    assert off_trail(poses[: at_goal[0]]) < 0.8
+    assert not outs[at_goal[0]]["fork_turn_back"].item()
+
+    poses, outs = drive([stem, dead, route], goal, 300, unresolved=route, trail_map=False)
+    assert any(o["fork_dead_end"].item() for o in outs)
+    assert not any(o["fork_turn_back"].item() for o in outs)
+    assert off_trail(poses) > 1.5  # the ablation: no map, nothing to turn back to, off the dead end's end
+
+
+def test_trail_map_puts_seen_trail_where_it_is_in_the_odometry_frame():
+    from tr_forest.trail_map import TrailMap
+
+    pose = np.array([2.0, 1.0, np.pi / 2])  # 2 m along x, 1 m along y, facing +y
+    trail = arc((2.0, 0.0), np.pi / 2, 10.0)  # world (odometry) frame: the line x = 2 from y = 0 to 10
+    mask = render_trail_mask(CAM, [move_points(trail, np.zeros(3), pose)], HALF_WIDTH)
+    tmap = TrailMap(CAM)
+    tmap.add(mask, pose)
+    assert len(tmap.trail_cells()) == 0  # one frame is not enough
+    tmap.add(mask, pose)
+    cells = tmap.trail_cells()
+    assert len(cells) > 100
+    # every cell lies on the trail (half width + one cell), in front of the robot, within the mapped reach
+    assert np.abs(cells[:, 0] - 2.0).max() < HALF_WIDTH + 0.1
+    assert cells[:, 1].min() > 1.0 and cells[:, 1].max() < 1.0 + 5.0 + 0.1
+    # and the trail is covered from the first metre in view to 4 m ahead
+    ys = np.sort(cells[np.abs(cells[:, 0] - 2.0) < 0.1, 1])
+    assert ys[0] < 2.5 and ys[-1] > 5.0 and np.diff(ys).max() < 0.25
+    tmap.reset()
+    assert len(tmap.trail_cells(min_frames=1)) == 0

@@ -1,7 +1,7 @@
 """The fork rule on numpy arrays, one env at a time: :class:`ForkDecider`. No TorchRL: the transform
 :class:`~tr_forest.transforms.ForkChoice` keeps one per env, feeds it each step and writes what it decides.
 
-One module because the five steps below share one per-env state (the held branch, the last fork, the rejected
+One module because the six steps below share one per-env state (the held branch, the last fork, the rejected
 dead ends, the turn-back) and its geometry helpers, and a reader follows one fork through them top to bottom.
 
 Inputs, and only these: the branch candidates of ``TrailCenterline`` (robot frame), the odometry goal direction
@@ -29,8 +29,8 @@ Per env, each step:
 4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
    ``dead_end_range_m`` and nearer than the goal by ``dead_end_goal_margin_m``, and the end lies well inside the
    camera image (not at its border, where a trail merely leaves the view in a bend), on ``dead_end_frames``
-   consecutive fresh frames, and the ground 0.4-1 m beyond the end is in view and not trail in ``trail_mask`` (at
-   a junction seen poorly the region goes on).
+   consecutive fresh frames, and the ground ``dead_end_probe_m`` to that + 0.6 m beyond the end is in view and not
+   trail in ``trail_mask`` (at a junction seen poorly the region goes on).
 5. **Turn back.** With a remembered fork whose branches not taken include one other than the dead end itself,
    the written ``centerline`` becomes the path robot → fork point → that other branch (extended by
    ``extension_m``; odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and the
@@ -39,8 +39,15 @@ Per env, each step:
    ``fork_reached_m`` of the fork point, or that far past it along the path) the other branch becomes the held
    one, and ``fork_turn_back`` stays True while the robot rotates onto it (bearing over ``align_rad``, at most
    ``max_align_steps``): it usually leaves the way back at a sharp angle. A turn-back is abandoned after
-   ``max_turn_back_steps`` or when the robot gets farther from the fork. Without such a fork a dead end is only
-   flagged.
+   ``max_turn_back_steps`` or when the robot gets farther from the fork.
+6. **Turn back without a remembered fork.** Often the arm not taken was never resolved as a branch beside the
+   one taken (it left the junction at a sharp angle, was seen only at the border of the view, or the arms had not
+   parted within the centerline's reach), but its pixels were seen: every fresh ``trail_mask`` is also counted in a
+   :class:`~tr_forest.trail_map.TrailMap` in the odometry frame, and the robot's own path (the last ``track_m``) is
+   kept. At such a dead end, the trail seen but not driven nearest back along that path is the arm not taken
+   (``missed_branch_m``, ``missed_branch_area_m2``): the turn-back path runs back along the robot's own path to
+   where that arm leaves it, then onto the arm, and goes on as in step 5. With nothing of the kind in the map the
+   dead end is only flagged.
 """
 
 from __future__ import annotations
@@ -48,12 +55,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from tr_forest import validation as V
 from tr_forest.camera import CameraModel
 from tr_forest.geometry import arc_length, move_points, nearest_on_polyline, resample_polyline, trim_to_foot
+from tr_forest.trail_map import TrailMap
 
 __all__ = ["ForkDecider"]
+
+TRACK_STEP_M = 0.1  # spacing of the remembered robot path
 
 
 def _to_odom(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -131,6 +142,7 @@ class _State:
     turn_back_fork_s: float = 0.0  # arc length of the fork point along the turn-back path
     turn_back_best: float = np.inf  # nearest the robot came to the fork point during the turn-back
     align_steps: int = -1  # >= 0: at the fork after a turn-back, rotating onto the other branch (steps so far)
+    track: list = field(default_factory=list)  # the robot's own path, odometry frame, a point every TRACK_STEP_M
 
 
 class ForkDecider:
@@ -149,6 +161,7 @@ class ForkDecider:
         dead_end_goal_margin_m: float = 1.5,
         dead_end_frames: int = 4,
         dead_end_border_px: float = 12.0,
+        dead_end_probe_m: float = 0.8,
         fork_reached_m: float = 0.6,
         stitch_m: float = 0.4,
         max_turn_back_steps: int = 150,
@@ -157,6 +170,10 @@ class ForkDecider:
         align_rad: float = 0.5,
         max_align_steps: int = 40,
         extension_m: float = 1.5,
+        track_m: float = 25.0,
+        missed_branch_m: float = 1.5,
+        missed_branch_area_m2: float = 0.3,
+        trail_map: bool = True,
     ):
         switch_margin = V.check_float("switch_margin", switch_margin, 0, 2)
         switch_frames, hold_frames, dead_end_frames = (V.check_int(name, value, low=1) for name, value in (
@@ -168,6 +185,14 @@ class ForkDecider:
         self.align_rad = float(V.check_float("align_rad", align_rad, 0, np.pi, low_open=True))
         self.max_align_steps = int(V.check_int("max_align_steps", max_align_steps, low=0))
         self.extension_m = float(V.check_float("extension_m", extension_m, 0))
+        self.dead_end_probe_m = float(V.check_float("dead_end_probe_m", dead_end_probe_m, 0))
+        self.track_m = float(V.check_float("track_m", track_m, 0, low_open=True))
+        self.missed_branch_m = float(V.check_float("missed_branch_m", missed_branch_m, 0, low_open=True))
+        self.missed_branch_area_m2 = float(V.check_float("missed_branch_area_m2", missed_branch_area_m2, 0,
+                                                         low_open=True))
+        if not isinstance(trail_map, bool):
+            raise ValueError(f"trail_map must be a bool, got {trail_map!r}")  # noqa: TRY004
+        self.trail_map = TrailMap(camera) if trail_map and camera is not None else None
         self.continuity_weight = float(continuity_weight)
         self.camera = camera
         self.switch_margin, self.switch_frames = float(switch_margin), int(switch_frames)
@@ -182,6 +207,8 @@ class ForkDecider:
 
     def reset(self) -> None:
         self.state = _State()
+        if self.trail_map is not None:
+            self.trail_map.reset()
 
     # -------------------------------------------------------------- pieces
     def scores(self, branches: np.ndarray, valid: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
@@ -248,15 +275,19 @@ class ForkDecider:
         return resample_polyline(np.vstack([stem, line[j:]]), k)
 
     def _nothing_beyond(self, line: np.ndarray, mask: np.ndarray | None) -> bool:
-        """The ground 0.4-1.0 m beyond the end of ``line`` (robot frame), straight on, is in view and not trail: the
-        trail really ends (at a junction seen poorly the region goes on)."""
+        """The ground ``dead_end_probe_m`` to that + 0.6 m beyond the end of ``line`` (robot frame), straight on along
+        the chord of its last metre, is in view and not trail: the trail really ends (at a junction seen poorly the
+        region goes on). The skeleton of a blunt trail end stops about a half width short of the region's end, and
+        the last few points of a centerline fitted to a trail filling the view zig-zag: nearer probes, or the last
+        segment's direction, find trail beyond most real dead ends."""
         if mask is None or self.camera is None:
             return True
-        tail = line[-1] - line[max(len(line) - 4, 0)]
+        extended = _extend(line, 1.0, chord_m=1.0)
+        tail = extended[-1] - line[-1]
         n = np.linalg.norm(tail)
         if n < 1e-6:
             return True
-        beyond = line[-1] + np.outer([0.4, 0.7, 1.0], tail / n)
+        beyond = line[-1] + np.outer(self.dead_end_probe_m + np.array([0.0, 0.3, 0.6]), tail / n)
         uv, in_front = self.camera.project(np.column_stack([beyond, np.zeros(3)]))
         h, w = mask.shape
         if not in_front.all():
@@ -285,12 +316,89 @@ class ForkDecider:
             return held
         return resample_polyline(_extend(held, self.extension_m, chord_m=1.0), k)
 
+    def _record_track(self, odom: np.ndarray) -> None:
+        """Append the robot's position to its remembered path (every ``TRACK_STEP_M``, the last ``track_m``)."""
+        track, xy = self.state.track, odom[:2].copy()
+        if not track or np.linalg.norm(xy - track[-1]) >= TRACK_STEP_M:
+            track.append(xy)
+            del track[: max(len(track) - int(self.track_m / TRACK_STEP_M) - 1, 0)]
+
+    def _missed_branch(self, dead_line: np.ndarray) -> tuple[int, np.ndarray] | None:
+        """At a dead end with no fork remembered: the trail seen (``TrailMap``) but not driven, nearest back along
+        the robot's path. Returns the index on the track where it leaves it (the junction) and the branch
+        (odometry frame, junction → its farthest cell), or None.
+
+        Trail cells farther than ``missed_branch_m`` from everything the robot drove (its track; trail edges lie
+        within about a half width plus the robot's offset of it) and from the dead end, but within 2
+        ``missed_branch_m`` of the track (connected to it, not a trail glimpsed through the trees), are grouped by
+        their nearest track point; the most recent group of at least ``missed_branch_area_m2`` is the branch not
+        taken at the junction that led into this dead end (side trails do not fork again)."""
+        if self.trail_map is None or len(self.state.track) < 10:
+            return None
+        cells = self.trail_map.trail_cells()
+        if len(cells) == 0:
+            return None
+        track = np.array(self.state.track)
+        d_track, seg = cKDTree(track).query(cells)  # track points are TRACK_STEP_M apart: near enough a polyline
+        d_dead = _polyline_distance(cells, _extend(dead_line, 1.0))
+        off = (d_track > self.missed_branch_m) & (d_track < 2 * self.missed_branch_m) & (d_dead > self.missed_branch_m)
+        if not off.any():
+            return None
+        at = seg[off]  # nearest track point of each cell off the driven trail
+        min_cells = self.missed_branch_area_m2 / self.trail_map.resolution_m**2
+        # groups of cells whose nearest track points lie within 2 m of each other, most recent first
+        order = np.sort(np.unique(at))[::-1]
+        gap = int(2.0 / TRACK_STEP_M)
+        groups, current = [], [order[0]]
+        for i in order[1:]:
+            if current[-1] - i > gap:
+                groups.append(current)
+                current = []
+            current.append(i)
+        groups.append(current)
+        for group in groups:
+            members = np.isin(at, group)
+            if members.sum() < min_cells:
+                continue
+            junction = int(min(group))  # where the branch starts to leave the driven trail
+            branch_cells = cells[off][members]
+            far = branch_cells[np.argmax(np.linalg.norm(branch_cells - track[junction], axis=1))]
+            return junction, np.linspace(track[junction], far, 10)
+        return None
+
+    def _turn_back_along_track(self, junction: int, branch: np.ndarray, odom: np.ndarray, k: int,
+                               out: dict) -> None:
+        """Drive back along the robot's own path to the junction at ``junction`` (a track index), then onto
+        ``branch``: the turn-back to a fork found in the trail map."""
+        st = self.state
+        track = np.array(st.track)
+        back = np.vstack([odom[:2][None], track[junction:][::-1]])
+        st.fork_point = track[junction].copy()
+        st.turn_back_fork_s = float(arc_length(back)[-1])
+        other = _extend(branch, self.extension_m)
+        st.turn_back = resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back)))
+        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
+        st.turn_back_branch, st.others, st.held = other, [], None
+        out.update(centerline=self._path_ahead(_to_robot(st.turn_back, odom), k), valid=True, turn_back=True,
+                   choice=-1)
+
+    def _path_ahead(self, path: np.ndarray, k: int) -> np.ndarray:
+        """The next ``max_range_m`` of a long path (robot frame, from the robot's foot on it) as K points: the same
+        reach and spacing as a centerline, so Pure Pursuit's lookahead sees the same kind of line."""
+        path = trim_to_foot(path)
+        s = arc_length(path)
+        cut = int(np.searchsorted(s, self.max_range_m, side="right"))
+        return resample_polyline(path[: max(cut, 2)], k).astype(np.float32)
+
     # -------------------------------------------------------------- step
     def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
              goal_rel: np.ndarray, odom: np.ndarray, mask: np.ndarray | None = None) -> dict:
         """One control step. ``branches`` (N, K, 2) robot frame, ``valid`` (N,). Returns the outputs as a dict."""
         st = self.state
         k = branches.shape[1]
+        self._record_track(odom)
+        if self.trail_map is not None and mask is not None and fresh:
+            self.trail_map.add(mask, odom)
         valid = valid.copy() & bool(centerline_valid)
         if st.held is not None and st.turn_back is None:
             branches = branches.copy()
@@ -423,14 +531,17 @@ class ForkDecider:
             return out
         out["dead_end"] = True
         st.dead_count = 0
-        if st.fork_point is None or not st.others:
-            return out
         dead_line = odom_lines[chosen]
         # the branches not taken at the remembered fork, less the one the robot is on (the held branch may have
         # moved onto an arm remembered as "not taken" after the fork was stored)
         others = [o for o in st.others if len(o) >= 2 and _overlap_distance(o, dead_line) > self.match_max_m]
-        if not others:
+        if st.fork_point is None or not others:
+            # no fork remembered: the arm not taken may still have been seen, as trail, in the map
             st.fork_point, st.others = None, []
+            missed = self._missed_branch(dead_line)
+            if missed is not None:
+                st.rejected.append(dead_line)
+                self._turn_back_along_track(*missed, odom, k, out)
             return out
         st.rejected.append(dead_line)
         other = others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]

@@ -26,7 +26,7 @@ the dead-end check). Keys written:
 | ``fork_scores`` | [*B, N] f32 | goal score of each candidate slot in [-1, 1], -2 for empty slots |
 | ``fork_num_candidates`` | [*B, 1] int64 | valid candidate slots this step |
 | ``fork_dead_end`` | [*B, 1] bool | a dead end is recognised on this step |
-| ``fork_turn_back`` | [*B, 1] bool | the turn-back to the last fork is being driven |
+| ``fork_turn_back`` | [*B, 1] bool | the turn-back to the last fork (remembered, or found in the trail map) is being driven |
 | ``fork_known`` | [*B, 1] bool | a fork (with a branch not taken) is remembered |
 """
 
@@ -71,11 +71,16 @@ class ForkChoice(PerceptionTransform):
     | ``dead_end_range_m`` | 4.0 | m | a centerline whose far end is nearer than this may be a dead end ... |
     | ``dead_end_goal_margin_m`` | 1.5 | m | ... when the goal is at least this much farther than that end ... |
     | ``dead_end_border_px`` | 12 | px | ... and the end lies this far inside the image border ... |
+    | ``dead_end_probe_m`` | 0.8 | m | ... and the ground this far (and 0.3, 0.6 m farther) beyond the end, along the chord of the centerline's last metre, is in view and not trail (more than Map C's largest half width, 0.75 m: the skeleton of a blunt end stops about a half width short of it) ... |
     | ``dead_end_frames`` | 4 | fresh frames | ... on this many consecutive frames. |
     | ``fork_reached_m`` | 0.6 | m | the turn-back ends when the robot is this near the fork point, or this far past it along the path. |
     | ``align_rad`` / ``max_align_steps`` | 0.5 / 40 | rad / control steps | after a turn-back the other branch usually leaves the way back at a sharp angle: ``fork_turn_back`` stays True (Pure Pursuit rotates in place) while the bearing of the held branch a quarter along it exceeds ``align_rad``, for at most ``max_align_steps``. |
     | ``stitch_m`` | 0.4 | m | a candidate starting farther than this from the robot (at a fork, the stem before the junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held branch's near part where it meets it. |
     | ``max_turn_back_steps`` | 150 | control steps | a turn-back that has not reached the fork by then, or that has moved more than 1 m away from it again, is abandoned. |
+    | ``trail_map`` | True | - | count every fresh ``trail_mask`` in an odometry-frame :class:`~tr_forest.trail_map.TrailMap`: at a dead end with no fork remembered, the trail seen but not driven is the arm not taken, and the robot turns back to it along its own path. False: such a dead end is only flagged (the ablation). |
+    | ``track_m`` | 25 | m | how much of its own path (odometry) the robot remembers: the way back to a junction found in the trail map (a Map C side trail is 5-14 m long). |
+    | ``missed_branch_m`` | 1.5 | m | trail cells farther than this from the remembered path and from the dead end (and within twice it of the path) are trail not driven: trail edges lie within a half width (0.5-0.75 m on Map C) plus the robot's offset of its path. |
+    | ``missed_branch_area_m2`` | 0.3 | m² | the least area of such cells, seen on two frames or more, that counts as an arm not taken. |
     | ``max_range_m`` | 5.0 | m | ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end). |
     | ``enabled`` | True | - | False passes everything through (the extractor's per-frame goal choice, no memory). |
     | ``odom_key``, ``goal_key``, ``mask_key`` | "odom", "goal_rel", "trail_mask" | - | key names read. |
