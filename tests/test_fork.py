@@ -56,8 +56,11 @@ def drive(trails, goal_xy, steps, hide=None, hide_trail=None, unresolved=None, *
     for t in range(steps):
         visible = [tr for tr in trails if not (hide is not None and hide(t) and tr is hide_trail)]
         mask = render_trail_mask(CAM, [move_points(tr, np.zeros(3), pose) for tr in visible], HALF_WIDTH)
-        resolved = [tr for tr in visible if flagged or tr is not unresolved]
-        mask_resolved = render_trail_mask(CAM, [move_points(tr, np.zeros(3), pose) for tr in resolved], HALF_WIDTH)
+        mask_resolved = mask
+        if unresolved is not None and not flagged:
+            resolved = [tr for tr in visible if tr is not unresolved]
+            mask_resolved = render_trail_mask(CAM, [move_points(tr, np.zeros(3), pose) for tr in resolved],
+                                              HALF_WIDTH)
         goal_rel = move_points(np.asarray(goal_xy, float), np.zeros(3), pose)
         td = TensorDict({"trail_mask": torch.as_tensor(mask_resolved), "camera_fresh": torch.tensor([True]),
                          "odom": torch.as_tensor(pose, dtype=torch.float32),
@@ -201,21 +204,26 @@ def test_an_arm_leaving_at_a_sharp_angle_is_held_while_it_is_out_of_view():
     assert not any(o["fork_dead_end"].item() for o in outs)
 
 
+def unresolved_arm_world(angle_deg):
+    """A stem, a straight-on dead end 6 m long, and the route's arm leaving the junction at ``angle_deg``, with the
+    goal 12 m along it (the trail goes on past the goal)."""
+    stem = arc((-2.0, 0.0), 0.0, 6.0)
+    dead = arc((4.0, 0.0), 0.0, 6.0)
+    route = arc((4.0, 0.0), np.deg2rad(angle_deg), 14.0)
+    return stem, dead, route, route[240]
+
+
+def off_trail_m(poses, trails):
+    return np.minimum.reduce([dist_to(poses[:, :2], tr) for tr in trails]).max()
+
+
 @pytest.mark.parametrize("angle_deg", [40, 60])
 def test_dead_end_without_a_remembered_fork_turns_back_to_the_arm_seen_in_the_trail_map(angle_deg):
     """The route's arm leaves the junction at 40 or 60 degrees; the centerline extractor never resolves it as a
     branch beside the straight-on arm (it reaches the trail mask only), so no fork is remembered and the robot
-    takes the straight-on arm, a dead end 6 m long. Without the trail map the dead end is only flagged and the robot
-    drives off its end (more than 1.5 m from every trail centreline); with it the robot turns
-    back along its own path to where the seen arm leaves it, takes that arm, and gets to the goal on the trails."""
-    stem = arc((-2.0, 0.0), 0.0, 6.0)
-    dead = arc((4.0, 0.0), 0.0, 6.0)
-    route = arc((4.0, 0.0), np.deg2rad(angle_deg), 14.0)
-    goal = route[240]  # 12 m along the arm: the trail goes on past the goal
-
-    def off_trail(poses):
-        return np.minimum.reduce([dist_to(poses[:, :2], tr) for tr in (stem, dead, route)]).max()
-
+    takes the straight-on arm, a dead end. With the trail map the robot turns back along its own path to where the
+    seen arm leaves it, takes that arm, and gets to the goal on the trails."""
+    stem, dead, route, goal = unresolved_arm_world(angle_deg)
     poses, outs = drive([stem, dead, route], goal, 300, unresolved=route)
     dead_at = [t for t, o in enumerate(outs) if o["fork_dead_end"].item()]
     assert dead_at and dist_to(poses[: dead_at[0], :2], dead).min() < 0.1  # it did go up the dead end first
@@ -223,13 +231,18 @@ def test_dead_end_without_a_remembered_fork_turns_back_to_the_arm_seen_in_the_tr
     at_goal = np.nonzero(np.linalg.norm(poses[:, :2] - goal, axis=1) < 0.5)[0]
     assert len(at_goal), "the goal was not reached"
     # the trails are 0.5 m half-wide: on the way it cuts the hairpin's inside corner by < 0.3 m
-    assert off_trail(poses[: at_goal[0]]) < 0.8
+    assert off_trail_m(poses[: at_goal[0]], (stem, dead, route)) < 0.8
     assert not outs[at_goal[0]]["fork_turn_back"].item()
 
-    poses, outs = drive([stem, dead, route], goal, 300, unresolved=route, trail_map=False)
+
+def test_without_the_trail_map_that_dead_end_is_only_flagged():
+    """The ablation of the test above (``trail_map=False``): nothing to turn back to, the robot drives off the dead
+    end's end, more than 1.5 m from every trail centreline."""
+    stem, dead, route, goal = unresolved_arm_world(40)
+    poses, outs = drive([stem, dead, route], goal, 200, unresolved=route, trail_map=False)
     assert any(o["fork_dead_end"].item() for o in outs)
     assert not any(o["fork_turn_back"].item() for o in outs)
-    assert off_trail(poses) > 1.5  # the ablation: no map, nothing to turn back to, off the dead end's end
+    assert off_trail_m(poses, (stem, dead, route)) > 1.5
 
 
 def test_trail_map_puts_seen_trail_where_it_is_in_the_odometry_frame():
