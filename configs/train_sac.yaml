@@ -62,9 +62,10 @@ perception:
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   # tr_forest.transforms.CenterlineCarryOver keyword arguments, e.g. {max_age_steps: 10}: odometry carries the
   # centerline over camera gaps / short losses; null leaves it out (the "no memory" ablation)
-  # {smoothing_gain: 0.05} makes the near part a trail memory (the foot as seen 1-1.5 m ahead, not each frame's
-  # extrapolation): Map B centerline error 12.9 -> 7.4 cm (artifacts/fork_targets); not the default until its effect
-  # on driving (turn-backs follow a changed near trail more slowly) is measured
+  # {smoothing_gain: 0.05} (command line: +perception.carry_over.smoothing_gain=0.05) makes the near part a trail
+  # memory (the foot as seen 1-1.5 m ahead, not each frame's extrapolation): Map B centerline error 12.9 -> 7.4 cm
+  # (artifacts/fork_targets); not the default until its effect on driving (turn-backs follow a changed near trail
+  # more slowly) is measured
   carry_over: {}
   # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}: branch toward the goal held
   # through forks, turn-back from dead ends; null leaves it out (opt-in until measured on the simulator)

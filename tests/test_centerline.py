@@ -344,7 +344,7 @@ def test_carry_over_memory_beats_extrapolation_on_a_curve():
     near-end extension: the lateral offset at the robot's foot is extrapolated from the visible trail ahead, which
     the curve bends away from (~3 cm off). The near part smoothed with the earlier frames moved by odometry (the
     same ground seen from farther back: a trail memory) is within a few millimetres with gain 0.05 (the option
-    `'perception.carry_over={smoothing_gain: 0.05}'`), and better than with the default (0.4, ~2 cm)."""
+    `+perception.carry_over.smoothing_gain=0.05`), and better than with the default (0.4, ~2 cm)."""
     radius, inside, step = 3.0, 0.2, 0.1
     phi_trail = np.arange(-0.8, 2.5, 0.003)
     centre = np.array([0.0, radius])
