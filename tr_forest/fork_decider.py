@@ -344,24 +344,17 @@ class ForkDecider:
         off = (d_track > self.missed_branch_m) & (d_track < 2 * self.missed_branch_m) & (d_dead > self.missed_branch_m)
         if not off.any():
             return None
-        at = seg[off]  # nearest track point of each cell off the driven trail
+        at, off_cells = seg[off], cells[off]  # each cell off the driven trail, and its nearest track point
         min_cells = self.missed_branch_area_m2 / self.trail_map.resolution_m**2
         # groups of cells whose nearest track points lie within 2 m of each other, most recent first
-        order = np.sort(np.unique(at))[::-1]
-        gap = int(2.0 / TRACK_STEP_M)
-        groups, current = [], [order[0]]
-        for i in order[1:]:
-            if current[-1] - i > gap:
-                groups.append(current)
-                current = []
-            current.append(i)
-        groups.append(current)
+        order = np.unique(at)[::-1]
+        groups = np.split(order, np.nonzero(-np.diff(order) > int(2.0 / TRACK_STEP_M))[0] + 1)
         for group in groups:
             members = np.isin(at, group)
             if members.sum() < min_cells:
                 continue
-            junction = int(min(group))  # where the branch starts to leave the driven trail
-            branch_cells = cells[off][members]
+            junction = int(group.min())  # where the branch starts to leave the driven trail
+            branch_cells = off_cells[members]
             far = branch_cells[np.argmax(np.linalg.norm(branch_cells - track[junction], axis=1))]
             return junction, np.linspace(track[junction], far, 10)
         return None
@@ -374,13 +367,19 @@ class ForkDecider:
         track = np.array(st.track)
         back = np.vstack([odom[:2][None], track[junction:][::-1]])
         st.fork_point = track[junction].copy()
-        st.turn_back_fork_s = float(arc_length(back)[-1])
         other = _extend(branch, self.extension_m)
-        st.turn_back = resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back)))
-        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
-        st.turn_back_branch, st.others, st.held = other, [], None
+        self._begin_turn_back(resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back))),
+                              float(arc_length(back)[-1]), other, odom)
         out.update(centerline=self._path_ahead(_to_robot(st.turn_back, odom), k), valid=True, turn_back=True,
                    choice=-1)
+
+    def _begin_turn_back(self, path: np.ndarray, fork_s: float, other: np.ndarray, odom: np.ndarray) -> None:
+        """Start driving ``path`` (odometry frame) back to ``state.fork_point``, ``fork_s`` along it, then onto
+        ``other``: the state both turn-backs (remembered fork, fork found in the trail map) share."""
+        st = self.state
+        st.turn_back, st.turn_back_fork_s, st.turn_back_branch = path, fork_s, other
+        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
+        st.held = None
 
     def _path_ahead(self, path: np.ndarray, k: int) -> np.ndarray:
         """The next ``max_range_m`` of a long path (robot frame, from the robot's foot on it) as K points: the same
@@ -547,13 +546,10 @@ class ForkDecider:
         other = others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
                                       for o in others]))]
         other = _extend(other, self.extension_m, chord_m=1.0)  # a short remembered arm: its trail goes on
-        here = odom[:2][None]
-        back = np.vstack([here, st.fork_point[None], other])
-        st.turn_back = resample_polyline(back, max(4 * k, 40))
-        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
-        st.turn_back_fork_s = float(np.linalg.norm(st.fork_point - odom[:2]))  # the first leg runs straight to it
-        st.turn_back_branch = other
-        st.held = None
+        back = np.vstack([odom[:2][None], st.fork_point[None], other])
+        # the first leg runs straight to the fork point
+        self._begin_turn_back(resample_polyline(back, max(4 * k, 40)),
+                              float(np.linalg.norm(st.fork_point - odom[:2])), other, odom)
         path = _to_robot(st.turn_back, odom)
         out.update(centerline=resample_polyline(path, k).astype(np.float32), valid=True, turn_back=True, choice=-1)
         return out
