@@ -282,6 +282,33 @@ def test_set_map_seeds_restarts_the_cycle_and_checks_its_input():
     env.close()
 
 
+def cycle_episode(seeds: list[int], world: int, env_seed: int = 3, steps: int = 15, visit: int = 0) -> np.ndarray:
+    """Odometry and yaw-rate readings of ``world``'s episode in a cycle over ``seeds`` (route-following actions)."""
+    env = ForestTrailEnv(map="C", map_seeds=seeds, seed_mode="cycle", camera_period=1000)
+    env.set_seed(env_seed)
+    seen = 0
+    while True:
+        td = env.reset()
+        readings = []
+        for _ in range(steps):
+            td["action"] = torch.as_tensor(env.route_follow_action())
+            td = env.step(td)["next"]
+            readings.append(np.concatenate([td["odom"].numpy(), td["goal_rel"].numpy()]))
+        if env.world.seed == world:
+            if seen == visit:
+                env.close()
+                return np.array(readings)
+            seen += 1
+
+
+def test_a_cycle_episode_is_the_same_alone_and_anywhere_in_a_list():
+    alone = cycle_episode([200018], 200018)
+    assert np.array_equal(alone, cycle_episode([200005, 200018], 200018))  # second in a list: the same noise
+    assert not np.array_equal(alone, cycle_episode([200018], 200018, env_seed=4))  # another env seed
+    assert not np.array_equal(alone, cycle_episode([200018], 200018, visit=1))  # the cycle's next round
+    assert np.abs(alone - cycle_episode([200018], 200018, visit=1)).max() > 1e-3
+
+
 def test_stuck_means_not_moving_not_driving_away_from_the_goal():
     """Pushing against a trunk ends the episode as stuck after stuck_time_s; driving backwards (no route progress,
     as in a Map C dead end and back) does not."""

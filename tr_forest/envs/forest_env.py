@@ -10,7 +10,7 @@ truth it writes share the episode's state.
 |---|---|---|---|
 | ``map`` | "A" | – | map family "A", "B", "C" or a `MapSpec`; or several: a string of family letters ("ABC") or a sequence of those. With several, every episode draws its map family uniformly (the one-policy-for-all-maps training), and ``privileged/map_index`` says which |
 | ``map_seeds`` | None | – | None: a fresh map seed per episode from [0, 10000) (training pool); int: one fixed world; sequence: the seeds to use (the same seeds for every map family) |
-| ``seed_mode`` | "random" | – | for a sequence of ``map_seeds``: "random" draws one per episode, "cycle" goes through them in order (evaluation); with several maps, "cycle" visits every map family on a seed before the next seed: (A, s0), (B, s0), (C, s0), (A, s1), ... |
+| ``seed_mode`` | "random" | – | for a sequence of ``map_seeds``: "random" draws one per episode, "cycle" goes through them in order (evaluation); with several maps, "cycle" visits every map family on a seed before the next seed: (A, s0), (B, s0), (C, s0), (A, s1), ...; each "cycle" episode's noise is drawn from (env seed, map, world, how often the cycle came round), so a world drives the same episode alone or in any list |
 | ``map_overrides`` | None | – | dict of `MapSpec` fields to replace, e.g. ``{"goal_distance_m": 30}`` (in every map family) |
 | ``camera`` | CameraModel() | – | 160x120, 70° vertical FOV, 0.45 m high, 20° down |
 | ``camera_period`` | 1 | ticks | render every n-th control tick; in between ``pixels`` repeats and ``camera_fresh`` is False |
@@ -163,7 +163,7 @@ class ForestTrailEnv(EnvBase):
         self.max_steps = int(round(max_episode_s * control_hz))
         self.action_low = np.array([v_lo, -omega_limit_rps], dtype=np.float32)
         self.action_high = np.array([v_hi, omega_limit_rps], dtype=np.float32)
-        self._rng = np.random.default_rng(0)
+        self._set_seed(0)
         self.world: World | None = None
         self._make_specs()
 
@@ -205,17 +205,21 @@ class ForestTrailEnv(EnvBase):
     # ------------------------------------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
+        # "cycle" episodes draw their noise from (this seed, map, world, visit), not from one running stream
+        self._seed_entropy = np.random.SeedSequence(seed).entropy
         self._cycle_pos = 0
 
     def rng_state(self) -> dict:
         """The env's random state (episode draws, noise, the cycle position): save it with a checkpoint and give it
         back to ``set_rng_state`` to continue exactly where the env was (plain ints and dicts only)."""
-        return {"rng": self._rng.bit_generator.state, "cycle_pos": int(self._cycle_pos)}
+        return {"rng": self._rng.bit_generator.state, "cycle_pos": int(self._cycle_pos),
+                "seed_entropy": int(self._seed_entropy)}
 
     def set_rng_state(self, state: dict) -> None:
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = state["rng"]
         self._cycle_pos = int(state["cycle_pos"])
+        self._seed_entropy = int(state.get("seed_entropy", 0))
 
     def set_map_seeds(self, map_seeds: int | Sequence[int] | None, seed_mode: str = "random") -> None:
         """Choose the worlds of the next episodes (the ``map_seeds``/``seed_mode`` arguments of the constructor);
@@ -232,7 +236,13 @@ class ForestTrailEnv(EnvBase):
         if self.seed_mode == "cycle" and self.map_seeds is not None:
             k = self._cycle_pos
             self._cycle_pos += 1
-            return k % n_maps, self.map_seeds[(k // n_maps) % len(self.map_seeds)]
+            index, seed = k % n_maps, self.map_seeds[(k // n_maps) % len(self.map_seeds)]
+            visit = k // (n_maps * len(self.map_seeds))
+            # An episode's noise (lighting, start jitter, odometry, LiDAR) depends on the env seed, the world and
+            # how often the cycle came round, not on its place in the run: a world run alone or in any list
+            # drives the same episode, so one failure can be rerun by itself.
+            self._rng = np.random.default_rng([self._seed_entropy, index, seed, visit])
+            return index, seed
         index = int(self._rng.integers(n_maps)) if n_maps > 1 else 0
         if self.map_seeds is None:
             return index, int(self._rng.integers(TRAIN_SEED_POOL))
