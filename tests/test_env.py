@@ -2,6 +2,7 @@
 
 import numpy as np
 import psutil
+import pybullet
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
@@ -279,6 +280,35 @@ def test_set_map_seeds_restarts_the_cycle_and_checks_its_input():
         env.set_map_seeds([-1], "cycle")
     with pytest.raises(ValueError, match="seed_mode"):
         env.set_map_seeds([1], "shuffle")
+    env.close()
+
+
+def test_nan_depth_pixels_are_left_unlit_not_blackened():
+    """TinyRenderer sometimes returns NaN depth for some pixels of a surface; the lighting layer must not turn them
+    into NaN (black after the uint8 cast) but leave them as the sky: only the exposure gain."""
+    import warnings
+
+    env = ForestTrailEnv(map="C", map_seeds=200000, seed_mode="cycle")
+    env.set_seed(0)
+    env.reset()
+    sim, cam = env.sim, env.sim.camera_sensor
+    ground, rot, _, _ = sim.base_state()
+    eye, target, up = cam.camera.view_target_up(ground, rot)
+    h, w = cam.camera.height_px, cam.camera.width_px
+    view = pybullet.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
+    _, _, _, depth, seg = pybullet.getCameraImage(w, h, view, cam._proj, renderer=pybullet.ER_TINY_RENDERER,
+                                                  physicsClientId=sim.client)
+    depth, seg = np.array(depth, dtype=np.float64).reshape(h, w), np.asarray(seg).reshape(h, w)
+    mask = np.isin(seg, sim.scene.trail_ids)
+    assert mask[90:].mean() > 0.3  # the trail ahead is in view, so the lighting's trail layers run
+    depth[90:, 40:80] = np.nan  # a patch of trail near the robot
+    rgb = np.full((h, w, 3), 120, np.uint8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "invalid value encountered in cast" was the symptom
+        out = cam._light_frame(sim.scene, rgb, mask, depth, seg, eye, rot, ground)
+    lighting = sim.scene.lighting
+    gain_min = lighting.exposure * (1.0 - lighting._exp_amp)
+    assert out[90:, 40:80].min() >= min(255, int(120 * gain_min)) - 1  # gain only, never black
     env.close()
 
 

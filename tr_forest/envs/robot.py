@@ -135,10 +135,14 @@ class CameraSensor:
         """World points of every pixel from the depth buffer, then the lighting layer."""
         cam = self.camera
         near, far = cam.near_m, cam.far_m
+        # TinyRenderer now and then leaves NaN in the depth of a few hundred pixels of a surface (seen on the
+        # Map C ground): those pixels get no ground lighting (as the sky) instead of NaN, which turned them black.
+        depth_ok = np.isfinite(depth_buffer)
+        depth_buffer = np.where(depth_ok, depth_buffer, 1.0)
         z = far * near / (far - (far - near) * depth_buffer)  # linear depth along the optical axis
         axes = rot @ cam.rotation_robot_from_camera
         points = eye + (self._pixel_rays * z[..., None]) @ axes.T
-        hit = seg >= 0
+        hit = (seg >= 0) & depth_ok
         terrain = scene.world.terrain
         ground_h = terrain.height(points[..., :2]) if terrain.amplitude else np.zeros(z.shape)
         return scene.lighting.apply(rgb, mask, points, hit, ground_h, ground[:2])
