@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from tensordict import TensorDict
 
 from tr_forest.camera import CameraModel
-from tr_forest.geometry import move_points
+from tr_forest.geometry import move_points, resample_polyline
 from tr_forest.modules import PurePursuit
 from tr_forest.testing import render_trail_mask
 from tr_forest.transforms import CenterlineCarryOver, ForkChoice, TrailCenterline
@@ -265,3 +265,72 @@ def test_trail_map_puts_seen_trail_where_it_is_in_the_odometry_frame():
     assert ys[0] < 2.5 and ys[-1] > 5.0 and np.diff(ys).max() < 0.25
     tmap.reset()
     assert len(tmap.trail_cells(min_frames=1)) == 0
+
+
+def straight(end_x: float, k: int = 20, y: float = 0.0) -> np.ndarray:
+    return np.linspace([0.0, y], [end_x, y], k)
+
+
+def test_a_side_trail_that_ends_beside_the_goal_is_a_dead_end():
+    """The goal 2.5 m off to the right of a trail ending 2 m ahead: not on the trail in view, so a dead end (the
+    robot would otherwise follow the trail off its end, towards the goal through the trees). A goal on the trail
+    in view, or just beyond its end, is not."""
+    from tr_forest.fork_decider import ForkDecider
+
+    def flagged(goal, frames=6):
+        dec = ForkDecider(None, dead_end_frames=4)
+        line = straight(2.0)[None]
+        return any(dec.step(line, np.array([True]), True, True, np.asarray(goal, float), np.zeros(3))["dead_end"]
+                   for _ in range(frames))
+
+    assert flagged([1.5, -2.5])  # beside the end, 2.5 m through the trees (the old rule: 2.9 < 2 + 1.5, missed)
+    assert flagged([6.0, 0.0])  # far beyond the end
+    assert not flagged([1.2, 0.3])  # on the trail in view: about to be reached
+    assert not flagged([3.0, 0.0])  # 1 m beyond the end: within dead_end_goal_margin_m
+
+
+def test_back_at_the_fork_the_stem_is_not_taken_back():
+    """After a turn-back the robot's own path before the fork (the stem it came along) is rejected like the dead
+    end: back at a fork whose arm leaves at a sharp angle the stem is often the only trail in view, and following
+    it drives the robot back towards the start (two Map C failures). Here the stem even scores far better than the
+    arm, and is still never chosen. Exact odometry; the decider alone."""
+    from tr_forest.fork_decider import ForkDecider
+
+    dec = ForkDecider(None, dead_end_frames=1, align_rad=1.0)  # the robot below stands 45 degrees off the arm
+    k, yes, both = 20, np.array([True]), np.array([True, True])
+
+    def rel(points_world, pose):
+        return move_points(np.asarray(points_world, float), np.zeros(3), pose)
+
+    def line(a, b):
+        return np.linspace(a, b, k)
+
+    goal = np.array([12.0, 0.5])  # far ahead: the straight arm (a dead end at x = 8) is taken at the fork
+    for x in np.arange(0.0, 3.0, 0.1):
+        pose = np.array([x, 0.0, 0.0])
+        dec.step(rel(line([x, 0.0], [x + 3.0, 0.0]), pose)[None], yes, True, True, rel(goal, pose), pose)
+    pose = np.array([3.0, 0.0, 0.0])
+    arms = np.stack([rel(np.vstack([line([3.0, 0.0], [4.0, 0.0]), line([4.0, 0.0], [6.0, 0.0])]), pose),
+                     rel(np.vstack([line([3.0, 0.0], [4.0, 0.0]), line([4.0, 0.0], [4.0, -2.0])]), pose)])
+    arms = np.stack([resample_polyline(a, k) for a in arms])
+    assert dec.step(arms, both, True, True, rel(goal, pose), pose)["choice"] == 0
+    out = {}
+    for x in np.arange(3.1, 7.5, 0.1):  # up the straight arm to its end at x = 8
+        pose = np.array([x, 0.0, 0.0])
+        out = dec.step(rel(line([x, 0.0], [8.0, 0.0]), pose)[None], yes, True, True, rel(goal, pose), pose)
+        if out["dead_end"]:
+            break
+    assert out["dead_end"] and out["turn_back"]
+    x = pose[0]
+    while out["turn_back"] and x > 3.0:  # back along the robot's path, facing the way back
+        x -= 0.1
+        pose = np.array([x, 0.0, np.pi])
+        out = dec.step(np.zeros((1, k, 2)), np.array([False]), True, True, rel(goal, pose), pose)
+    assert dec.state.turn_back is None and dec.state.rejected  # at the fork: the arm is held now
+    goal_behind = np.array([-20.0, 0.0])  # contrived: the stem now scores far better than the arm
+    for _ in range(10):
+        pose = np.array([4.0, 0.0, -3 * np.pi / 4])  # at the fork, turned halfway onto the right arm
+        stem_and_arm = np.stack([rel(line([4.0, 0.0], [1.0, 0.0]), pose), rel(line([4.0, 0.0], [4.0, -3.0]), pose)])
+        out = dec.step(stem_and_arm, both, True, True, rel(goal_behind, pose), pose)
+        assert out["scores"][0] > out["scores"][1] + 0.5
+        assert out["choice"] == 1  # never the stem, not even after switch_frames frames

@@ -27,19 +27,23 @@ Per env, each step:
 3. **Fork memory.** Whenever two or more candidates are in view, the point where the chosen branch and the others
    part and the branches not chosen are stored in the odometry frame (the last fork).
 4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
-   ``dead_end_range_m`` and nearer than the goal by ``dead_end_goal_margin_m``, and the end lies well inside the
-   camera image (not at its border, where a trail merely leaves the view in a bend), on ``dead_end_frames``
-   consecutive fresh frames, and the ground ``dead_end_probe_m`` to that + 0.6 m beyond the end is in view and not
+   ``dead_end_range_m``, the goal is farther than ``dead_end_goal_margin_m`` from all of it (beyond its end or off
+   to a side), and the end lies well inside the camera image (not at its border, where a trail merely leaves the
+   view in a bend), on ``dead_end_frames`` consecutive fresh frames, and the ground ``dead_end_probe_m`` to that + 0.6 m beyond the end is in view and not
    trail in ``trail_mask`` (at a junction seen poorly the region goes on).
 5. **Turn back.** With a remembered fork whose branches not taken include one other than the dead end itself,
-   the written ``centerline`` becomes the path robot → fork point → that other branch (extended by
-   ``extension_m``; odometry frame, moved into the robot frame each step), ``fork_turn_back`` is True, and the
-   dead-end branch is marked rejected (a candidate matching it is never chosen again). Pure Pursuit rotates in
-   place towards that path (its ``turn_back_rotate_rad``), then follows it. At the fork (within
-   ``fork_reached_m`` of the fork point, or that far past it along the path) the other branch becomes the held
-   one, and ``fork_turn_back`` stays True while the robot rotates onto it (bearing over ``align_rad``, at most
-   ``max_align_steps``): it usually leaves the way back at a sharp angle. A turn-back is abandoned after
-   ``max_turn_back_steps`` or when the robot gets farther from the fork.
+   the written ``centerline`` becomes the path back along the robot's own path (the last ``track_m``; straight
+   where it never passed the fork point) to the fork point, then along that other branch (extended by
+   ``extension_m``; odometry frame, moved into the robot frame each step, the next ``max_range_m`` of it written
+   as K points like a centerline), ``fork_turn_back`` is True, and the dead-end branch is marked rejected (a
+   candidate matching it is never chosen again). Pure Pursuit rotates in place towards that path (its
+   ``turn_back_rotate_rad``), then follows it. At the fork (within ``fork_reached_m`` of the fork point or of the
+   other branch, or that far past it along the path: a way back that loops past the arm is not circled) the
+   other branch becomes the held one, and ``fork_turn_back`` stays True while the robot rotates onto it (while
+   the bearing of the point ``align_ahead_m`` along it exceeds ``align_rad``, at most ``max_align_steps``): it
+   usually leaves the way back at a sharp angle. The robot's path over the last ``STEM_M`` before the fork (the stem it came along) is then
+   rejected like a dead end: once back at the fork the stem is often the only trail in view. A turn-back is
+   abandoned after ``max_turn_back_steps`` or when the robot gets farther from the fork.
 6. **Turn back without a remembered fork.** Often the arm not taken was never resolved as a branch beside the
    one taken (it left the junction at a sharp angle, was seen only at the border of the view, or the arms had not
    parted within the centerline's reach), but its pixels were seen: every fresh ``trail_mask`` is also counted in a
@@ -65,6 +69,7 @@ from tr_forest.trail_map import TrailMap
 __all__ = ["ForkDecider"]
 
 TRACK_STEP_M = 0.1  # spacing of the remembered robot path
+STEM_M = 5.0  # how much of the path before a junction is rejected after a turn-back to it
 
 
 def _to_odom(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -138,6 +143,7 @@ class _State:
     rejected: list = field(default_factory=list)  # dead-end branches, odometry frame
     turn_back: np.ndarray | None = None  # path being driven back, odometry frame
     turn_back_branch: np.ndarray | None = None  # the branch taken after the turn-back, odometry frame
+    turn_back_stem: np.ndarray | None = None  # the robot's path before the junction, junction first, odometry frame
     turn_back_steps: int = 0
     turn_back_fork_s: float = 0.0  # arc length of the fork point along the turn-back path
     turn_back_best: float = np.inf  # nearest the robot came to the fork point during the turn-back
@@ -164,10 +170,11 @@ class ForkDecider:
         dead_end_probe_m: float = 0.8,
         fork_reached_m: float = 0.6,
         stitch_m: float = 0.4,
-        max_turn_back_steps: int = 150,
+        max_turn_back_steps: int = 300,
         max_range_m: float = 5.0,
         continuity_weight: float = 1.0,
         align_rad: float = 0.5,
+        align_ahead_m: float = 1.5,
         max_align_steps: int = 40,
         extension_m: float = 1.5,
         track_m: float = 25.0,
@@ -183,6 +190,7 @@ class ForkDecider:
             V.check_float(name, value, 0, low_open=True)
         continuity_weight = V.check_float("continuity_weight", continuity_weight, 0, 10)
         self.align_rad = float(V.check_float("align_rad", align_rad, 0, np.pi, low_open=True))
+        self.align_ahead_m = float(V.check_float("align_ahead_m", align_ahead_m, 0, low_open=True))
         self.max_align_steps = int(V.check_int("max_align_steps", max_align_steps, low=0))
         self.extension_m = float(V.check_float("extension_m", extension_m, 0))
         self.dead_end_probe_m = float(V.check_float("dead_end_probe_m", dead_end_probe_m, 0))
@@ -359,6 +367,27 @@ class ForkDecider:
             return junction, np.linspace(track[junction], far, 10)
         return None
 
+    def _way_back(self, point: np.ndarray, odom: np.ndarray) -> np.ndarray:
+        """The robot's position, then its own path back to where it passed nearest ``point`` (odometry frame),
+        which is where the turn-back's fork point goes: the first leg of a turn-back. A straight line to a fork
+        remembered 10 m back cuts through the trees beside a bending side trail, and a fork point half a metre
+        beside the path the robot drove is circled rather than reached; that path is neither. Straight to
+        ``point`` when the remembered path never came within ``missed_branch_m`` of it."""
+        track = np.array(self.state.track) if self.state.track else np.zeros((0, 2))
+        if len(track) >= 2:
+            d = np.linalg.norm(track - point, axis=1)
+            j = int(np.argmin(d))
+            if d[j] <= self.missed_branch_m:
+                self.state.turn_back_stem = self._stem(j)
+                return np.vstack([odom[:2][None], track[j:][::-1]])
+        return np.vstack([odom[:2][None], point[None]])
+
+    def _stem(self, junction: int) -> np.ndarray | None:
+        """The robot's path over the ``STEM_M`` before track index ``junction``, junction first (None: too little
+        of it): the way the robot came to the fork, rejected once it is back there."""
+        stem = np.array(self.state.track[max(0, junction - int(STEM_M / TRACK_STEP_M)) : junction + 1])[::-1]
+        return stem if _length(stem) >= 1.0 else None
+
     def _turn_back_along_track(self, junction: int, branch: np.ndarray, odom: np.ndarray, k: int,
                                out: dict) -> None:
         """Drive back along the robot's own path to the junction at ``junction`` (a track index), then onto
@@ -367,6 +396,7 @@ class ForkDecider:
         track = np.array(st.track)
         back = np.vstack([odom[:2][None], track[junction:][::-1]])
         st.fork_point = track[junction].copy()
+        st.turn_back_stem = self._stem(junction)
         other = _extend(branch, self.extension_m)
         self._begin_turn_back(resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back))),
                               float(arc_length(back)[-1]), other, odom)
@@ -425,27 +455,36 @@ class ForkDecider:
             if st.turn_back_steps > self.max_turn_back_steps or gap > st.turn_back_best + 1.0:
                 # not getting there (blocked, or the "fork" was not one): give up, follow what is in view
                 st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
-                st.held = None
+                st.held, st.turn_back_stem = None, None
             else:
                 path = _to_robot(st.turn_back, odom)
                 foot = nearest_on_polyline(path)
                 s_path = arc_length(path)
                 s_foot = s_path[foot[0]] + foot[1] * (s_path[foot[0] + 1] - s_path[foot[0]]) if foot else 0.0
-                if s_foot > st.turn_back_fork_s + self.fork_reached_m or gap < self.fork_reached_m:
+                on_arm = float(_polyline_distance(odom[:2][None], st.turn_back_branch)[0]) < self.fork_reached_m
+                if s_foot > st.turn_back_fork_s + self.fork_reached_m or gap < self.fork_reached_m or on_arm:
                     # at the fork (or past it, on the other branch): the other branch becomes the held one; the
                     # robot first rotates onto it (the align phase below), since it leaves the way back at a
                     # sharp angle and a short remembered arm gives Pure Pursuit no steady goal point
                     st.held = resample_polyline(st.turn_back_branch, k)
+                    if st.turn_back_stem is not None:
+                        # back at the fork, the stem is often the only trail in view (the arm leaves at a sharp
+                        # angle): never drive back the way the robot came, as from a dead end
+                        st.rejected.append(st.turn_back_stem)
                     st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
+                    st.turn_back_stem = None
                     st.align_steps = 0
                 else:
-                    # cut at the robot's foot on the part still ahead (the first leg runs back to the fork)
-                    out.update(centerline=resample_polyline(trim_to_foot(path), k), valid=True, turn_back=True)
+                    # the next max_range_m from the robot's foot (the first leg runs back to the fork)
+                    out.update(centerline=self._path_ahead(path, k), valid=True, turn_back=True)
                     return out
 
         if st.align_steps >= 0 and st.held is not None:
             held_robot = trim_to_foot(_to_robot(st.held, odom))
-            ahead = held_robot[min(len(held_robot) - 1, max(1, len(held_robot) // 4))]
+            # the point align_ahead_m along the arm: an arm that bends away right after the junction still
+            # needs turning onto when its first half metre already lies ahead (the stem is then all in view)
+            s_held = arc_length(held_robot)
+            ahead = held_robot[min(len(held_robot) - 1, max(1, int(np.searchsorted(s_held, self.align_ahead_m))))]
             bearing = float(np.arctan2(ahead[1], ahead[0]))
             st.align_steps += 1
             if abs(bearing) > self.align_rad and st.align_steps <= self.max_align_steps and len(held_robot) >= 2:
@@ -517,9 +556,12 @@ class ForkDecider:
         line = branches[chosen].astype(np.float64)
         end = line[-1]
         end_range = float(np.linalg.norm(end))
-        goal_dist = float(np.linalg.norm(goal_rel))
+        # the goal is not on the trail in view: farther than the margin from all of it, beyond the end or off to
+        # a side (a side trail that ends beside the goal, 2-3 m through the trees, is still a dead end)
+        goal_far_from_end = float(_polyline_distance(goal_rel[None].astype(np.float64), line)[0]) > \
+            self.dead_end_goal_margin_m
         ends_short = (end_range < min(self.dead_end_range_m, self.max_range_m - 0.5)
-                      and goal_dist > end_range + self.dead_end_goal_margin_m and self._end_inside_image(end)
+                      and goal_far_from_end and self._end_inside_image(end)
                       and self._nothing_beyond(line, mask))
         if not ends_short:
             st.dead_count = 0
@@ -546,10 +588,11 @@ class ForkDecider:
         other = others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
                                       for o in others]))]
         other = _extend(other, self.extension_m, chord_m=1.0)  # a short remembered arm: its trail goes on
-        back = np.vstack([odom[:2][None], st.fork_point[None], other])
-        # the first leg runs straight to the fork point
-        self._begin_turn_back(resample_polyline(back, max(4 * k, 40)),
-                              float(np.linalg.norm(st.fork_point - odom[:2])), other, odom)
-        path = _to_robot(st.turn_back, odom)
-        out.update(centerline=resample_polyline(path, k).astype(np.float32), valid=True, turn_back=True, choice=-1)
+        back = self._way_back(st.fork_point, odom)
+        st.fork_point = back[-1].copy()
+        other = other[min(int(np.argmin(np.linalg.norm(other - st.fork_point, axis=1))), len(other) - 2) :]
+        self._begin_turn_back(resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back))),
+                              float(arc_length(back)[-1]), other, odom)
+        out.update(centerline=self._path_ahead(_to_robot(st.turn_back, odom), k), valid=True, turn_back=True,
+                   choice=-1)
         return out
