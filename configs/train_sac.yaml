@@ -182,7 +182,8 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   # the float rounding, so they are opt-in and a run with them is not bit-identical to one without:
   adam_impl: for_loop   # for_loop (torch's CPU default) | foreach | fused: fused is one kernel for all parameters
   amp_dtype: null       # null: float32 | bfloat16: the loss forward under torch.autocast (AMX / AVX-512-BF16
-                        # matmuls; parameters, gradients and Adam stay float32)
+                        # matmuls; parameters, gradients and Adam stay float32). Only on CPUs with them: an
+                        # AVX2-only CPU emulates bfloat16, 8x slower than float32 (a RuntimeWarning says so)
 
 replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: optim.batch_size)
   size: 1000000         # paper

@@ -281,3 +281,22 @@ def test_compiled_update_matches_eager():
     for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
         assert torch.allclose(out[key], ref_out[key], rtol=1e-4, atol=1e-5), (key, out[key], ref_out[key])
     assert _max_param_diff(actor, ref_actor) < 1e-4
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_bfloat16_on_a_cpu_without_it_warns(monkeypatch, native):
+    """Without native bfloat16 (AVX2-only CPUs) oneDNN emulates it: an update ran 8x slower than in float32."""
+    import warnings
+
+    from tr_forest.modules import sac
+
+    monkeypatch.setattr(sac, "_cpu_has_bf16", lambda: native)
+    actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC), make_qvalue(OBS_DIM, ACTION_SPEC)
+    loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        make_sac_update(loss, make_sac_optimizer(loss), updater, amp_dtype="bfloat16")
+        make_sac_update(loss, make_sac_optimizer(loss), updater)  # float32: never
+    messages = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(messages) == (0 if native else 1)
+    assert native or "amp_dtype=bfloat16" in messages[0]
