@@ -64,8 +64,8 @@ perception:
   # centerline over camera gaps / short losses; null leaves it out (the "no memory" ablation)
   # {smoothing_gain: 0.05} (command line: +perception.carry_over.smoothing_gain=0.05) makes the near part a trail
   # memory (the foot as seen 1-1.5 m ahead, not each frame's extrapolation): Map B centerline error 12.9 -> 7.4 cm
-  # (artifacts/fork_targets); not the default until its effect on driving (turn-backs follow a changed near trail
-  # more slowly) is measured
+  # (artifacts/fork_targets); not the default: Pure Pursuit with it drove 5/10 Map B worlds against 8/10 at the
+  # default 0.4 (24/25 on A and C, as the default)
   carry_over: {}
   # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}: branch toward the goal held
   # through forks, turn-back from dead ends; null leaves it out (opt-in until measured on the simulator)
