@@ -25,15 +25,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from train_speed import run_train_sac  # benchmarks/ is the script's directory, first on sys.path
 
-ROOT = Path(__file__).resolve().parents[1]
 SAC_ALONE = ["network.controller_prior=false", "blend.mode=static", "blend.lambda_static=1.0",
              "optim.actor_delay_frames=0"]
 METRICS = ("episode_reward", "success", "loss_qvalue", "loss_actor")
@@ -47,12 +45,7 @@ def train(mode: str, seed: int, args, out_dir: Path) -> dict:
                  "logger.video=false", f"checkpoint.every_frames={args.frames}", "checkpoint.save_replay_buffer=false",
                  f"checkpoint.dir={ckpt}", f"hydra.run.dir={out_dir / ('hydra_' + ckpt.name)}",
                  *(SAC_ALONE if not args.no_sac_alone else []), *args.set]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes/train_sac.py"), *overrides], cwd=ROOT, env=env,
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"train_sac.py ({mode}, seed {seed}) failed:\n{proc.stderr[-3000:]}")
-    history = json.loads((ckpt / "history.json").read_text())
+    history = run_train_sac(overrides, ckpt, f"{mode}, seed {seed}")
     return {"frames_per_s": round(history["frames_total"] / history["timings_s"]["loop_s"], 2),
             "windows": windows(history, args.frames, args.window)}
 

@@ -32,6 +32,17 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def run_train_sac(overrides: list[str], ckpt: Path, label: str) -> dict:
+    """Run ``recipes/train_sac.py`` with ``overrides`` (its ``checkpoint.dir`` is ``ckpt``), 1 thread, wandb
+    offline; return its ``history.json``."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes/train_sac.py"), *overrides], cwd=ROOT, env=env,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"train_sac.py ({label}) failed:\n{proc.stderr[-3000:]}")
+    return json.loads((ckpt / "history.json").read_text())
+
+
 def train(mode: str, args, out_dir: Path) -> dict:
     ckpt = out_dir / f"run_{mode}"
     overrides = [f"collector.mode={mode}", f"collector.total_frames={args.frames}",
@@ -40,12 +51,7 @@ def train(mode: str, args, out_dir: Path) -> dict:
                  f"logger.eval_every_frames={args.eval_every}", "logger.eval_episodes=2", "logger.backend=",
                  "logger.video=false", f"checkpoint.every_frames={args.frames}", "checkpoint.save_replay_buffer=false",
                  f"checkpoint.dir={ckpt}", f"hydra.run.dir={out_dir / ('hydra_' + mode)}", *args.set]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes/train_sac.py"), *overrides], cwd=ROOT, env=env,
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"train_sac.py ({mode}) failed:\n{proc.stderr[-3000:]}")
-    history = json.loads((ckpt / "history.json").read_text())
+    history = run_train_sac(overrides, ckpt, mode)
     t = history["timings_s"]
     frames, loop_s = history["frames_total"], t["loop_s"]
     updates = sum(e["updates"] for e in history["train"])
