@@ -17,7 +17,8 @@ mode's mean over seeds and the gap between the modes next to the spread between 
 The default is the paper's "SAC alone" (an MLP actor of the observation, static blend at lambda 1, actor trained
 from the first frame) on Map A with ground truth: the configuration whose curve depends most on what SAC learns.
 
-    python benchmarks/collector_curves.py [--frames 8000] [--seeds 0,1] [--parallel 2] [--set key=value ...]
+    python benchmarks/collector_curves.py [--frames 8000] [--seeds 0,1] [--parallel 2] [--out-dir DIR]
+        [--set key=value ...]
 """
 
 from __future__ import annotations
@@ -103,6 +104,9 @@ def main():
     ap.add_argument("--segmenter", default="gt", help="perception.segmenter (default: %(default)s)")
     ap.add_argument("--no-sac-alone", action="store_true", help="train the recipe's defaults, not SAC alone")
     ap.add_argument("--set", nargs="*", default=[], help="more train_sac overrides, key=value")
+    ap.add_argument("--out-dir", default=None,
+                    help="keep each run's checkpoint folder (history.json) here, so finished runs survive an "
+                         "interrupted benchmark (default: a temporary folder, removed at the end)")
     args = ap.parse_args()
     for name in ("frames", "frames_per_batch", "window", "parallel"):
         if getattr(args, name) < 1:
@@ -111,7 +115,9 @@ def main():
     jobs = [(mode, seed) for seed in seeds for mode in ("sync", "async")]
     load = [round(os.getloadavg()[0], 2)]
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(args.parallel) as pool:
-        results = list(pool.map(lambda job: train(*job, args, Path(tmp)), jobs))
+        out_dir = Path(args.out_dir) if args.out_dir else Path(tmp)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        results = list(pool.map(lambda job: train(*job, args, out_dir), jobs))
     runs = {"sync": {}, "async": {}}
     for (mode, seed), r in zip(jobs, results):
         runs[mode][str(seed)] = r
