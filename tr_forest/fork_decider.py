@@ -29,8 +29,9 @@ Per env, each step:
 4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
    ``dead_end_range_m``, the goal is farther than ``dead_end_goal_margin_m`` from all of it (beyond its end or off
    to a side), and the end lies well inside the camera image (not at its border, where a trail merely leaves the
-   view in a bend), on ``dead_end_frames`` consecutive fresh frames, and the ground ``dead_end_probe_m`` to that + 0.6 m beyond the end is in view and not
-   trail in ``trail_mask`` (at a junction seen poorly the region goes on).
+   view in a bend), on ``dead_end_frames`` consecutive fresh frames, and the ground ``dead_end_probe_m`` to that
+   + 0.6 m beyond the end is in view and not trail in ``trail_mask`` (at a junction seen poorly the region goes
+   on).
 5. **Turn back.** With a remembered fork whose branches not taken include one other than the dead end itself,
    the written ``centerline`` becomes the path back along the robot's own path (the last ``track_m``; straight
    where it never passed the fork point) to the fork point, then along that other branch (extended by
@@ -41,9 +42,9 @@ Per env, each step:
    other branch, or that far past it along the path: a way back that loops past the arm is not circled) the
    other branch becomes the held one, and ``fork_turn_back`` stays True while the robot rotates onto it (while
    the bearing of the point ``align_ahead_m`` along it exceeds ``align_rad``, at most ``max_align_steps``): it
-   usually leaves the way back at a sharp angle. The robot's path over the last ``STEM_M`` before the fork (the stem it came along) is then
-   rejected like a dead end: once back at the fork the stem is often the only trail in view. A turn-back is
-   abandoned after ``max_turn_back_steps`` or when the robot gets farther from the fork.
+   usually leaves the way back at a sharp angle. The robot's path over the last ``STEM_M`` before the fork (the
+   stem it came along) is then rejected like a dead end: once back at the fork the stem is often the only trail
+   in view. A turn-back is abandoned after ``max_turn_back_steps`` or when the robot gets farther from the fork.
 6. **Turn back without a remembered fork.** Often the arm not taken was never resolved as a branch beside the
    one taken (it left the junction at a sharp angle, was seen only at the border of the view, or the arms had not
    parted within the centerline's reach), but its pixels were seen: every fresh ``trail_mask`` is also counted in a
@@ -373,14 +374,18 @@ class ForkDecider:
         remembered 10 m back cuts through the trees beside a bending side trail, and a fork point half a metre
         beside the path the robot drove is circled rather than reached; that path is neither. Straight to
         ``point`` when the remembered path never came within ``missed_branch_m`` of it."""
-        track = np.array(self.state.track) if self.state.track else np.zeros((0, 2))
-        if len(track) >= 2:
-            d = np.linalg.norm(track - point, axis=1)
+        if len(self.state.track) >= 2:
+            d = np.linalg.norm(np.array(self.state.track) - point, axis=1)
             j = int(np.argmin(d))
             if d[j] <= self.missed_branch_m:
-                self.state.turn_back_stem = self._stem(j)
-                return np.vstack([odom[:2][None], track[j:][::-1]])
+                return self._back_to(j, odom)
         return np.vstack([odom[:2][None], point[None]])
+
+    def _back_to(self, junction: int, odom: np.ndarray) -> np.ndarray:
+        """The robot's position, then its own path back to track index ``junction``; the stem before it is kept
+        (``turn_back_stem``) for rejection once the robot is back there."""
+        self.state.turn_back_stem = self._stem(junction)
+        return np.vstack([odom[:2][None], np.array(self.state.track[junction:])[::-1]])
 
     def _stem(self, junction: int) -> np.ndarray | None:
         """The robot's path over the ``STEM_M`` before track index ``junction``, junction first (None: too little
@@ -392,24 +397,25 @@ class ForkDecider:
                                out: dict) -> None:
         """Drive back along the robot's own path to the junction at ``junction`` (a track index), then onto
         ``branch``: the turn-back to a fork found in the trail map."""
+        self._begin_turn_back(self._back_to(junction, odom), _extend(branch, self.extension_m), odom, k, out)
+
+    def _begin_turn_back(self, back: np.ndarray, other: np.ndarray, odom: np.ndarray, k: int, out: dict) -> None:
+        """Start driving ``back`` (odometry frame; its last point becomes the fork point), then onto ``other`` from
+        its point nearest the fork: what both turn-backs (remembered fork, fork found in the trail map) share.
+        Writes the first step's outputs into ``out``."""
         st = self.state
-        track = np.array(st.track)
-        back = np.vstack([odom[:2][None], track[junction:][::-1]])
-        st.fork_point = track[junction].copy()
-        st.turn_back_stem = self._stem(junction)
-        other = _extend(branch, self.extension_m)
-        self._begin_turn_back(resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back))),
-                              float(arc_length(back)[-1]), other, odom)
+        st.fork_point = back[-1].copy()
+        other = other[min(int(np.argmin(np.linalg.norm(other - st.fork_point, axis=1))), len(other) - 2) :]
+        st.turn_back = resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back)))
+        st.turn_back_fork_s, st.turn_back_branch = float(arc_length(back)[-1]), other
+        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
+        st.held = None
         out.update(centerline=self._path_ahead(_to_robot(st.turn_back, odom), k), valid=True, turn_back=True,
                    choice=-1)
 
-    def _begin_turn_back(self, path: np.ndarray, fork_s: float, other: np.ndarray, odom: np.ndarray) -> None:
-        """Start driving ``path`` (odometry frame) back to ``state.fork_point``, ``fork_s`` along it, then onto
-        ``other``: the state both turn-backs (remembered fork, fork found in the trail map) share."""
+    def _end_turn_back(self) -> None:
         st = self.state
-        st.turn_back, st.turn_back_fork_s, st.turn_back_branch = path, fork_s, other
-        st.turn_back_steps, st.turn_back_best = 0, float(np.linalg.norm(odom[:2] - st.fork_point))
-        st.held = None
+        st.turn_back, st.turn_back_branch, st.turn_back_stem, st.fork_point, st.others = None, None, None, None, []
 
     def _path_ahead(self, path: np.ndarray, k: int) -> np.ndarray:
         """The next ``max_range_m`` of a long path (robot frame, from the robot's foot on it) as K points: the same
@@ -454,8 +460,8 @@ class ForkDecider:
             st.turn_back_best = min(st.turn_back_best, gap)
             if st.turn_back_steps > self.max_turn_back_steps or gap > st.turn_back_best + 1.0:
                 # not getting there (blocked, or the "fork" was not one): give up, follow what is in view
-                st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
-                st.held, st.turn_back_stem = None, None
+                self._end_turn_back()
+                st.held = None
             else:
                 path = _to_robot(st.turn_back, odom)
                 foot = nearest_on_polyline(path)
@@ -471,8 +477,7 @@ class ForkDecider:
                         # back at the fork, the stem is often the only trail in view (the arm leaves at a sharp
                         # angle): never drive back the way the robot came, as from a dead end
                         st.rejected.append(st.turn_back_stem)
-                    st.turn_back, st.turn_back_branch, st.fork_point, st.others = None, None, None, []
-                    st.turn_back_stem = None
+                    self._end_turn_back()
                     st.align_steps = 0
                 else:
                     # the next max_range_m from the robot's foot (the first leg runs back to the fork)
@@ -588,11 +593,5 @@ class ForkDecider:
         other = others[int(np.argmax([self.scores(_to_robot(o, odom)[None], np.ones(1, bool), goal_rel)[0]
                                       for o in others]))]
         other = _extend(other, self.extension_m, chord_m=1.0)  # a short remembered arm: its trail goes on
-        back = self._way_back(st.fork_point, odom)
-        st.fork_point = back[-1].copy()
-        other = other[min(int(np.argmin(np.linalg.norm(other - st.fork_point, axis=1))), len(other) - 2) :]
-        self._begin_turn_back(resample_polyline(np.vstack([back, other]), max(4 * k, 40, 2 * len(back))),
-                              float(arc_length(back)[-1]), other, odom)
-        out.update(centerline=self._path_ahead(_to_robot(st.turn_back, odom), k), valid=True, turn_back=True,
-                   choice=-1)
+        self._begin_turn_back(self._way_back(st.fork_point, odom), other, odom, k, out)
         return out
