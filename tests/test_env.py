@@ -339,6 +339,30 @@ def test_a_cycle_episode_is_the_same_alone_and_anywhere_in_a_list():
     assert np.abs(alone - cycle_episode([200018], 200018, visit=1)).max() > 1e-3
 
 
+def camera_frames(seeds: list[int], steps: int = 40) -> np.ndarray:
+    """Camera frames of the last world of ``seeds`` in a cycle over them (fixed steering, lighting on)."""
+    env = ForestTrailEnv(map="C", map_seeds=seeds, seed_mode="cycle")
+    env.set_seed(0)
+    for _ in seeds:
+        td = env.reset()
+    frames = [td["pixels"].numpy()]
+    for i in range(steps):
+        td["action"] = torch.tensor([0.5, 0.1 * np.sin(i / 5)])
+        td = env.step(td)["next"]
+        frames.append(td["pixels"].numpy())
+    env.close()
+    return np.stack(frames)
+
+
+def test_a_world_renders_the_same_pixels_alone_and_after_another():
+    """Bodies are pooled across worlds, so their ids (TinyRenderer's draw order on a depth tie) depend on the
+    worlds built before. World 200014's route and branch pieces once tied at 3-4 m and 32 pixels in 17 of these
+    41 frames came out differently after world 200013: enough to change a Mask R-CNN drive."""
+    alone = camera_frames([200014])
+    assert np.array_equal(alone, camera_frames([200013, 200014]))
+    assert alone.std() > 10.0  # real frames, not blank ones
+
+
 def test_stuck_means_not_moving_not_driving_away_from_the_goal():
     """Pushing against a trunk ends the episode as stuck after stuck_time_s; driving backwards (no route progress,
     as in a Map C dead end and back) does not."""

@@ -18,6 +18,7 @@ from tr_forest.envs.lighting import LightingLayer
 from tr_forest.envs.world import TRAIL_STEP_M, Trail, World, terrain_half_extent_m
 
 PIECE_LENGTH_M = 0.3  # chord length of one trail-surface piece
+TRAIL_LAYER_M = 0.0005  # height step between overlapping flat pieces (trail, dirt patches), so none tie in depth
 
 
 def _q(x: float, step: float) -> float:
@@ -116,8 +117,8 @@ class Scene:
         self._build_ground(world, rng)
         self.trail_texture = self.textures.pick("trail", rng)
         trail_ids: list[int] = []
-        for trail in world.trails:
-            trail_ids += self._build_trail(world, trail, rng)
+        for layer, trail in enumerate(world.trails):
+            trail_ids += self._build_trail(world, trail, layer, rng)
         self.trail_ids = np.array(trail_ids, dtype=np.int64)
         self._build_trees(world, rng)
         self._build_discs(world.bushes, "bush", pal["bush"], rng, height_factor=0.7)
@@ -190,10 +191,10 @@ class Scene:
 
         return self._cached(("trail_vis", width, length, variant), make)
 
-    def _build_trail(self, world: World, trail: Trail, rng) -> list[int]:
+    def _build_trail(self, world: World, trail: Trail, layer: int, rng) -> list[int]:
         """The trail surface as overlapping flat pieces (visual only), the source of ``trail_mask_gt``. Each piece
         is a rectangle along one 0.3 m chord, lengthened so consecutive pieces overlap and leave no gap at bends,
-        and tilted to the terrain's local slope."""
+        and tilted to the terrain's local slope. ``layer`` is the trail's index in ``world.trails``."""
         stride = max(1, int(round(PIECE_LENGTH_M / TRAIL_STEP_M)))
         pts, widths = trail.points, trail.widths
         lift = 0.02 if world.terrain.amplitude == 0 else 0.05
@@ -209,9 +210,12 @@ class Scene:
             # Overlap covers the wedge a bend opens at the outer edge: (w / 2) * kappa_max * chord, shared by two pieces.
             length = float(np.linalg.norm(b - a)) + 0.06 + 0.06 * width
             length = _q(length, 0.02)
-            # Overlapping pieces sit 1 mm apart in height: coplanar ones would be drawn in body-id order, and
-            # body ids depend on the worlds built before, so the same world would render differently.
-            z = world.terrain.height(centre) + lift + 0.001 * (len(self._active) % 4)
+            # Overlapping pieces must never be coplanar: TinyRenderer draws a depth tie in body-id order, and
+            # pooled body ids depend on the worlds built before, so the same world would render differently
+            # alone and after another (seen as a few pixels of trail texture at 3-4 m, enough to change a Mask
+            # R-CNN drive). Consecutive pieces alternate between two heights, and each trail has its own pair
+            # (route and branch overlap at a junction), TRAIL_LAYER_M apart.
+            z = world.terrain.height(centre) + lift + TRAIL_LAYER_M * (2 * layer + (i // stride) % 2)
             roll, pitch = self._terrain_tilt(world, centre, yaw)
             orn = p.getQuaternionFromEuler([roll, pitch, yaw])
             variant = int(rng.integers(self.TRAIL_UV_VARIANTS))
@@ -253,11 +257,12 @@ class Scene:
         below the trail surface (2 cm), so where a patch touches the trail the trail is drawn."""
         tex = self.trail_texture
         lift = 0.015 if world.terrain.amplitude == 0 else 0.035
-        for cx, cy, yaw, r in world.dirt_patches:
+        for k, (cx, cy, yaw, r) in enumerate(world.dirt_patches):
             rx, ry = _q(r, 0.1), _q(r * rng.uniform(0.5, 1.0), 0.1)
             roll, pitch = self._terrain_tilt(world, np.array([cx, cy]), yaw)
-            body = self._acquire(("dirt", rx, ry), self._body(-1, self._disc_visual(rx, ry)),
-                                 (cx, cy, world.terrain.height(np.array([cx, cy])) + lift),
+            # Overlapping patches at one height would tie in depth (see _build_trail): 8 heights, < 4 mm in all.
+            z = world.terrain.height(np.array([cx, cy])) + lift + TRAIL_LAYER_M * (k % 8)
+            body = self._acquire(("dirt", rx, ry), self._body(-1, self._disc_visual(rx, ry)), (cx, cy, z),
                                  p.getQuaternionFromEuler([roll, pitch, yaw]))
             self._tint(body, world.palette["trail"], tex, rng, jitter=0.1)
 
