@@ -13,6 +13,7 @@ from tr_forest.segmenters.base import Segmenter
 from tr_forest.segmenters.dataset import (
     DatasetWriter,
     TrailSegDataset,
+    merge_datasets,
     synthetic_trail_frame,
     write_synthetic_dataset,
 )
@@ -87,6 +88,28 @@ def test_dataset_round_trip_and_seed_splits(tmp_path):
         TrailSegDataset(tmp_path, "test")
     with pytest.raises(FileNotFoundError, match="manifest.json"):
         TrailSegDataset(tmp_path / "nowhere")
+
+
+def test_merged_datasets_keep_every_frame_and_the_seed_split(tmp_path):
+    write_synthetic_dataset(tmp_path / "train", {"train": [0, 1]}, frames_per_seed=3)
+    write_synthetic_dataset(tmp_path / "eval", {"val": [5], "test": [7]}, frames_per_seed=2)
+    merge_datasets(tmp_path / "all", [tmp_path / "train", tmp_path / "eval"])
+    merged = TrailSegDataset(tmp_path / "all", split=None)
+    assert sorted(merged.manifest["splits"].items()) == [("test", 2), ("train", 6), ("val", 2)]
+    assert [m["root"] for m in merged.manifest["attrs"]["merged_from"]] == [str(tmp_path / "train"),
+                                                                          str(tmp_path / "eval")]
+    for split, n in (("train", 6), ("val", 2), ("test", 2)):
+        a = TrailSegDataset(tmp_path / ("train" if split == "train" else "eval"), split)
+        b = TrailSegDataset(tmp_path / "all", split)
+        assert len(b) == n and [b.frame_info(i)["seed"] for i in range(n)] == [a.frame_info(i)["seed"] for i in range(n)]
+        for i in range(n):
+            assert all(torch.equal(x, y) for x, y in zip(a[i], b[i]))
+    # a world may not be in two splits across the inputs either
+    write_synthetic_dataset(tmp_path / "clash", {"test": [1]}, frames_per_seed=1)
+    with pytest.raises(ValueError, match="already in split 'train'"):
+        merge_datasets(tmp_path / "bad", [tmp_path / "train", tmp_path / "clash"])
+    with pytest.raises(ValueError, match="out_root"):
+        merge_datasets(tmp_path / "train", [tmp_path / "train"])
 
 
 def test_instance_targets_from_binary_mask(realtime_model):

@@ -289,6 +289,33 @@ class TrailSegDataset(Dataset):
         return torch.from_numpy(images[f["index"]].copy()), torch.from_numpy(masks[f["index"]].copy())
 
 
+def merge_datasets(
+    out_root: str | os.PathLike, roots: Sequence[str | os.PathLike], overwrite: bool = False, shard_size: int = 256
+) -> Path:
+    """Write the frames of every dataset in ``roots`` into one dataset at ``out_root``; returns its manifest.
+
+    For datasets rendered in parallel (e.g. one ``recipes/make_dataset.py`` process per split). Frames keep their
+    split, map, seed and ``info``; the writer enforces the split-by-seed rule across the inputs too (a world in
+    ``train`` of one and ``test`` of another is an error). All inputs must share one frame size. The merged
+    manifest's ``attrs`` is ``{"merged_from": [{"root": ..., "attrs": ...}, ...]}``, so each input's generator
+    settings stay with the frames."""
+    if not roots:
+        raise ValueError("roots must name at least one dataset folder, got none")
+    out = Path(out_root).resolve()
+    if any(Path(r).resolve() == out for r in roots):
+        raise ValueError(f"out_root {out_root} must not be one of the datasets merged into it")
+    sources = [(Path(r), read_manifest(r)) for r in roots]
+    attrs = {"merged_from": [{"root": str(r), "attrs": m.get("attrs", {})} for r, m in sources]}
+    with DatasetWriter(out_root, shard_size=shard_size, overwrite=overwrite, attrs=attrs) as writer:
+        for root, _ in sources:
+            data = TrailSegDataset(root, split=None)
+            for i in range(len(data)):
+                image, mask = data[i]
+                f = data.frame_info(i)
+                writer.add(image, mask, f["map"], f["seed"], f["split"], f["info"])
+    return writer.root / MANIFEST
+
+
 # ----------------------------------------------------------------------------------------------------------
 # Synthetic frames, for tests and smoke runs that must not depend on the simulator
 
@@ -378,6 +405,7 @@ def write_synthetic_dataset(
 __all__ = [
     "DatasetWriter",
     "TrailSegDataset",
+    "merge_datasets",
     "read_manifest",
     "synthetic_trail_frame",
     "write_synthetic_dataset",
