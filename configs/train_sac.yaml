@@ -46,7 +46,7 @@ perception:
   #   +perception.onnx='{model: runs/export/<time>/segmenter_120x160.onnx}' (+ score_threshold, mask_threshold,
   #   morph_kernel_px, threads as perception.maskrcnn; the file's frame size must be the camera's)
   maskrcnn:             # tr_forest.segmenters.maskrcnn.MaskRCNNSegmenter keyword arguments
-    model: artifacts/maskrcnn_realtime/best.pt   # committed; recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
+    model: artifacts/maskrcnn_realtime_v2/best.pt   # committed (v1, which earlier results ran with: artifacts/maskrcnn_realtime/best.pt); recipes/train_segmenter.py writes runs/segmenter/realtime/best.pt
     # the thresholds are set once, in configs/segmenter/<name>.yaml (segmenter=paper for a paper checkpoint)
     score_threshold: ${segmenter.inference.score_threshold}
     mask_threshold: ${segmenter.inference.mask_threshold}
