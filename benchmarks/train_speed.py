@@ -67,7 +67,7 @@ def perception_ms(args, steps: int = 100) -> float:
     from tr_forest import factories as F
 
     cfg = F.compose_config("train_sac", [f"perception.segmenter={args.segmenter}", f"env.map={args.map}",
-                                         "env.map_seeds=[21]", *[s for s in args.set if s.startswith("perception.")]])
+                                         "env.map_seeds=[21]", *[s for s in args.set if s.lstrip("+~").startswith("perception.")]])
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     base = env.base_env
 

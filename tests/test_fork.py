@@ -289,6 +289,44 @@ def test_a_side_trail_that_ends_beside_the_goal_is_a_dead_end():
     assert not flagged([3.0, 0.0])  # 1 m beyond the end: within dead_end_goal_margin_m
 
 
+def test_a_dead_end_check_that_flickers_is_recognised_by_the_vote():
+    """Approaching a real trail end the dead-end check passes and fails from frame to frame. Here the trail in view
+    ends 2 m ahead on two frames of every three and reaches past ``dead_end_range_m`` on the third: 4 of the last
+    6 fresh frames flag it on the 5th frame, where 4 in a row (``dead_end_window=4``) never does; a check passing
+    on one frame in three is never a dead end."""
+    from tr_forest.fork_decider import ForkDecider
+
+    def first_flag(dec, short, frames=18):
+        for t in range(frames):
+            line = straight(2.0 if short(t) else 4.2)[None]
+            if dec.step(line, np.array([True]), True, True, np.array([8.0, 0.0]), np.zeros(3))["dead_end"]:
+                return t
+        return None
+
+    assert first_flag(ForkDecider(None), lambda t: t % 3 != 2) == 4
+    assert first_flag(ForkDecider(None, dead_end_window=4), lambda t: t % 3 != 2) is None
+    assert first_flag(ForkDecider(None), lambda t: t % 3 == 0) is None
+    assert first_flag(ForkDecider(None), lambda t: True) == 3  # a steady check: the fourth frame, as before
+    with pytest.raises(ValueError, match="dead_end_window"):
+        ForkDecider(None, dead_end_frames=4, dead_end_window=3)
+
+
+def test_following_the_trail_away_from_the_goal_turns_around():
+    """The goal 8 m behind the robot on the trail it stands on (as after a turn-back that took the stem): the robot
+    first follows the trail ahead, away from the goal; after 3 m of that it turns around, drives back and on to
+    the goal (and, past it, turns around again), on the trail. Without the check (``wrong_way_m=0``) it drives on, away from the goal."""
+    trail = arc((-14.0, 0.0), 0.0, 26.0)  # along x, from -14 to 12
+    goal = np.array([-8.0, 0.0])
+    poses, outs = drive([trail], goal, 300)
+    flagged = [t for t, o in enumerate(outs) if o["fork_dead_end"].item()]
+    assert flagged and poses[flagged[0], 0] < 3.5  # turned after about wrong_way_m
+    assert poses[:, 0].max() < 4.5
+    assert np.linalg.norm(poses[:, :2] - goal, axis=1).min() < 0.2  # reached (the loop has no goal stop)
+    assert np.abs(poses[:, 1]).max() < 0.4  # on the trail (half width 0.5 m) all the way
+    poses_off, _ = drive([trail], goal, 150, wrong_way_m=0.0)
+    assert poses_off[:, 0].max() > 9.0
+
+
 def test_back_at_the_fork_the_stem_is_not_taken_back():
     """After a turn-back the robot's own path before the fork (the stem it came along) is rejected like the dead
     end: back at a fork whose arm leaves at a sharp angle the stem is often the only trail in view, and following

@@ -29,9 +29,12 @@ Per env, each step:
 4. **Dead end.** The chosen centerline ends short of the goal with no branch in view: its far end is nearer than
    ``dead_end_range_m``, the goal is farther than ``dead_end_goal_margin_m`` from all of it (beyond its end or off
    to a side), and the end lies well inside the camera image (not at its border, where a trail merely leaves the
-   view in a bend), on ``dead_end_frames`` consecutive fresh frames, and the ground ``dead_end_probe_m`` to that
-   + 0.6 m beyond the end is in view and not trail in ``trail_mask`` (at a junction seen poorly the region goes
-   on).
+   view in a bend), and the ground ``dead_end_probe_m`` to that + 0.6 m beyond the end is in view and not trail
+   in ``trail_mask`` (at a junction seen poorly the region goes on): on ``dead_end_frames`` of the last
+   ``dead_end_window`` fresh frames. A vote, not a run of consecutive frames: approaching a real trail end the check
+   passes and fails from frame to frame (a Map C episode with Mask R-CNN masks, world 200024: on 12 of the 21
+   fresh frames before the end, never more than 3 in a row until the robot was 0.8 m from it), and the robot
+   drove off the end of the side trail into the trees before four in a row came.
 5. **Turn back.** With a remembered fork whose branches not taken include one other than the dead end itself,
    the written ``centerline`` becomes the path back along the robot's own path (the last ``track_m``; straight
    where it never passed the fork point) to the fork point, then along that other branch (extended by
@@ -53,6 +56,15 @@ Per env, each step:
    (``missed_branch_m``, ``missed_branch_area_m2``): the turn-back path runs back along the robot's own path to
    where that arm leaves it, then onto the arm, and goes on as in step 5. With nothing of the kind in the map the
    dead end is only flagged.
+7. **Wrong way.** Outside a turn-back, when over the last ``wrong_way_m`` of the robot's own path the (odometry)
+   goal got farther by more than ``wrong_way_ratio`` of that distance, the trail being followed leads away from
+   the goal: that stretch of path is rejected like a dead end, and the robot turns around and drives it back (a
+   turn-back whose fork point is where the stretch began, and whose other branch is the straight continuation of
+   the way back; ``fork_dead_end`` is True on that step). A correct route never does this: on the held-out worlds
+   200000-200099 of every map the goal gets farther along the route by at most 0.3 of any 3 m of it (A; on B and
+   C it always gets nearer). What it catches is the robot taking the trail back towards the start after a
+   turn-back, which was 3 of the 11 Mask R-CNN failures on Map C in session 10 (worlds 200017, 200083, 200099:
+   7-16 m driven back along the route, the goal behind, until the time ran out or the robot left the trail).
 """
 
 from __future__ import annotations
@@ -138,7 +150,7 @@ class _State:
     pending: int = -1  # slot proposed for a switch
     pending_count: int = 0
     lost_count: int = 0  # fresh frames on which the held branch was not among the candidates
-    dead_count: int = 0
+    dead_votes: list = field(default_factory=list)  # dead-end check of the last dead_end_window fresh frames
     fork_point: np.ndarray | None = None  # odometry frame (2,)
     others: list = field(default_factory=list)  # branches not taken at the last fork, odometry frame
     rejected: list = field(default_factory=list)  # dead-end branches, odometry frame
@@ -167,6 +179,7 @@ class ForkDecider:
         dead_end_range_m: float = 4.0,
         dead_end_goal_margin_m: float = 1.5,
         dead_end_frames: int = 4,
+        dead_end_window: int = 6,
         dead_end_border_px: float = 12.0,
         dead_end_probe_m: float = 0.8,
         fork_reached_m: float = 0.6,
@@ -182,6 +195,8 @@ class ForkDecider:
         missed_branch_m: float = 1.5,
         missed_branch_area_m2: float = 0.3,
         trail_map: bool = True,
+        wrong_way_m: float = 3.0,
+        wrong_way_ratio: float = 0.6,
     ):
         switch_margin = V.check_float("switch_margin", switch_margin, 0, 2)
         switch_frames, hold_frames, dead_end_frames = (V.check_int(name, value, low=1) for name, value in (
@@ -195,10 +210,16 @@ class ForkDecider:
         self.max_align_steps = int(V.check_int("max_align_steps", max_align_steps, low=0))
         self.extension_m = float(V.check_float("extension_m", extension_m, 0))
         self.dead_end_probe_m = float(V.check_float("dead_end_probe_m", dead_end_probe_m, 0))
+        dead_end_window = V.check_int("dead_end_window", dead_end_window, low=1)
+        if dead_end_window < dead_end_frames:
+            raise ValueError(f"dead_end_window must be >= dead_end_frames ({dead_end_frames}), got {dead_end_window}")
+        self.dead_end_window = int(dead_end_window)
         self.track_m = float(V.check_float("track_m", track_m, 0, low_open=True))
         self.missed_branch_m = float(V.check_float("missed_branch_m", missed_branch_m, 0, low_open=True))
         self.missed_branch_area_m2 = float(V.check_float("missed_branch_area_m2", missed_branch_area_m2, 0,
                                                          low_open=True))
+        self.wrong_way_m = float(V.check_float("wrong_way_m", wrong_way_m, 0))
+        self.wrong_way_ratio = float(V.check_float("wrong_way_ratio", wrong_way_ratio, 0, 1, low_open=True))
         if not isinstance(trail_map, bool):
             raise ValueError(f"trail_map must be a bool, got {trail_map!r}")  # noqa: TRY004
         self.trail_map = TrailMap(camera) if trail_map and camera is not None else None
@@ -401,8 +422,8 @@ class ForkDecider:
 
     def _begin_turn_back(self, back: np.ndarray, other: np.ndarray, odom: np.ndarray, k: int, out: dict) -> None:
         """Start driving ``back`` (odometry frame; its last point becomes the fork point), then onto ``other`` from
-        its point nearest the fork: what both turn-backs (remembered fork, fork found in the trail map) share.
-        Writes the first step's outputs into ``out``."""
+        its point nearest the fork: what the turn-backs (remembered fork, fork found in the trail map, wrong way)
+        share. Writes the first step's outputs into ``out``."""
         st = self.state
         st.fork_point = back[-1].copy()
         other = other[min(int(np.argmin(np.linalg.norm(other - st.fork_point, axis=1))), len(other) - 2) :]
@@ -412,6 +433,34 @@ class ForkDecider:
         st.held = None
         out.update(centerline=self._path_ahead(_to_robot(st.turn_back, odom), k), valid=True, turn_back=True,
                    choice=-1)
+
+    def _wrong_way_start(self, goal_rel: np.ndarray, odom: np.ndarray) -> int | None:
+        """Track index where the last ``wrong_way_m`` of the robot's path began, if over it the goal got farther by
+        more than ``wrong_way_ratio`` of its length; else None (also with ``wrong_way_m`` 0, or less path)."""
+        track = self.state.track
+        if self.wrong_way_m <= 0 or len(track) < 2:
+            return None
+        pts = np.array(track)
+        back = np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1)[::-1])  # path length back to each point
+        n = int(np.searchsorted(back, self.wrong_way_m))
+        if n >= len(back):
+            return None
+        j = len(pts) - 2 - n
+        goal = _to_odom(goal_rel.astype(np.float64), odom)
+        gained = float(np.linalg.norm(goal - pts[-1]) - np.linalg.norm(goal - pts[j]))
+        return j if gained > self.wrong_way_ratio * float(back[n]) else None
+
+    def _turn_around(self, start: int, odom: np.ndarray, k: int, out: dict) -> None:
+        """Reject the path driven since track index ``start`` (it leads away from the goal) and drive it back: a
+        turn-back to where it began, then straight on (what is in view decides from there)."""
+        wrong = np.array(self.state.track[start:])
+        self.state.rejected.append(wrong)
+        back = np.vstack([odom[:2][None], wrong[::-1]])
+        tip = _extend(back, self.extension_m, chord_m=1.0)[-1]
+        onward = back[-1] + np.outer([0.1, 1.0], tip - back[-1])  # straight on from the end of the way back
+        self.state.turn_back_stem = None
+        self._begin_turn_back(back, onward, odom, k, out)
+        out["dead_end"] = True
 
     def _end_turn_back(self) -> None:
         st = self.state
@@ -497,6 +546,10 @@ class ForkDecider:
                            turn_back=True)
                 return out
             st.align_steps = -1
+        wrong_way = self._wrong_way_start(goal_rel, odom)
+        if wrong_way is not None:
+            self._turn_around(wrong_way, odom, k, out)
+            return out
         if not slots:
             st.pending_count = 0
             if st.held is not None and st.lost_count < self.hold_frames:
@@ -554,7 +607,7 @@ class ForkDecider:
             j = max(int(parted[0]) - 1, 0) if len(parted) else len(chosen_line) - 1
             st.fork_point = chosen_line[j].copy()
             st.others = [o[np.argmin(np.linalg.norm(o - chosen_line[j], axis=1)) :] for o in others]
-            st.dead_count = 0
+            st.dead_votes = []
             return out
 
         # ---- dead end: one candidate, ending short of the goal, its end well inside the image
@@ -568,15 +621,12 @@ class ForkDecider:
         ends_short = (end_range < min(self.dead_end_range_m, self.max_range_m - 0.5)
                       and goal_far_from_end and self._end_inside_image(end)
                       and self._nothing_beyond(line, mask))
-        if not ends_short:
-            st.dead_count = 0
-            return out
         if fresh:
-            st.dead_count += 1
-        if st.dead_count < self.dead_end_frames:
+            st.dead_votes = [*st.dead_votes, ends_short][-self.dead_end_window :]
+        if not ends_short or sum(st.dead_votes) < self.dead_end_frames:
             return out
         out["dead_end"] = True
-        st.dead_count = 0
+        st.dead_votes = []
         dead_line = odom_lines[chosen]
         # the branches not taken at the remembered fork, less the one the robot is on (the held branch may have
         # moved onto an arm remembered as "not taken" after the fork was stored)
