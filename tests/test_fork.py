@@ -327,6 +327,27 @@ def test_following_the_trail_away_from_the_goal_turns_around():
     assert poses_off[:, 0].max() > 9.0
 
 
+@pytest.mark.parametrize("map_name", ["A", "B", "C"])
+def test_driving_a_correct_route_never_looks_like_the_wrong_way(map_name):
+    """The wrong-way check on the route itself, start to goal, exact odometry, held-out worlds 200000-200009:
+    never triggered (the goal gets farther along a correct route by at most 0.3 of any 3 m, against 0.6)."""
+    from tr_forest.envs.maps import get_map_spec
+    from tr_forest.envs.world import generate_world
+    from tr_forest.fork_decider import ForkDecider
+
+    for seed in range(200000, 200010):
+        world = generate_world(get_map_spec(map_name), seed)
+        s = world.route.arc_length
+        on = (s >= world.start_s) & (s <= world.goal_s)
+        points, headings = world.route.points[on], world.route.tangents[on]
+        dec = ForkDecider(None)
+        for p, heading in zip(points, headings):
+            odom = np.array([p[0], p[1], heading])
+            dec._record_track(odom)
+            goal_rel = move_points(world.goal_xy, np.zeros(3), odom)
+            assert dec._wrong_way_start(goal_rel, odom) is None, (map_name, seed)
+
+
 def test_back_at_the_fork_the_stem_is_not_taken_back():
     """After a turn-back the robot's own path before the fork (the stem it came along) is rejected like the dead
     end: back at a fork whose arm leaves at a sharp angle the stem is often the only trail in view, and following
