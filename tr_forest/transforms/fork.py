@@ -25,7 +25,7 @@ the dead-end check). Keys written:
 | ``fork_choice`` | [*B, 1] int64 | slot of ``centerline_branches`` chosen, -1 when none (no trail, or the turn-back path, which is not a slot) |
 | ``fork_scores`` | [*B, N] f32 | goal score of each candidate slot in [-1, 1], -2 for empty slots |
 | ``fork_num_candidates`` | [*B, 1] int64 | valid candidate slots this step |
-| ``fork_dead_end`` | [*B, 1] bool | a dead end is recognised on this step |
+| ``fork_dead_end`` | [*B, 1] bool | a dead end is recognised on this step (or the wrong way: the trail driven leads away from the goal) |
 | ``fork_turn_back`` | [*B, 1] bool | the turn-back to the last fork (remembered, or found in the trail map) is being driven |
 | ``fork_known`` | [*B, 1] bool | a fork (with a branch not taken) is remembered |
 """
