@@ -314,7 +314,8 @@ def test_a_dead_end_check_that_flickers_is_recognised_by_the_vote():
 def test_following_the_trail_away_from_the_goal_turns_around():
     """The goal 8 m behind the robot on the trail it stands on (as after a turn-back that took the stem): the robot
     first follows the trail ahead, away from the goal; after 3 m of that it turns around, drives back and on to
-    the goal (and, past it, turns around again), on the trail. Without the check (``wrong_way_m=0``) it drives on, away from the goal."""
+    the goal (and, past it, turns around again), on the trail. Without the check (``wrong_way_m=0``) it drives on,
+    away from the goal."""
     trail = arc((-14.0, 0.0), 0.0, 26.0)  # along x, from -14 to 12
     goal = np.array([-8.0, 0.0])
     poses, outs = drive([trail], goal, 300)

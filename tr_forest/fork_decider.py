@@ -406,6 +406,10 @@ class ForkDecider:
         """The robot's position, then its own path back to track index ``junction``; the stem before it is kept
         (``turn_back_stem``) for rejection once the robot is back there."""
         self.state.turn_back_stem = self._stem(junction)
+        return self._track_back(junction, odom)
+
+    def _track_back(self, junction: int, odom: np.ndarray) -> np.ndarray:
+        """The robot's position, then its own path back to track index ``junction`` (odometry frame)."""
         return np.vstack([odom[:2][None], np.array(self.state.track[junction:])[::-1]])
 
     def _stem(self, junction: int) -> np.ndarray | None:
@@ -453,12 +457,11 @@ class ForkDecider:
     def _turn_around(self, start: int, odom: np.ndarray, k: int, out: dict) -> None:
         """Reject the path driven since track index ``start`` (it leads away from the goal) and drive it back: a
         turn-back to where it began, then straight on (what is in view decides from there)."""
-        wrong = np.array(self.state.track[start:])
-        self.state.rejected.append(wrong)
-        back = np.vstack([odom[:2][None], wrong[::-1]])
+        self.state.rejected.append(np.array(self.state.track[start:]))
+        # no stem to reject (turn_back_stem stays None): the stretch driven is itself rejected
+        back = self._track_back(start, odom)
         tip = _extend(back, self.extension_m, chord_m=1.0)[-1]
         onward = back[-1] + np.outer([0.1, 1.0], tip - back[-1])  # straight on from the end of the way back
-        self.state.turn_back_stem = None
         self._begin_turn_back(back, onward, odom, k, out)
         out["dead_end"] = True
 
