@@ -60,16 +60,15 @@ perception:
     near_curvature_window_m: 0.8  # m of the fit whose heading (and curvature) that extension follows
     # (why these four: the centerline lateral error they gave, README "Forks, dead ends and rugged trails")
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
-  # tr_forest.transforms.CenterlineCarryOver keyword arguments, e.g. {max_age_steps: 10}: odometry carries the
-  # centerline over camera gaps / short losses; null leaves it out (the "no memory" ablation)
-  # {smoothing_gain: 0.05} (command line: +perception.carry_over.smoothing_gain=0.05) makes the near part a trail
-  # memory (the foot as seen 1-1.5 m ahead, not each frame's extrapolation): Map B centerline error 12.9 -> 7.4 cm
-  # (artifacts/fork_targets); not the default: Pure Pursuit with it drove 5/10 Map B worlds against 8/10 at the
-  # default 0.4 (24/25 on A and C, as the default)
-  carry_over: {}
+  # tr_forest.transforms.CenterlineCarryOver keyword arguments: odometry carries the centerline over camera gaps
+  # and short losses; null leaves it out (the "no memory" ablation). smoothing_gain 0.1 (the class default is 0.4)
+  # makes the near part a trail memory (the foot as seen 1-1.5 m ahead, not each frame's extrapolation): Map B
+  # centerline median lateral error 12.0 -> 8.1 cm on 100 worlds (artifacts/fork_targets, "Session 12")
+  carry_over: {smoothing_gain: 0.1}
   # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}: branch toward the goal held
-  # through forks, turn-back from dead ends; null leaves it out (opt-in until measured on the simulator)
-  fork: null
+  # through forks, turn-back from dead ends; null leaves it out (the extractor's per-frame goal choice). A
+  # training run's checkpoint keeps the blocks it was trained with (its config.yaml), whatever this default says
+  fork: {}
   features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
 
 reward:                 # tr_forest.transforms.TrailReward keyword arguments (paper weights w1..w5)
@@ -130,7 +129,7 @@ network:                # tr_forest.modules.make_sac_actor / make_qvalue
 
 controller:
   name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
-  pure_pursuit:         # tr_forest.modules.PurePursuit (defaults = the paper's eqs. 8-13; RPP options opt-in)
+  pure_pursuit:         # tr_forest.modules.PurePursuit (the paper's eqs. 8-13; RPP options by name; obstacle avoidance on)
     lookahead_m: 1.0    # L_d, the lookahead distance (paper)
     desired_speed_mps: 0.8  # cruise speed on a straight trail
     max_linear_speed_mps: 1.2  # v clip
@@ -146,6 +145,11 @@ controller:
     proximity_slow_m: 1.0  # RPP proximity: start slowing at this LiDAR range ahead
     proximity_stop_m: 0.3  # stop at this range
     proximity_sector_rad: 0.35  # half-angle of the sector ahead that counts
+    use_obstacle_avoidance: true  # LiDAR: shift the path sideways around a return on it (rocks, log ends); false: the paper's
+    avoid_range_m: 1.5    # m of path (arc) checked for returns
+    avoid_clearance_m: 0.35  # m, a return nearer the path blocks it (0.28 m half width + 7 cm)
+    avoid_max_shift_m: 0.5   # m, largest sideways shift tried
+    avoid_shift_step_m: 0.1  # m, shifts tried: +-step, +-2 step, ...
     invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
     creep_speed_mps: 0.2  # v of the creep behaviours
     goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s

@@ -196,6 +196,9 @@ def test_batched_matches_per_element():
         ({"desired_speed_mps": 2.0}, "desired_speed_mps"),
         ({"invalid_behavior": "fly"}, "invalid_behavior"),
         ({"proximity_stop_m": 1.5}, "proximity_stop_m"),
+        ({"avoid_clearance_m": 0.0}, "avoid_clearance_m"),
+        ({"avoid_shift_step_m": 0.6}, "avoid_shift_step_m"),
+        ({"use_obstacle_avoidance": True}, "lidar_angles_rad"),
         ({"max_angular_speed_radps": float("nan")}, "max_angular_speed_radps"),
     ],
 )
@@ -232,3 +235,66 @@ def test_closed_loop_unicycle_tracks_a_5m_circle():
             errors.append(abs(math.hypot(x - center[0].item(), y - center[1].item()) - radius))
     mean_error = sum(errors) / len(errors)
     assert mean_error < 0.05, mean_error  # measured: 1.4 mm
+
+
+def disc_scan(pose, centre, radius_m, max_range_m=12.0, start_m=0.34):
+    """LiDAR ranges of the env's 72 rays from ``pose`` (x, y, heading) to a disc: the sim's rays start 0.34 m out."""
+    x, y, th = pose
+    c, s_ = math.cos(th), math.sin(th)
+    cx, cy = centre[0] - x, centre[1] - y
+    rel = torch.tensor([c * cx + s_ * cy, -s_ * cx + c * cy])
+    d = torch.stack([torch.cos(LIDAR_ANGLES), torch.sin(LIDAR_ANGLES)], -1)
+    b = d @ rel
+    disc = b * b - (rel @ rel - radius_m**2)
+    t = b - torch.sqrt(disc.clamp_min(0.0))
+    return torch.where((disc > 0) & (t > start_m), t, torch.full_like(t, max_range_m))
+
+
+def test_avoidance_shifts_away_from_a_rock_and_not_without_one():
+    pp = PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES)
+    line = straight(0.0)
+    free = torch.full((72,), 12.0)
+    assert pp.avoidance_shift(line, free).item() == 0.0
+    # a rock against the left edge 1.5 m ahead (inner edge 0.1 m left of the path): pass on the right, by the
+    # smallest step that leaves 0.35 m (0.1 + 0.35 -> 0.3 m of shift: steps of 0.1)
+    left_rock = disc_scan((0.0, 0.0, 0.0), (1.5, 0.3), 0.2)
+    assert pp.avoidance_shift(line, left_rock).item() == pytest.approx(-0.3)
+    right_rock = disc_scan((0.0, 0.0, 0.0), (1.5, -0.3), 0.2)
+    assert pp.avoidance_shift(line, right_rock).item() == pytest.approx(0.3)
+    # a return beyond avoid_range_m (+ clearance) of path is not an obstacle yet
+    assert pp.avoidance_shift(line, disc_scan((0.0, 0.0, 0.0), (2.5, 0.0), 0.2)).item() == 0.0
+    # avoidance off: the same scan leaves the command as the paper's Pure Pursuit
+    plain = run(PurePursuit(), line)["pp_action"]
+    off = run(PurePursuit(use_proximity_regulation=False, lidar_angles_rad=LIDAR_ANGLES), line, lidar=left_rock)
+    torch.testing.assert_close(off["pp_action"], plain)
+    steer = run(pp, line, lidar=left_rock)["pp_action"]
+    assert steer[1].item() < -0.1  # turns right, away from the rock
+    torch.testing.assert_close(run(pp, line, lidar=free)["pp_action"], plain)
+
+
+def _drive_past(rock, radius_m, avoid: bool):
+    """Unicycle at 10 Hz along a straight trail (y = 0) past a disc obstacle; returns the smallest gap between
+    the robot's centre and the disc's edge, and the final pose."""
+    pp = PurePursuit(use_obstacle_avoidance=avoid, lidar_angles_rad=LIDAR_ANGLES)
+    x, y, th, dt, gap = 0.0, 0.0, 0.0, 0.1, math.inf
+    for _ in range(80):
+        xs = torch.linspace(0.0, 3.5, 20) + x
+        c, s_ = math.cos(th), math.sin(th)
+        dx, dy = xs - x, -y
+        line = torch.stack([c * dx + s_ * dy, -s_ * dx + c * dy], -1)
+        line = line[line[:, 0] >= -0.05]
+        lidar = disc_scan((x, y, th), rock, radius_m)
+        v, omega = run(pp, line, lidar=lidar)["pp_action"].tolist()
+        x, y, th = x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, th + omega * dt
+        gap = min(gap, math.hypot(x - rock[0], y - rock[1]) - radius_m)
+    return gap, (x, y, th)
+
+
+@pytest.mark.parametrize(("rock", "radius_m"), [((2.0, 0.3), 0.2), ((2.0, -0.15), 0.15)])
+def test_closed_loop_avoidance_passes_a_rock_on_the_trail(rock, radius_m):
+    """A Map B on-trail rock: the robot's half width over the wheels is 0.28 m, so a gap under that is contact."""
+    gap_plain, _ = _drive_past(rock, radius_m, avoid=False)
+    gap, (x, y, th) = _drive_past(rock, radius_m, avoid=True)
+    assert gap_plain < 0.15  # the paper's Pure Pursuit drives into it
+    assert gap > 0.3  # passes it with room
+    assert x > 5.5 and abs(y) < 0.05 and abs(th) < 0.05  # and is back on the trail centre afterwards

@@ -148,7 +148,7 @@ def make_controller(controller_cfg: Mapping, env) -> TensorDictModule:
     base = base_env(env)
     if name == "pure_pursuit":
         kw = dict(cfg.get("pure_pursuit", {}))
-        if kw.get("use_proximity_regulation"):
+        if kw.get("use_proximity_regulation") or kw.get("use_obstacle_avoidance"):
             kw["lidar_angles_rad"] = base.lidar_angles_rad.tolist()
         return PurePursuit(**kw)
     if name == "naive_waypoint":

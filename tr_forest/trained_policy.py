@@ -44,6 +44,14 @@ def _upgrade_old_keys(trained: DictConfig) -> None:
         # runs from before carry_over became a block of keyword arguments (true + carry_over_kwargs, or false)
         kwargs = perception.pop("carry_over_kwargs", None) or {}
         perception.carry_over = OmegaConf.create(dict(kwargs)) if perception.carry_over else None
+    if perception is not None and perception.get("carry_over") is not None and \
+            "smoothing_gain" not in perception.carry_over:
+        # runs from before the config set smoothing_gain 0.1 ran with the class default, 0.4 (merging their
+        # {} onto today's block would keep 0.1)
+        perception.carry_over.smoothing_gain = 0.4
+    pure_pursuit = trained.get("controller", {}).get("pure_pursuit")
+    if pure_pursuit is not None and "use_obstacle_avoidance" not in pure_pursuit:
+        pure_pursuit.use_obstacle_avoidance = False  # runs from before the key existed: no avoidance
 
 
 def with_training_config(cfg: DictConfig, config_file: str | Path, overrides: Sequence[str] = (),

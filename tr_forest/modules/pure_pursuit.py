@@ -125,6 +125,28 @@ def fallback_command(
     return (speed_mps if behavior == "creep_to_goal" else zero), omega
 
 
+def _normals(points: torch.Tensor) -> torch.Tensor:
+    """Unit left normals [..., K, 2] of the polyline ``points`` [..., K, 2] (each vertex takes its outgoing
+    segment's, the last its incoming one's); zero for a degenerate segment."""
+    if points.shape[-2] < 2:
+        return torch.zeros_like(points)
+    seg = points[..., 1:, :] - points[..., :-1, :]
+    seg = torch.cat([seg, seg[..., -1:, :]], dim=-2)
+    unit = seg / seg.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    return torch.stack([-unit[..., 1], unit[..., 0]], dim=-1)
+
+
+def _segment_offsets(returns: torch.Tensor, path: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distance [..., N, S] of each point ``returns`` [..., N, 2] to each segment of ``path`` [..., K, 2]
+    (S = K - 1), and the sign of its side (+1 left of the segment, along ``normals`` [..., K, 2])."""
+    start, delta = path[..., :-1, :], path[..., 1:, :] - path[..., :-1, :]
+    rel = returns[..., :, None, :] - start[..., None, :, :]  # [..., N, S, 2]
+    d = delta[..., None, :, :]
+    t = ((rel * d).sum(-1) / (d * d).sum(-1).clamp_min(_EPS)).clamp(0.0, 1.0)
+    off = rel - t.unsqueeze(-1) * d
+    return off.norm(dim=-1), torch.sign((off * normals[..., None, :-1, :]).sum(-1))
+
+
 def check_fallback(invalid_behavior: str, creep_speed_mps: float, max_linear_speed_mps: float) -> None:
     """Validate the no-trail behaviour shared by the trail controllers (see ``fallback_command``)."""
     if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
@@ -172,7 +194,12 @@ class PurePursuit(TensorDictModuleBase):
     | ``proximity_slow_m`` | 1.0 | m | obstacles nearer than this start slowing. |
     | ``proximity_stop_m`` | 0.3 | m | v = 0 at this range: 0.25 m half-length of the chassis plus 5 cm. |
     | ``proximity_sector_rad`` | 0.35 | rad | half-width of the forward sector (+-20 deg: ~0.7 m wide at 1 m, the trail itself), so trees beside the trail do not slow it. |
-    | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count. |
+    | ``use_obstacle_avoidance`` | False | - | LiDAR look-ahead around an obstacle on the trail (a rock, a log end): if a LiDAR return ahead of the chassis front lies within ``avoid_clearance_m`` of the centerline's first ``avoid_range_m``, the path is shifted sideways (along its normals) by the smallest multiple of ``avoid_shift_step_m`` up to ``avoid_max_shift_m`` that clears every return, and the goal point is taken on the shifted path; with no clear shift the path is left as it is (proximity regulation, if on, then stops the robot). Reads ``lidar``. See ``avoidance_shift``. |
+    | ``avoid_range_m`` | 1.5 | m | how far along the centerline (arc length) returns are checked: about 2 s at cruise speed; an obstacle further on is passed when it comes nearer. |
+    | ``avoid_clearance_m`` | 0.35 | m | a return nearer the path than this blocks it: the robot's half width (0.28 m over the wheels) plus 7 cm. |
+    | ``avoid_max_shift_m`` | 0.5 | m | largest sideways shift tried: trails are 0.6-1.2 m wide (Map B's on-trail rocks and logs leave >= 0.75 m to pass), so half a metre reaches the free side of any of them without leaving for the trees. |
+    | ``avoid_shift_step_m`` | 0.1 | m | shifts tried: +-step, +-2 step, ... (left first at each size). |
+    | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count for proximity regulation; obstacle avoidance needs them. |
     | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
     | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
     | ``goal_heading_gain`` | 1.0 | 1/s | omega = gain * goal bearing (rad) in the "*_to_goal" behaviours, clipped. |
@@ -182,7 +209,7 @@ class PurePursuit(TensorDictModuleBase):
 
     Keys read (only those the configuration needs): ``centerline`` [..., K, 2] float (robot frame, metres,
     ordered from the robot outward), ``centerline_valid`` [..., 1] bool, ``velocity`` [..., 2] (with
-    velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation), ``goal_rel`` [..., 2] (with
+    velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation or obstacle avoidance), ``goal_rel`` [..., 2] (with
     the "*_to_goal" behaviours), ``fork_turn_back`` [..., 1] (optional, read when present: the dead-end fallback; not
     in ``in_keys``, so envs without ``ForkChoice`` need not have it). Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of
     the trail, 1/m, left positive, 0 when the centerline is invalid; read by ``ActionBlend(mode="curvature")``)
@@ -207,6 +234,11 @@ class PurePursuit(TensorDictModuleBase):
         proximity_slow_m: float = 1.0,
         proximity_stop_m: float = 0.3,
         proximity_sector_rad: float = 0.35,
+        use_obstacle_avoidance: bool = False,
+        avoid_range_m: float = 1.5,
+        avoid_clearance_m: float = 0.35,
+        avoid_max_shift_m: float = 0.5,
+        avoid_shift_step_m: float = 0.1,
         lidar_angles_rad: Sequence[float] | torch.Tensor | None = None,
         invalid_behavior: str = "creep_to_goal",
         creep_speed_mps: float = 0.2,
@@ -226,6 +258,10 @@ class PurePursuit(TensorDictModuleBase):
             curvature_min_radius_m=curvature_min_radius_m,
             proximity_slow_m=proximity_slow_m,
             proximity_sector_rad=proximity_sector_rad,
+            avoid_range_m=avoid_range_m,
+            avoid_clearance_m=avoid_clearance_m,
+            avoid_max_shift_m=avoid_max_shift_m,
+            avoid_shift_step_m=avoid_shift_step_m,
             goal_heading_gain=goal_heading_gain,
             turn_back_rotate_rad=turn_back_rotate_rad,
             rotate_gain=rotate_gain,
@@ -247,6 +283,12 @@ class PurePursuit(TensorDictModuleBase):
             raise ValueError(
                 f"proximity_stop_m must be in [0, proximity_slow_m={proximity_slow_m}), got {proximity_stop_m}"
             )
+        if avoid_shift_step_m > avoid_max_shift_m:
+            raise ValueError(
+                f"avoid_shift_step_m ({avoid_shift_step_m}) must be <= avoid_max_shift_m ({avoid_max_shift_m})"
+            )
+        if use_obstacle_avoidance and lidar_angles_rad is None:
+            raise ValueError("use_obstacle_avoidance=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
         check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
 
         self.lookahead_m = float(lookahead_m)
@@ -264,6 +306,13 @@ class PurePursuit(TensorDictModuleBase):
         self.proximity_slow_m = float(proximity_slow_m)
         self.proximity_stop_m = float(proximity_stop_m)
         self.proximity_sector_rad = float(proximity_sector_rad)
+        self.use_obstacle_avoidance = bool(use_obstacle_avoidance)
+        self.avoid_range_m = float(avoid_range_m)
+        self.avoid_clearance_m = float(avoid_clearance_m)
+        steps = int(math.floor(avoid_max_shift_m / avoid_shift_step_m + 1e-9))
+        # 0 first, then +-step, +-2 step, ...: the first clear one is the smallest detour
+        shifts = [0.0] + [sign * i * avoid_shift_step_m for i in range(1, steps + 1) for sign in (1.0, -1.0)]
+        self.register_buffer("avoid_shifts_m", torch.tensor(shifts, dtype=torch.float32), persistent=False)
         self.invalid_behavior = invalid_behavior
         self.creep_speed_mps = float(creep_speed_mps)
         self.goal_heading_gain = float(goal_heading_gain)
@@ -279,7 +328,7 @@ class PurePursuit(TensorDictModuleBase):
         self.in_keys = ["centerline", "centerline_valid"]
         if self.use_velocity_scaled_lookahead:
             self.in_keys.append("velocity")
-        if self.use_proximity_regulation:
+        if self.use_proximity_regulation or self.use_obstacle_avoidance:
             self.in_keys.append("lidar")
         if self.invalid_behavior.endswith("_to_goal"):
             self.in_keys.append("goal_rel")
@@ -311,6 +360,47 @@ class PurePursuit(TensorDictModuleBase):
         scale = (nearest - self.proximity_stop_m) / (self.proximity_slow_m - self.proximity_stop_m)
         return scale.clamp(0.0, 1.0)
 
+    def avoidance_shift(self, points: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:
+        """The sideways shift [..., 1] (m, left positive) of the path ``points`` [..., K, 2] that clears the LiDAR
+        returns ``lidar`` [..., N]: 0 when nothing blocks it or no tried shift is clear.
+
+        Only returns ahead of the chassis front (x > 0.25 m) count: one beside the robot cannot be steered
+        around, and would block every shift. A path is the polyline up to ``avoid_range_m`` of arc, moved by the
+        shift along its normals; it is clear when every counted return is at least ``avoid_clearance_m`` from
+        each of its segments."""
+        if points.shape[-2] < 2:
+            return torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
+        ranges = torch.nan_to_num(lidar, nan=math.inf, posinf=math.inf, neginf=math.inf)
+        if self.lidar_angles_rad.numel() != ranges.shape[-1]:
+            raise ValueError(
+                f"lidar_angles_rad has {self.lidar_angles_rad.numel()} angles but lidar has {ranges.shape[-1]} rays"
+            )
+        angles = self.lidar_angles_rad.to(points)
+        far = self.avoid_range_m + self.avoid_clearance_m
+        ranges = ranges.clamp(max=far + 1.0)  # no return -> a point out of reach (finite: no inf - inf below)
+        returns = torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)  # [..., N, 2]
+        counted = (returns[..., 0] > -0.3) & (ranges <= far)  # [..., N]
+        # segments of the near path (arc length of their start below avoid_range_m)
+        seg = points[..., 1:, :] - points[..., :-1, :]
+        arc = torch.cat([torch.zeros_like(seg[..., :1, 0]), seg.norm(dim=-1).cumsum(-1)[..., :-1]], dim=-1)
+        near = arc < self.avoid_range_m  # [..., K-1]
+        normals = _normals(points)
+        # which side the blocking returns lie on, from the path as it is: pass on the other side (where a
+        # trail centred on the path has more room), so the choice does not flip as the view of the obstacle
+        # changes; ties (nothing blocks) go left
+        dist0, side0 = _segment_offsets(returns, points, normals)  # [..., N, S] each
+        blocking = (dist0 < self.avoid_clearance_m) & counted[..., :, None] & near[..., None, :]
+        lean = torch.where(blocking, side0, torch.zeros_like(side0)).sum((-1, -2))  # [...]
+        away = torch.where(lean > 0, -1.0, 1.0).to(points).unsqueeze(-1)  # [..., 1]
+        shifts = self.avoid_shifts_m.to(points) * away  # [..., M]: 0, away * step, -away * step, ...
+        order = torch.argsort(shifts.abs() + 1e-3 * (shifts * away < 0), dim=-1, stable=True)
+        shifts = shifts.gather(-1, order)
+        moved = points.unsqueeze(-3) + shifts[..., :, None, None] * normals.unsqueeze(-3)  # [..., M, K, 2]
+        dist, _ = _segment_offsets(returns.unsqueeze(-3), moved, normals.unsqueeze(-3))  # [..., M, N, S]
+        hits = (dist < self.avoid_clearance_m) & counted[..., None, :, None] & near[..., None, None, :]
+        clear = ~hits.flatten(-2).any(-1)  # [..., M]
+        return shifts.gather(-1, clear.to(torch.int64).argmax(-1, keepdim=True))
+
     def command(
         self,
         centerline: torch.Tensor,
@@ -335,6 +425,11 @@ class PurePursuit(TensorDictModuleBase):
             kappa = torch.zeros_like(like)
             goal = torch.zeros((*like.shape[:-1], 2), dtype=like.dtype, device=like.device)
         else:
+            if self.use_obstacle_avoidance:
+                if lidar is None:
+                    raise ValueError("use_obstacle_avoidance=True needs lidar")
+                shift = self.avoidance_shift(points, lidar.to(points))
+                points = points + shift.unsqueeze(-1) * _normals(points)
             goal = lookahead_point(points, lookahead)
             dist_sq = (goal * goal).sum(-1, keepdim=True)
             kappa = 2.0 * goal[..., 1:2] / dist_sq.clamp_min(_EPS)
