@@ -309,7 +309,7 @@ class PurePursuit(TensorDictModuleBase):
         self.use_obstacle_avoidance = bool(use_obstacle_avoidance)
         self.avoid_range_m = float(avoid_range_m)
         self.avoid_clearance_m = float(avoid_clearance_m)
-        steps = int(math.floor(avoid_max_shift_m / avoid_shift_step_m + 1e-9))
+        steps = math.floor(avoid_max_shift_m / avoid_shift_step_m + 1e-9)
         # 0 first, then +-step, +-2 step, ...: the first clear one is the smallest detour
         shifts = [0.0] + [sign * i * avoid_shift_step_m for i in range(1, steps + 1) for sign in (1.0, -1.0)]
         self.register_buffer("avoid_shifts_m", torch.tensor(shifts, dtype=torch.float32), persistent=False)
