@@ -53,7 +53,8 @@ def test_exported_policy_matches_eager_within_1e4(policy_and_states, tmp_path):
     lost = [s.clone().set("centerline_valid", torch.zeros(1, dtype=torch.bool)).set(
         "trail_confidence", torch.zeros(1)) for s in states[:5]]
     inputs = export_policy(policy, states[0], tmp_path / "policy.onnx")
-    assert set(inputs) == {"centerline", "centerline_valid", "goal_rel", "observation", "trail_confidence"}
+    # lidar: Pure Pursuit's obstacle avoidance (on in the recipe's config)
+    assert set(inputs) == {"centerline", "centerline_valid", "goal_rel", "lidar", "observation", "trail_confidence"}
     exported = OnnxPolicy(tmp_path / "policy.onnx")
     assert exported.output_names == ["action", "sac_action", "pp_action", "blend_lambda"]
     check = policy_parity(policy, exported, states + lost)

@@ -198,7 +198,7 @@ class PurePursuit(TensorDictModuleBase):
     | ``avoid_range_m`` | 1.5 | m | how far along the centerline (arc length) returns are checked: about 2 s at cruise speed; an obstacle further on is passed when it comes nearer. |
     | ``avoid_clearance_m`` | 0.35 | m | a return nearer the path than this blocks it: the robot's half width (0.28 m over the wheels) plus 7 cm. |
     | ``avoid_max_shift_m`` | 0.5 | m | largest sideways shift tried: trails are 0.6-1.2 m wide (Map B's on-trail rocks and logs leave >= 0.75 m to pass), so half a metre reaches the free side of any of them without leaving for the trees. |
-    | ``avoid_shift_step_m`` | 0.1 | m | shifts tried: +-step, +-2 step, ... (left first at each size). |
+    | ``avoid_shift_step_m`` | 0.1 | m | shifts tried: +-step, +-2 step, ...; at each size first on the side away from the blocking returns (their sum of sides, left on a tie). |
     | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count for proximity regulation; obstacle avoidance needs them. |
     | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
     | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
@@ -321,8 +321,10 @@ class PurePursuit(TensorDictModuleBase):
         if lidar_angles_rad is None:
             self.lidar_angles_rad = None
         else:
+            # not persistent: the env's ray angles, not a learned value, so a checkpoint of an actor with Pure
+            # Pursuit inside loads whether or not the LiDAR options were on when it was saved
             self.register_buffer(
-                "lidar_angles_rad", torch.as_tensor(lidar_angles_rad, dtype=torch.float32).flatten()
+                "lidar_angles_rad", torch.as_tensor(lidar_angles_rad, dtype=torch.float32).flatten(), persistent=False
             )
 
         self.in_keys = ["centerline", "centerline_valid"]
@@ -333,6 +335,10 @@ class PurePursuit(TensorDictModuleBase):
         if self.invalid_behavior.endswith("_to_goal"):
             self.in_keys.append("goal_rel")
         self.out_keys = [out_key, "pp_curvature", "pp_lookahead_m"]
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        state_dict.pop(prefix + "lidar_angles_rad", None)  # saved by versions that kept the ray angles persistent
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _lookahead(self, velocity: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
         if not self.use_velocity_scaled_lookahead:
@@ -392,9 +398,8 @@ class PurePursuit(TensorDictModuleBase):
         blocking = (dist0 < self.avoid_clearance_m) & counted[..., :, None] & near[..., None, :]
         lean = torch.where(blocking, side0, torch.zeros_like(side0)).sum((-1, -2))  # [...]
         away = torch.where(lean > 0, -1.0, 1.0).to(points).unsqueeze(-1)  # [..., 1]
-        shifts = self.avoid_shifts_m.to(points) * away  # [..., M]: 0, away * step, -away * step, ...
-        order = torch.argsort(shifts.abs() + 1e-3 * (shifts * away < 0), dim=-1, stable=True)
-        shifts = shifts.gather(-1, order)
+        # [..., M]: 0, away * step, -away * step, away * 2 step, ... (the buffer is 0, +step, -step, ...)
+        shifts = self.avoid_shifts_m.to(points) * away
         moved = points.unsqueeze(-3) + shifts[..., :, None, None] * normals.unsqueeze(-3)  # [..., M, K, 2]
         dist, _ = _segment_offsets(returns.unsqueeze(-3), moved, normals.unsqueeze(-3))  # [..., M, N, S]
         hits = (dist < self.avoid_clearance_m) & counted[..., None, :, None] & near[..., None, None, :]
