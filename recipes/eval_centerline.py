@@ -5,7 +5,9 @@
 
 The privileged route follower (``ForestTrailEnv.route_follow_action``) drives, so every perception variant is
 scored on the same trajectories; the perception chain of ``configs/train_sac.yaml`` (with ``--set`` overrides,
-OmegaConf dotlist) runs on every step. On each step with a valid centerline, with the true pose:
+OmegaConf dotlist) runs on every step, less ``ForkChoice`` (``perception.fork=null``; ``--set 'perception.fork={}'``
+puts it back): the route follower, not the fork rule, picks the way, so what is scored is the measured
+centerline, ``TrailCenterline`` and the carry-over. On each step with a valid centerline, with the true pose:
 
 * ``lateral_m``: the **centerline lateral error**, |perceived - true| signed lateral offset of the robot from the
   trail (``trail_lateral_offset`` against the offset from the nearest true trail centerline, route or branch);
@@ -61,7 +63,10 @@ def route_follower_env(map_name: str, seeds: list[int], overrides, segmenter: st
     """The env of this evaluation: ``configs/train_sac.yaml`` with the OmegaConf dotlist ``overrides``, the worlds
     ``seeds`` in order, env seed 0 (the route follower drives it; ``recipes/carry_over_replay.py`` records on it
     too)."""
-    cfg = OmegaConf.merge(F.compose_config("train_sac"), OmegaConf.from_dotlist(list(overrides)))
+    # without ForkChoice unless an override asks for it: the route follower, not the fork rule, picks the way here,
+    # so a turn-back path the rule would write (and Pure Pursuit would follow) is not a centerline of the trail
+    cfg = OmegaConf.merge(F.compose_config("train_sac"), {"perception": {"fork": None}},
+                          OmegaConf.from_dotlist(list(overrides)))
     cfg.perception.segmenter = segmenter
     env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map": map_name, "map_seeds": seeds,
                "seed_mode": "cycle"}
