@@ -8,6 +8,9 @@
 # 30/30 held-out worlds): residual actor centred on Pure Pursuit, confidence blend, 5k-frame critic warm-up.
 # The paper's literal formulation (an MLP actor of the observation, static blend) is
 #   network.controller_prior=false optim.actor_delay_frames=0 blend.mode=static blend.lambda_static=0.5
+# and without this repository's additions to the perception and the controller (each one switch; on by default:
+# the fork rule, Pure Pursuit's LiDAR obstacle avoidance, the carry-over's trail memory)
+#   perception.fork=null controller.pure_pursuit.use_obstacle_avoidance=false perception.carry_over.smoothing_gain=0.4
 #
 # The paper's ablations (Table 2) are overrides of this one file, never copied scripts:
 #   full model               (defaults)
