@@ -346,6 +346,12 @@ class ForkDecider:
             return held
         return resample_polyline(_extend(held, self.extension_m, chord_m=1.0), k)
 
+    def _leads_into_rejected(self, line: np.ndarray) -> bool:
+        """``line`` (odometry frame) runs along a rejected stretch: the far half of it within 0.5 m, on average, of
+        one (extended by 1 m: a dead end's trail goes on a little past where the robot turned)."""
+        far = line[len(line) // 2 :]
+        return any(float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5 for rej in self.state.rejected)
+
     def _record_track(self, odom: np.ndarray) -> None:
         """Append the robot's position to its remembered path (every ``TRACK_STEP_M``, the last ``track_m``)."""
         track, xy = self.state.track, odom[:2].copy()
@@ -496,12 +502,7 @@ class ForkDecider:
         slots = [int(b) for b in np.nonzero(valid)[0]]
         odom_lines = {b: _to_odom(branches[b].astype(np.float64), odom) for b in slots}
         # drop candidates that match a rejected (dead-end) branch
-        for rej in st.rejected:
-            for b in list(slots):
-                far = odom_lines[b][k // 2 :]
-                # 0.5 m: the far half runs along the dead end
-                if float(_polyline_distance(far, _extend(rej, 1.0)).mean()) < 0.5:
-                    slots.remove(b)
+        slots = [b for b in slots if not self._leads_into_rejected(odom_lines[b])]
         out = {"choice": -1, "scores": scores, "num": len(slots), "dead_end": False, "turn_back": False,
                "centerline": None, "valid": False}
 
@@ -536,6 +537,11 @@ class ForkDecider:
                     out.update(centerline=self._path_ahead(path, k), valid=True, turn_back=True)
                     return out
 
+        if st.held is not None and self._leads_into_rejected(_to_odom(self._held_ahead(odom, k), odom)):
+            # the held line (after a turn-around: straight on from the way back) runs into a stretch already
+            # rejected; the candidates in view decide instead (session 12, Map C world 200041: straight on from a
+            # wrong-way turn-around led back into the dead end, then down the way the robot came, and back)
+            st.held, st.align_steps = None, -1
         if st.align_steps >= 0 and st.held is not None:
             held_robot = trim_to_foot(_to_robot(st.held, odom))
             # the point align_ahead_m along the arm: an arm that bends away right after the junction still
