@@ -463,7 +463,18 @@ class ForkDecider:
     def _turn_around(self, start: int, odom: np.ndarray, k: int, out: dict) -> None:
         """Reject the path driven since track index ``start`` (it leads away from the goal) and drive it back: a
         turn-back to where it began, then straight on (what is in view decides from there)."""
-        self.state.rejected.append(np.array(self.state.track[start:]))
+        stretch = np.array(self.state.track[start:])
+        self.state.rejected.append(stretch)
+        # the trail ahead, in view up to max_range_m, is the wrong way on, not an arm
+        missed = self._missed_branch(_extend(stretch, self.max_range_m))
+        if missed is not None:
+            # an arm seen but not driven, nearest back along the path: usually the one the robot should have
+            # taken where it went wrong. Straight on from the way back instead leads, at a junction whose arm
+            # leaves at a sharp angle, down the way the robot came, and back again into the same wrong stretch
+            # (session 12, Map C world 200041: 3 turn-arounds, never onto the arm 3 m from the goal)
+            self._turn_back_along_track(*missed, odom, k, out)
+            out["dead_end"] = True
+            return
         # no stem to reject (turn_back_stem stays None): the stretch driven is itself rejected
         back = self._track_back(start, odom)
         tip = _extend(back, self.extension_m, chord_m=1.0)[-1]
