@@ -394,3 +394,23 @@ def test_back_at_the_fork_the_stem_is_not_taken_back():
         out = dec.step(stem_and_arm, both, True, True, rel(goal_behind, pose), pose)
         assert out["scores"][0] > out["scores"][1] + 0.5
         assert out["choice"] == 1  # never the stem, not even after switch_frames frames
+
+
+@pytest.mark.parametrize("angle_deg", [50, 60])
+def test_the_wrong_way_turn_around_takes_the_arm_seen_but_not_driven(angle_deg):
+    """A straight trail that goes on, and the route's arm leaving its junction at 50 or 60 degrees to the right, the
+    goal 3 m along that arm (as in Map C world 200041). The arm reaches only the trail mask, so the robot drives straight on
+    past the junction, and the goal falls behind: the wrong-way check turns it around. Straight on from the way back
+    leads down the way it came (and, turned around there, back up the wrong trail): the turn-around instead goes
+    back along the robot's own path to where the arm seen in the trail map leaves it, onto the arm, to the goal."""
+    stem = arc((-2.0, 0.0), 0.0, 6.0)
+    straight_on = arc((4.0, 0.0), 0.0, 14.0)
+    arm = arc((4.0, 0.0), np.deg2rad(-angle_deg), 8.0)
+    goal = arm[60]
+    poses, outs = drive([stem, straight_on, arm], goal, 300, unresolved=arm)
+    flagged = [t for t, o in enumerate(outs) if o["fork_dead_end"].item()]
+    assert flagged and poses[flagged[0], 0] > 5.0  # it drove straight on past the junction first
+    at_goal = np.nonzero(np.linalg.norm(poses[:, :2] - goal, axis=1) < 0.5)[0]
+    assert len(at_goal), "the goal was not reached"
+    assert len([t for t in flagged if t < at_goal[0]]) == 1  # one turn-around, not a back and forth
+    assert off_trail_m(poses[: at_goal[0]], (stem, straight_on, arm)) < 0.8
