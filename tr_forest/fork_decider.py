@@ -58,9 +58,14 @@ Per env, each step:
    dead end is only flagged.
 7. **Wrong way.** Outside a turn-back, when over the last ``wrong_way_m`` of the robot's own path the (odometry)
    goal got farther by more than ``wrong_way_ratio`` of that distance, the trail being followed leads away from
-   the goal: that stretch of path is rejected like a dead end, and the robot turns around and drives it back (a
-   turn-back whose fork point is where the stretch began, and whose other branch is the straight continuation of
-   the way back; ``fork_dead_end`` is True on that step). A correct route never does this: on the held-out worlds
+   the goal: that stretch of path is rejected like a dead end, and the robot turns around (``fork_dead_end`` is
+   True on that step). Where the trail map holds an arm seen but not driven near the path (as in step 6; not the
+   trail ahead, in view up to ``max_range_m``), the robot drives back along its path to where that arm leaves it
+   and onto it: usually the arm it should have taken where it went wrong. Otherwise it drives the stretch back, a
+   turn-back whose fork point is where the stretch began and whose other branch is the straight continuation of
+   the way back. (Straight on was once the only way: at a junction whose arm leaves at a sharp angle it led down
+   the way the robot came, and turned around there, back up the wrong trail: Map C Mask R-CNN worlds 200041 and
+   200042 in session 12, 3 turn-arounds each until the time ran out.) A correct route never does this: on the held-out worlds
    200000-200099 of every map the goal gets farther along the route by at most 0.3 of any 3 m of it (A; on B and
    C it always gets nearer). What it catches is the robot taking the trail back towards the start after a
    turn-back, which was 3 of the 11 Mask R-CNN failures on Map C in session 10 (worlds 200017, 200083, 200099:
