@@ -370,10 +370,13 @@ class PurePursuit(TensorDictModuleBase):
         """The sideways shift [..., 1] (m, left positive) of the path ``points`` [..., K, 2] that clears the LiDAR
         returns ``lidar`` [..., N]: 0 when nothing blocks it or no tried shift is clear.
 
-        Only returns ahead of the chassis front (x > 0.25 m) count: one beside the robot cannot be steered
-        around, and would block every shift. A path is the polyline up to ``avoid_range_m`` of arc, moved by the
-        shift along its normals; it is clear when every counted return is at least ``avoid_clearance_m`` from
-        each of its segments."""
+        Returns ahead and beside the robot count (x > -0.3 m, the chassis' rear): while the robot passes an
+        obstacle the shift must hold, and the rays see nothing nearer than 0.34 m, so an obstacle counted only
+        ahead would vanish before it is passed and the robot steer back into it. A path is the polyline up to
+        ``avoid_range_m`` of arc, moved by the shift along its normals; it is clear when every counted return is at
+        least ``avoid_clearance_m`` from each of its segments. The side tried first at each shift size is away
+        from the returns blocking the unshifted path (the sum of their sides): a choice that does not flip as the
+        view of the obstacle changes."""
         if points.shape[-2] < 2:
             return torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
         ranges = torch.nan_to_num(lidar, nan=math.inf, posinf=math.inf, neginf=math.inf)
@@ -392,8 +395,7 @@ class PurePursuit(TensorDictModuleBase):
         near = arc < self.avoid_range_m  # [..., K-1]
         normals = _normals(points)
         # which side the blocking returns lie on, from the path as it is: pass on the other side (where a
-        # trail centred on the path has more room), so the choice does not flip as the view of the obstacle
-        # changes; ties (nothing blocks) go left
+        # trail centred on the path has more room); a tie (or nothing blocking) goes left
         dist0, side0 = _segment_offsets(returns, points, normals)  # [..., N, S] each
         blocking = (dist0 < self.avoid_clearance_m) & counted[..., :, None] & near[..., None, :]
         lean = torch.where(blocking, side0, torch.zeros_like(side0)).sum((-1, -2))  # [...]
