@@ -4,6 +4,10 @@ The whole controller is in this file: ``PurePursuit.command`` is the control law
 ``PurePursuit.forward`` reads and writes the tensordict keys, ``lookahead_point`` finds the goal point on the
 polyline, and ``fallback_command`` says what to do when no trail is seen (shared with the naive baseline so
 the "without Pure Pursuit" ablation differs only in the tracking law).
+
+One module because the options (Regulated Pure Pursuit's lookahead, curvature and proximity regulation, the
+LiDAR obstacle avoidance) each change one step of the one control law in ``PurePursuit.command``, and a reader
+checks the controller against the paper's eqs. 8-13 in one place.
 """
 
 from __future__ import annotations
