@@ -553,7 +553,8 @@ class ForkDecider:
                     out.update(centerline=self._path_ahead(path, k), valid=True, turn_back=True)
                     return out
 
-        if st.held is not None and self._leads_into_rejected(_to_odom(self._held_ahead(odom, k), odom)):
+        if st.held is not None and st.rejected and \
+                self._leads_into_rejected(_to_odom(self._held_ahead(odom, k), odom)):
             # the held line (after a turn-around: straight on from the way back) runs into a stretch already
             # rejected; the candidates in view decide instead (session 12, Map C world 200041: straight on from a
             # wrong-way turn-around led back into the dead end, then down the way the robot came, and back)

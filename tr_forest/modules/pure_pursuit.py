@@ -198,7 +198,7 @@ class PurePursuit(TensorDictModuleBase):
     | ``proximity_slow_m`` | 1.0 | m | obstacles nearer than this start slowing. |
     | ``proximity_stop_m`` | 0.3 | m | v = 0 at this range: 0.25 m half-length of the chassis plus 5 cm. |
     | ``proximity_sector_rad`` | 0.35 | rad | half-width of the forward sector (+-20 deg: ~0.7 m wide at 1 m, the trail itself), so trees beside the trail do not slow it. |
-    | ``use_obstacle_avoidance`` | False | - | LiDAR look-ahead around an obstacle on the trail (a rock, a log end): if a LiDAR return ahead of the chassis front lies within ``avoid_clearance_m`` of the centerline's first ``avoid_range_m``, the path is shifted sideways (along its normals) by the smallest multiple of ``avoid_shift_step_m`` up to ``avoid_max_shift_m`` that clears every return, and the goal point is taken on the shifted path; with no clear shift the path is left as it is (proximity regulation, if on, then stops the robot). Reads ``lidar``. See ``avoidance_shift``. |
+    | ``use_obstacle_avoidance`` | False | - | LiDAR look-ahead around an obstacle on the trail (a rock, a log end): if a LiDAR return ahead of or beside the robot (x > -0.3 m) lies within ``avoid_clearance_m`` of the centerline's first ``avoid_range_m``, the path is shifted sideways (along its normals) by the smallest multiple of ``avoid_shift_step_m`` up to ``avoid_max_shift_m`` that clears every return, and the goal point is taken on the shifted path; with no clear shift the path is left as it is (proximity regulation, if on, then stops the robot). Reads ``lidar``. See ``avoidance_shift``. |
     | ``avoid_range_m`` | 1.5 | m | how far along the centerline (arc length) returns are checked: about 2 s at cruise speed; an obstacle further on is passed when it comes nearer. |
     | ``avoid_clearance_m`` | 0.35 | m | a return nearer the path than this blocks it: the robot's half width (0.28 m over the wheels) plus 7 cm. |
     | ``avoid_max_shift_m`` | 0.5 | m | largest sideways shift tried: trails are 0.6-1.2 m wide (Map B's on-trail rocks and logs leave >= 0.75 m to pass), so half a metre reaches the free side of any of them without leaving for the trees. |
@@ -352,18 +352,22 @@ class PurePursuit(TensorDictModuleBase):
         speed = torch.nan_to_num(velocity[..., 0:1], nan=0.0, posinf=0.0, neginf=0.0).abs()
         return (speed * self.lookahead_time_s).clamp(self.min_lookahead_m, self.max_lookahead_m).to(like)
 
+    def _ranges(self, lidar: torch.Tensor) -> torch.Tensor:
+        """LiDAR ranges with non-finite values as "no return" (inf), checked against ``lidar_angles_rad``."""
+        ranges = torch.nan_to_num(lidar, nan=math.inf, neginf=math.inf)
+        if self.lidar_angles_rad is not None and self.lidar_angles_rad.numel() != ranges.shape[-1]:
+            raise ValueError(
+                f"lidar_angles_rad has {self.lidar_angles_rad.numel()} angles but lidar has {ranges.shape[-1]} rays"
+            )
+        return ranges
+
     def _proximity_scale(self, lidar: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
         if not self.use_proximity_regulation:
             return torch.ones_like(like)
         if lidar is None:
             raise ValueError("use_proximity_regulation=True needs lidar")
-        ranges = torch.nan_to_num(lidar.to(like), nan=math.inf, neginf=math.inf)
+        ranges = self._ranges(lidar.to(like))
         if self.lidar_angles_rad is not None:
-            if self.lidar_angles_rad.numel() != ranges.shape[-1]:
-                raise ValueError(
-                    f"lidar_angles_rad has {self.lidar_angles_rad.numel()} angles but lidar has "
-                    f"{ranges.shape[-1]} rays"
-                )
             in_sector = self.lidar_angles_rad.abs() <= self.proximity_sector_rad
             ranges = torch.where(in_sector, ranges, torch.full_like(ranges, math.inf))
         nearest = ranges.amin(dim=-1, keepdim=True)
@@ -383,11 +387,7 @@ class PurePursuit(TensorDictModuleBase):
         view of the obstacle changes."""
         if points.shape[-2] < 2:
             return torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
-        ranges = torch.nan_to_num(lidar, nan=math.inf, posinf=math.inf, neginf=math.inf)
-        if self.lidar_angles_rad.numel() != ranges.shape[-1]:
-            raise ValueError(
-                f"lidar_angles_rad has {self.lidar_angles_rad.numel()} angles but lidar has {ranges.shape[-1]} rays"
-            )
+        ranges = self._ranges(lidar)
         angles = self.lidar_angles_rad.to(points)
         far = self.avoid_range_m + self.avoid_clearance_m
         ranges = ranges.clamp(max=far + 1.0)  # no return -> a point out of reach (finite: no inf - inf below)
