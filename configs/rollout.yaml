@@ -14,6 +14,7 @@ rollout:
   overwrite: false          # a non-empty out_dir is refused; true deletes its files first
   video_episodes: 1         # record the camera of the first n episodes to mp4 (0: none)
   trajectory_plots: 3       # top-down plots of the first n episodes
+  failure_figures: true     # contact_<i>_seed<world>.png for each failed episode: its first contact, top-down and camera
 
 logger:
   backend: ""               # rollouts print and write JSON; set wandb to log there too

@@ -5,7 +5,8 @@
     python recipes/rollout.py policy.name=rule_based                      # the "without SAC" stand-in
 
 Prints success rate, time to goal, lateral deviation, collisions and reward per episode (the paper's Table 1
-metrics, see ``tr_forest.evaluation``); writes ``metrics.json``, trajectory plots and episode videos (camera with
+metrics, see ``tr_forest.evaluation``), each episode's contacts and failure class; writes ``metrics.json``,
+a picture of the first contact of every failed episode (``contact_*.png``), trajectory plots and episode videos (camera with
 the predicted mask, centerline, fork branches and Pure Pursuit lookahead; lambda and (v, omega) of SAC, PP and the
 blend; a top-down inset with the robot's path). With ``logger.backend=wandb`` the summary, per-episode metrics,
 videos and trajectory plots also go to wandb (offline by default).
@@ -20,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest import factories as F
 from tr_forest import validation as V
+from tr_forest.contact_figures import contact_figure
 from tr_forest.evaluation import evaluate, records_to_json
 from tr_forest.io import check_run_dir, dumps_json, prepare_run_dir, save_json
 from tr_forest.media import episode_video, log_image, log_video
@@ -47,6 +49,7 @@ def validate_rollout_config(cfg) -> None:
     V.check_int("rollout.trajectory_plots", r.trajectory_plots, low=0)
     V.check_bool("rollout.deterministic", r.deterministic)
     V.check_bool("rollout.overwrite", r.get("overwrite", False))
+    V.check_bool("rollout.failure_figures", r.failure_figures)
     V.check_int("seed", cfg.seed, low=0)
     V.check_int("threads", cfg.threads, low=1)
 
@@ -75,6 +78,8 @@ def main(cfg: DictConfig) -> None:
     def keep_video(i, record, td):  # while the episode's world is loaded; frames are not kept for the others
         if i < r.video_episodes:
             videos.append(episode_video(env, td, out / f"episode_{i}.mp4", fps))
+        if r.failure_figures and not record.success:
+            contact_figure(env.base_env.world, record, td, str(out / f"contact_{i}_seed{record.map_seed}.png"))
 
     summary, records = evaluate(env, policy, r.episodes, deterministic=r.deterministic, progress=True,
                                 on_episode=keep_video, desc="rollout episodes")

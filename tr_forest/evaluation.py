@@ -22,6 +22,7 @@ per-episode means.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -52,6 +53,12 @@ class EpisodeRecord:
     route_length_m: float  # ℓ: the true route from the start to the goal
     path_length_m: float  # p: the path driven, from the start pose
     trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y after each step
+    contacts: list = field(default_factory=list)  # ContactEvent dicts (tr_forest.envs.audit), with path checks
+    failure: str = ""  # failure class (``failure_class``): "" for a success
+
+    @property
+    def first_contact(self) -> dict | None:
+        return self.contacts[0] if self.contacts else None
 
     @property
     def spl(self) -> float:
@@ -63,9 +70,57 @@ class EpisodeRecord:
     @classmethod
     def from_json(cls, d: dict) -> EpisodeRecord:
         """The record of one of :func:`records_to_json`'s dicts (its trajectory, if it kept one)."""
-        names = [f for f in cls.__dataclass_fields__ if f != "trajectory"]
+        optional = {"contacts": [], "failure": ""}  # absent from files written before contacts were recorded
+        names = [f for f in cls.__dataclass_fields__ if f not in ("trajectory", *optional)]
         xy = np.asarray(d.get("trajectory_xy", np.zeros((0, 2))), dtype=np.float64).reshape(-1, 2)
-        return cls(**{f: d[f] for f in names}, trajectory=xy)
+        return cls(**{f: d[f] for f in names}, **{k: d.get(k, v) for k, v in optional.items()}, trajectory=xy)
+
+
+ROBOT_HALF_WIDTH_M = 0.28  # over the wheels (tr_forest.envs.robot: wheel offset 0.24 m + half the 0.08 m wheel)
+PATH_CHECK_RANGE_M = 2.0  # how much of the planned path the check looks at
+
+
+def contact_path_gap(td: TensorDictBase, step: int, obstacle) -> float | None:
+    """Distance (m) between ``obstacle``'s footprint and the path the controller followed one step before the
+    contact onset ``step``: the centerline, moved sideways by Pure Pursuit's ``pp_avoid_shift`` where the
+    rollout has it, over its first ``PATH_CHECK_RANGE_M`` of arc. Below ``ROBOT_HALF_WIDTH_M`` the plan itself
+    went through the obstacle; above it the robot touched it while off its plan (cutting a corner, sliding).
+    None when that step had no valid centerline."""
+    k = step - 1  # the rollout's row k holds the observation the action of step k + 1 was chosen from
+    if k < 0 or k >= td.shape[-1] or "centerline" not in td.keys():
+        return None
+    if "centerline_valid" in td.keys() and not bool(td["centerline_valid"][k].all()):
+        return None
+    path = td["centerline"][k].detach().double().numpy()
+    path = path[np.isfinite(path).all(-1)]
+    if len(path) < 2:
+        return None
+    if "pp_avoid_shift" in td.keys():
+        d = np.diff(path, axis=0)
+        normals = np.stack([-d[:, 1], d[:, 0]], -1) / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+        normals = np.concatenate([normals, normals[-1:]])
+        path = path + float(td["pp_avoid_shift"][k].reshape(-1)[0]) * normals
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=-1))])
+    path = path[arc <= PATH_CHECK_RANGE_M]
+    x, y, yaw = td["privileged", "pose"][k].double().tolist()
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    world = np.stack([x + c * path[:, 0] - s_ * path[:, 1], y + s_ * path[:, 0] + c * path[:, 1]], -1)
+    dense = np.concatenate([np.linspace(a, b, 8, endpoint=False) for a, b in zip(world[:-1], world[1:])] + [world[-1:]])
+    return float(max(0.0, obstacle.distance(dense).min()))
+
+
+def failure_class(status: str, success: bool, contacts: list[dict], steps: int, control_dt_s: float) -> str:
+    """A name for how an episode failed: the status, and the kind of the last thing touched when the contact
+    came within 10 s of the end ("stuck after log", "off_trail after trail_rock", "goal after trunk"); a status
+    alone when nothing was touched that late. "" for a success."""
+    if success:
+        return ""
+    recent = [c for c in contacts if (steps - c["step"]) * control_dt_s <= 10.0]
+    if recent:
+        return f"{status} after {recent[-1]['kind']}"
+    if contacts and status == "goal":
+        return f"goal after {contacts[-1]['kind']}"
+    return status
 
 
 def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecord, TensorDictBase]:
@@ -80,6 +135,16 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
     lateral = priv["lateral_offset"].abs().squeeze(-1)
     xy = priv["pose"][:, :2].numpy().copy()
     start_xy = td["privileged", "pose"][:1, :2].numpy()
+    contacts = []
+    for event in base.audit.events:
+        c = event.to_json()
+        obstacle = base.sim.scene.obstacles.get(event.body)
+        gap = contact_path_gap(td, event.step, obstacle) if obstacle is not None else None
+        c["path_gap_m"] = None if gap is None else round(gap, 3)
+        shown = event.shown_m()
+        c["shown_m"] = None if shown is None else round(shown, 3)
+        contacts.append(c)
+    success = bool(is_success(status, collisions))
     record = EpisodeRecord(
         map_seed=int(priv["map_seed"][-1].item()),
         status=STATUS_NAMES[status],
@@ -88,12 +153,29 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
         collisions=collisions,
         reward=float(nxt["reward"].sum().item()),
         mean_abs_lateral_m=float(lateral.mean().item()),
-        success=bool(is_success(status, collisions)),
+        success=success,
         route_length_m=float(base.world.goal_s - base.world.start_s),
         path_length_m=path_length(np.concatenate([start_xy, xy])),
         trajectory=xy,
+        contacts=contacts,
+        failure=failure_class(STATUS_NAMES[status], success, contacts, steps, base.control_dt_s),
     )
     return record, td
+
+
+SHOWN_BEFORE_M = 1.5  # "shown in time": some sensor saw the obstacle at least this far (driven) before the contact
+
+
+def contact_summary(records: list[EpisodeRecord]) -> dict:
+    """Contacts over ``records``: their number, by kind, and the share some sensor showed ``SHOWN_BEFORE_M``
+    before the robot reached them (NaN for no contact)."""
+    contacts = [c for r in records for c in r.contacts]
+    shown = [c for c in contacts if c.get("shown_m") is not None and c["shown_m"] >= SHOWN_BEFORE_M]
+    return {
+        "contacts": len(contacts),
+        "contact_kinds": dict(sorted(Counter(c["kind"] for c in contacts).items())),
+        "contacts_shown_rate": len(shown) / len(contacts) if contacts else float("nan"),
+    }
 
 
 def _mean_std(values) -> tuple[float, float]:
@@ -134,6 +216,8 @@ def summarize(records: list[EpisodeRecord], v_ref_mps: float | None = None, conf
         "spl": spl_mean,
         "spl_std": spl_std,
         "status_counts": {k: v for k, v in statuses.items() if v},
+        "failure_counts": dict(sorted(Counter(r.failure for r in records if r.failure).items())),
+        **contact_summary(records),
     }
     if v_ref_mps is not None:
         out["time_score"], out["time_score_std"] = _mean_std([r.time_score(v_ref_mps) for r in records])

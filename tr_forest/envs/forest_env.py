@@ -15,7 +15,9 @@ truth it writes share the episode's state.
 | ``camera`` | CameraModel() | – | 160x120, 70° vertical FOV, 0.45 m high, 20° down |
 | ``camera_period`` | 1 | ticks | render every n-th control tick; in between ``pixels`` repeats and ``camera_fresh`` is False |
 | ``control_hz`` / ``physics_hz`` | 10 / 240 | Hz | control tick rate / physics sub-step rate |
-| ``lidar_rays`` | 72 | – | 2D LiDAR rays over 360°, range 12 m |
+| ``lidar_rays`` | 72 | – | LiDAR azimuths over 360° (the length of ``lidar``), range 12 m |
+| ``lidar_beams_deg`` | (0,) | deg | elevation of each LiDAR beam, negative down (`tr_forest.envs.robot.Lidar`): ``(0,)`` is a 2D scan plane 0.22 m over the ground, under which a low rock hides; several beams make a multi-beam LiDAR, projected to one 2D scan of the nearest return per azimuth |
+| ``lidar_ground_clearance_m`` | None | m | returns less than this above the ground are dropped as ground (ideal ground segmentation); None keeps every return (on an uphill slope the scan plane then reads the ground as an obstacle) |
 | ``v_limits_mps`` | (-0.3, 1.2) | m/s | linear speed command bounds (``action_spec``) |
 | ``omega_limit_rps`` | 2.0 | rad/s | angular speed command bound |
 | ``action_out_of_range`` | "raise" | – | "raise": an action outside ``action_spec`` (beyond 1e-4) is a ValueError; "clip": clipped to the bounds, and the tensordict's ``action`` becomes the clipped command. NaN/inf, non-float dtypes (bool) and shapes other than (2,) always raise |
@@ -50,6 +52,7 @@ from torchrl.envs import EnvBase
 
 from tr_forest import validation as V
 from tr_forest.camera import CameraModel
+from tr_forest.envs.audit import ObstacleAudit, trail_obstacles_in_view
 from tr_forest.envs.maps import MapSpec, get_map_spec
 from tr_forest.envs.robot import WHEEL_RADIUS_M
 from tr_forest.envs.sim import ForestSim
@@ -99,6 +102,8 @@ class ForestTrailEnv(EnvBase):
         control_hz: float = 10.0,
         physics_hz: float = 240.0,
         lidar_rays: int = 72,
+        lidar_beams_deg=(0.0,),
+        lidar_ground_clearance_m: float | None = None,
         v_limits_mps: tuple[float, float] = (-0.3, 1.2),
         omega_limit_rps: float = 2.0,
         action_out_of_range: str = "raise",
@@ -155,11 +160,13 @@ class ForestTrailEnv(EnvBase):
         self.start_noise, self.shadow_probability = bool(start_noise), float(shadow_probability)
 
         self.sim = ForestSim(camera=camera, physics_hz=physics_hz, control_hz=control_hz, lidar_rays=lidar_rays,
+                             lidar_beams_deg=lidar_beams_deg, lidar_ground_clearance_m=lidar_ground_clearance_m,
                              lighting_effects=V.check_bool("lighting_effects", lighting_effects))
         self.camera = self.sim.camera
         self.lidar_angles_rad = self.sim.lidar_angles_rad
         self.lidar_max_range_m = self.sim.lidar_max_range_m
         self.control_dt_s = 1.0 / control_hz
+        self.audit = ObstacleAudit(self.control_dt_s)  # the episode's contact record: audit.events
         self.max_steps = int(round(max_episode_s * control_hz))
         self.action_low = np.array([v_lo, -omega_limit_rps], dtype=np.float32)
         self.action_high = np.array([v_hi, omega_limit_rps], dtype=np.float32)
@@ -292,6 +299,7 @@ class ForestTrailEnv(EnvBase):
         self._moved_from_xy = None  # set by the first _observe: where the robot last moved stuck_progress_m from
         self._moved_step = 0
         self._pixels, self._mask = self.sim.render()
+        self.audit.reset()
         td, status = self._observe(new_contacts=0, measured=(0.0, 0.0), fresh=True, episode_start=True)
         del td["reward"]  # TorchRL: no reward at reset
         td.update(self._done_keys(status))
@@ -336,17 +344,24 @@ class ForestTrailEnv(EnvBase):
                 except RuntimeError:
                     tensordict.set("action", clipped.to(action.device))
         v_cmd, w_cmd = a
+        _, rot, lin, _ = self.sim.base_state()
+        speed_before = float(lin @ rot[:, 0])
         self.sim.step(v_cmd, w_cmd)
         self._step_count += 1
         measured = self._update_odometry()
         contacts = self.sim.obstacle_contacts()
-        new_contacts = len(contacts - self._contacts)
+        onsets = sorted(contacts - self._contacts)
+        new_contacts = len(onsets)
         self._contacts = contacts
         self._collision_count += new_contacts
         fresh = self._step_count % self.camera_period == 0
         if fresh:
             self._pixels, self._mask = self.sim.render()
         td, status = self._observe(new_contacts=new_contacts, measured=measured, fresh=fresh)
+        if onsets:
+            xy = td["privileged", "pose"][:2].numpy().astype(np.float64)
+            for body in onsets:  # the speed it came in at: by the end of the step the obstacle has stopped it
+                self.audit.contact(self._step_count, body, self.sim.scene.obstacles.get(body), xy, speed_before)
         td.update(self._done_keys(status))
         self._last_status = status
         self._episode_done = status != STATUS_RUNNING
@@ -398,6 +413,12 @@ class ForestTrailEnv(EnvBase):
         roll = float(np.arctan2(rot[2, 1], rot[2, 2]))
         pitch = float(-np.arcsin(np.clip(rot[2, 0], -1, 1)))
         status = STATUS_RUNNING if episode_start else self._status(goal_dist, float(rot[2, 2]), edge)
+        lidar = self.sim.lidar(self._rng)
+        camera_seen = None
+        if fresh:
+            camera_seen = trail_obstacles_in_view(self.sim.camera_sensor.last_segmentation, self._mask,
+                                                  self.sim.scene.obstacle_ids, self.audit.min_pixels)
+        self.audit.observe(xy, self.sim.lidar_sensor.last_hit_ids, camera_seen)
         f = lambda *v: torch.tensor(v, dtype=torch.float32)
         b = lambda v: torch.tensor([bool(v)])
         return TensorDict(
@@ -405,7 +426,7 @@ class ForestTrailEnv(EnvBase):
                 "pixels": torch.from_numpy(self._pixels.copy()),
                 "trail_mask_gt": torch.from_numpy(self._mask.copy()),
                 "camera_fresh": b(fresh),
-                "lidar": torch.from_numpy(self.sim.lidar(self._rng).astype(np.float32)),
+                "lidar": torch.from_numpy(lidar.astype(np.float32)),
                 "odom": f(*self._odom),
                 "velocity": f(*measured),
                 "imu": f(roll, pitch, measured[1]),

@@ -113,6 +113,7 @@ class CameraSensor:
         f = camera.focal_px
         self._pixel_rays = np.stack([(u - cx) / f, (v - cy) / f, np.ones_like(u)], -1)  # camera frame, z = 1
         self._proj = p.computeProjectionMatrixFOV(camera.fov_deg, camera.aspect, camera.near_m, camera.far_m)
+        self.last_segmentation = np.full((camera.height_px, camera.width_px), -1, dtype=np.int64)
 
     def render(self, scene: Scene, ground: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera image (H, W, 3) uint8 and the exact trail mask (H, W) bool from the segmentation buffer, for a
@@ -124,6 +125,7 @@ class CameraSensor:
                                                   **scene.light, **self._p)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
         seg = np.asarray(seg).reshape(h, w)
+        self.last_segmentation = seg  # body ids per pixel (for the obstacle audit of tr_forest.envs.forest_env)
         # Segmentation values are objectUid + (linkIndex + 1) << 24; world bodies have no links.
         mask = np.isin(seg, scene.trail_ids)
         if scene.lighting.enabled:
@@ -149,27 +151,64 @@ class CameraSensor:
 
 
 class Lidar:
-    """A 2D scanning LiDAR on the chassis: ``rays`` ranges evenly over 360°, starting straight behind."""
+    """A scanning LiDAR on the chassis: ``rays`` azimuths evenly over 360°, starting straight behind, each cast at
+    every elevation of ``beams_deg`` (a multi-beam LiDAR; ``(0,)`` is a 2D scanner), projected to one 2D scan.
+
+    With ``ground_clearance_m`` set, a return whose hit point lies less than that above the ground is the ground
+    (a real multi-beam LiDAR's ground segmentation; here the simulator's terrain height, so an ideal one) and
+    is dropped: the downward beams then see a rock below the scan plane, and no beam reads an uphill slope as an
+    obstacle. Each azimuth reports the nearest remaining return's horizontal range (m) from the LiDAR origin, or
+    ``max_range_m`` for none. ``last_hit_ids`` holds the body id behind each azimuth's range (-1: none).
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``rays`` | 72 | - | azimuths over 360° (5° apart) |
+    | ``max_range_m`` | 12 | m | range along each ray; no return reads as this |
+    | ``height_m`` | 0.22 | m | height of the LiDAR origin above the chassis' ground point |
+    | ``noise_std_m`` | 0.005 | m | Gaussian range noise on every return |
+    | ``beams_deg`` | (0,) | deg | elevation of each beam (negative: down) |
+    | ``ground_clearance_m`` | None | m | returns less than this above the ground are dropped; None keeps every return (a 2D scanner on flat ground) |
+    """
 
     START_RADIUS_M = 0.34  # outside the chassis box, so rays never hit the robot itself
 
-    def __init__(self, client: int, rays: int, max_range_m: float, height_m: float, noise_std_m: float):
+    def __init__(self, client: int, rays: int, max_range_m: float, height_m: float, noise_std_m: float,
+                 beams_deg=(0.0,), ground_clearance_m: float | None = None):
         self._p = dict(physicsClientId=client)
         self.rays, self.max_range_m = int(rays), float(max_range_m)
         self.height_m, self.noise_std_m = float(height_m), float(noise_std_m)
+        self.beams_rad = np.deg2rad(np.asarray(beams_deg, dtype=np.float64).reshape(-1))
+        self.ground_clearance_m = None if ground_clearance_m is None else float(ground_clearance_m)
         self.angles_rad = -np.pi + np.arange(self.rays) * (2 * np.pi / self.rays)
+        self.last_hit_ids = np.full(self.rays, -1, dtype=np.int64)
 
-    def scan(self, ground: np.ndarray, rot: np.ndarray, rng=None) -> np.ndarray:
-        """Ranges (m) from the robot at ``ground``/``rot``; with ``rng``, Gaussian noise on every return."""
+    def scan(self, ground: np.ndarray, rot: np.ndarray, rng=None, ground_height=None) -> np.ndarray:
+        """Ranges (m) from the robot at ``ground``/``rot``; with ``rng``, Gaussian noise on every return.
+        ``ground_height(xy [n, 2]) -> [n]`` is the ground's height, needed with ``ground_clearance_m``."""
         origin = ground + rot @ np.array([0.0, 0.0, self.height_m])
-        dirs_robot = np.stack([np.cos(self.angles_rad), np.sin(self.angles_rad), np.zeros(self.rays)], 1)
+        az, el = np.meshgrid(self.angles_rad, self.beams_rad)  # [beams, rays]
+        dirs_robot = np.stack([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)], -1).reshape(-1, 3)
         dirs = dirs_robot @ rot.T
         r0 = self.START_RADIUS_M
         starts, ends = origin + r0 * dirs, origin + self.max_range_m * dirs
         hits = p.rayTestBatch(starts.tolist(), ends.tolist(), **self._p)
+        ids = np.array([h[0] for h in hits], dtype=np.int64)
         frac = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits])
+        if self.ground_clearance_m is not None:
+            if ground_height is None:
+                raise ValueError("Lidar.scan with ground_clearance_m needs ground_height")
+            points = starts + frac[:, None] * (ends - starts)
+            is_ground = (ids >= 0) & (points[:, 2] - ground_height(points[:, :2]) < self.ground_clearance_m)
+            ids = np.where(is_ground, -1, ids)
+            frac = np.where(is_ground, 1.0, frac)
         ranges = r0 + frac * (self.max_range_m - r0)
+        hit = frac < 1.0
+        ranges = np.where(hit, ranges * np.cos(np.broadcast_to(el, (len(self.beams_rad), self.rays)).reshape(-1)),
+                          self.max_range_m)
         if rng is not None and self.noise_std_m > 0:
-            hit = frac < 1.0
             ranges[hit] += rng.normal(0.0, self.noise_std_m, hit.sum())
-        return np.clip(ranges, 0.0, self.max_range_m)
+        ranges, ids = ranges.reshape(len(self.beams_rad), self.rays), ids.reshape(len(self.beams_rad), self.rays)
+        nearest = ranges.argmin(0)
+        cols = np.arange(self.rays)
+        self.last_hit_ids = ids[nearest, cols]
+        return np.clip(ranges[nearest, cols], 0.0, self.max_range_m)

@@ -9,13 +9,14 @@ world costs re-posing, not creating (see the note above `Scene._acquire`).
 from __future__ import annotations
 
 import colorsys
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
 
 from tr_forest.envs.assets import MeshFiles, TextureLibrary, icosahedron, prism
 from tr_forest.envs.lighting import LightingLayer
-from tr_forest.envs.world import TRAIL_STEP_M, Trail, World, terrain_half_extent_m
+from tr_forest.envs.world import TRAIL_STEP_M, Trail, TrailIndex, World, terrain_half_extent_m
 
 PIECE_LENGTH_M = 0.3  # chord length of one trail-surface piece
 TRAIL_LAYER_M = 0.0005  # height step between overlapping flat pieces (trail, dirt patches), so none tie in depth
@@ -26,11 +27,36 @@ def _q(x: float, step: float) -> float:
     return round(max(step, round(float(x) / step) * step), 4)
 
 
+@dataclass(frozen=True)
+class Obstacle:
+    """What one obstacle body is, for contact records and sensor audits: its ``kind`` (one of
+    ``OBSTACLE_KINDS``), its footprint on the ground (a capsule from ``a`` to ``b``, radius ``radius_m``; a circle
+    when ``a == b``) and the height of its top above the ground (m)."""
+
+    kind: str
+    a: tuple[float, float]
+    b: tuple[float, float]
+    radius_m: float
+    top_m: float
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance (m) from points ``xy`` [..., 2] to the footprint's edge (negative inside)."""
+        a, b = np.asarray(self.a), np.asarray(self.b)
+        ab = b - a
+        t = np.clip(((xy - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        return np.linalg.norm(xy - (a + t[..., None] * ab), axis=-1) - self.radius_m
+
+
+# Kinds of obstacle body: "trail_rock" is a rock whose centre lies on a trail (Map B's rocks against a trail edge).
+OBSTACLE_KINDS = ("trunk", "bush", "rock", "trail_rock", "log", "test")
+
+
 class Scene:
     """Every body of the world in client ``client``: ``build(world)`` lays one out, ``set_lighting`` lights it.
 
     After ``build``: ``world``, ``trail_ids`` (bodies of the trail surface, for the trail mask), ``obstacle_ids``
-    (bodies that count as collisions), ``light`` (pybullet's light arguments for the camera) and ``lighting``
+    (bodies that count as collisions), ``obstacles`` (body id -> `Obstacle`: kind and footprint of each of
+    them), ``light`` (pybullet's light arguments for the camera) and ``lighting``
     (the frame-space `LightingLayer`)."""
 
     def __init__(self, client: int, lighting_effects: bool = True):
@@ -42,6 +68,7 @@ class Scene:
         self._in_use: dict[tuple, int] = {}
         self._active: list[int] = []
         self.obstacle_ids: set[int] = set()
+        self.obstacles: dict[int, Obstacle] = {}
         self.trail_ids: np.ndarray = np.zeros(0, dtype=np.int64)
         self.world: World | None = None
         self.light = dict(lightDirection=[1, 1, 2], lightColor=[1, 1, 1], lightAmbientCoeff=0.5,
@@ -110,7 +137,7 @@ class Scene:
         """Lay out ``world``, replacing the previous one (bodies, shapes and textures come from client pools)."""
         for k, body in enumerate(self._active):
             p.resetBasePositionAndOrientation(body, self._park_position(k), (0, 0, 0, 1), **self._p)
-        self._active, self._in_use, self.obstacle_ids = [], {}, set()
+        self._active, self._in_use, self.obstacle_ids, self.obstacles = [], {}, set(), {}
         self.world = world
         rng = np.random.default_rng([world.seed, 7])
         pal = world.palette
@@ -279,6 +306,7 @@ class Scene:
             trunk = self._acquire(("trunk", r, h), self._body(self._cylinder_collision(r, h),
                                                               self._mesh_visual("prism", (r, r, h))),
                                   (x, y, z0 + h / 2 - 0.05), obstacle=True)
+            self.obstacles[trunk] = Obstacle("trunk", (x, y), (x, y), r, h - 0.05)
             self._tint(trunk, pal["bark"], bark_tex, rng)
             crown = _q(rng.uniform(1.2, 2.6) * (0.6 + r * 2), 0.25)
             crown_h = _q(crown * rng.uniform(0.7, 1.3), 0.25)
@@ -292,7 +320,9 @@ class Scene:
         colour: look-alikes off the trail for a colour threshold)."""
         tex = self.textures.pick("foliage" if kind == "bush" else "rock", rng)
         base_rgb = rgb
-        for x, y, r in discs:
+        on_trail = (TrailIndex(self.world.trails).edge_distance(discs[:, :2]) <= 0.0 if kind == "rock" and len(discs)
+                    else np.zeros(len(discs), dtype=bool))
+        for (x, y, r), trail_rock in zip(discs, on_trail):
             rgb = alt_rgb if alt_rgb is not None and rng.random() < alt_probability else base_rgb
             z0 = self.ground_z((x, y))
             r = _q(r, 0.05)
@@ -300,6 +330,7 @@ class Scene:
             body = self._acquire((kind, r, hz), self._body(self._sphere_collision(r),
                                                            self._mesh_visual("ico", (r, r, hz))),
                                  (x, y, z0 + hz * 0.6), obstacle=True)
+            self.obstacles[body] = Obstacle("trail_rock" if trail_rock else kind, (x, y), (x, y), r, hz * 0.6 + r)
             self._tint(body, rgb, tex, rng, jitter=0.12)
 
     def _build_cylinders(self, items: np.ndarray, rgb, rng, obstacle: bool, lift: float, material: str) -> None:
@@ -319,7 +350,10 @@ class Scene:
                                                  self._mesh_visual("prism", (r, r, length))),
                                  (cx, cy, self.ground_z((cx, cy)) + r * lift),
                                  p.getQuaternionFromEuler([0, np.pi / 2 - tilt, yaw]), obstacle=obstacle)
-            if not obstacle:
+            if obstacle:
+                self.obstacles[body] = Obstacle("log", (cx - axis[0], cy - axis[1]), (cx + axis[0], cy + axis[1]), r,
+                                                r * (lift + 1.0))
+            else:
                 p.changeDynamics(body, -1, lateralFriction=1.0, **self._p)
             self._tint(body, rgb, tex, rng)
 
@@ -352,7 +386,9 @@ class Scene:
         until the next ``build``."""
         r, h = round(float(radius), 2), round(float(height), 2)
         z0 = self.ground_z(xy)
-        return self._acquire(("test_obstacle", r, h), self._body(self._cylinder_collision(r, h),
+        body = self._acquire(("test_obstacle", r, h), self._body(self._cylinder_collision(r, h),
                                                                  self._mesh_visual("prism", (r, r, h))),
                              (float(xy[0]), float(xy[1]), z0 + h / 2), obstacle=True)
+        self.obstacles[body] = Obstacle("test", (float(xy[0]), float(xy[1])), (float(xy[0]), float(xy[1])), r, h)
+        return body
 

@@ -18,6 +18,8 @@ the map seed changes.
 | ``lidar_max_range_m`` | 12 | m | LiDAR range; no return reads as this value |
 | ``lidar_height_m`` | 0.22 | m | height of the scan plane above the ground (low rocks below it are not seen) |
 | ``lidar_noise_std_m`` | 0.005 | m | Gaussian range noise |
+| ``lidar_beams_deg`` | (0,) | deg | elevation of each LiDAR beam (negative: down); several make a multi-beam LiDAR projected to one 2D scan (`Lidar`) |
+| ``lidar_ground_clearance_m`` | None | m | returns less than this above the ground are dropped as ground (None: every return counts) |
 | ``wheel_force_n`` | 30 | N·m | motor torque limit per wheel |
 | ``lighting_effects`` | True | – | draw canopy shade, trunk shadows, sun flecks, wet soil, leaf litter and exposure changes over each frame (`tr_forest.envs.lighting`); False: pybullet's plain shading |
 | ``track_scale`` | 1.2 | – | effective track width / geometric track, calibrated on flat ground so the yaw rate follows the command (the calibration: README, "The worlds: the robot's limits") |
@@ -36,6 +38,14 @@ from tr_forest.camera import CameraModel
 from tr_forest.envs.robot import CameraSensor, Lidar, Robot
 from tr_forest.envs.scene import Scene
 from tr_forest.envs.world import World
+
+
+def check_beams_deg(beams_deg) -> tuple[float, ...]:
+    """``lidar_beams_deg`` as a tuple of floats: 1 to 16 elevations in [-45, 45] degrees."""
+    values = V.check_float_list("lidar_beams_deg", beams_deg, -45.0, 45.0)
+    if len(values) > 16:
+        raise ValueError(f"lidar_beams_deg must list 1 to 16 beam elevations (degrees), got {len(values)}")
+    return tuple(values)
 
 
 def _disconnect(client: int) -> None:
@@ -57,6 +67,8 @@ class ForestSim:
         lidar_max_range_m: float = 12.0,
         lidar_height_m: float = 0.22,
         lidar_noise_std_m: float = 0.005,
+        lidar_beams_deg=(0.0,),
+        lidar_ground_clearance_m: float | None = None,
         wheel_force_n: float = 30.0,
         track_scale: float = 1.2,
         wheel_axle_friction: float = 0.3,
@@ -70,6 +82,10 @@ class ForestSim:
         lidar_max_range_m = V.check_float("lidar_max_range_m", lidar_max_range_m, 0.5, 100.0)
         lidar_height_m = V.check_float("lidar_height_m", lidar_height_m, 0.0, low_open=True)
         lidar_noise_std_m = V.check_float("lidar_noise_std_m", lidar_noise_std_m, 0.0)
+        lidar_beams_deg = check_beams_deg(lidar_beams_deg)
+        if lidar_ground_clearance_m is not None:
+            lidar_ground_clearance_m = V.check_float("lidar_ground_clearance_m", lidar_ground_clearance_m, 0.0, 1.0,
+                                                     low_open=True)
         wheel_force_n = V.check_float("wheel_force_n", wheel_force_n, 0.0, low_open=True)
         track_scale = V.check_float("track_scale", track_scale, 0.0, low_open=True)
         wheel_axle_friction = V.check_float("wheel_axle_friction", wheel_axle_friction, 0.0, low_open=True)
@@ -92,7 +108,8 @@ class ForestSim:
         self.scene = Scene(self.client, lighting_effects=lighting_effects)
         self.robot = Robot(self.client, wheel_force_n, track_scale, wheel_axle_friction)
         self.camera_sensor = CameraSensor(self.client, camera or CameraModel())
-        self.lidar_sensor = Lidar(self.client, lidar_rays, lidar_max_range_m, lidar_height_m, lidar_noise_std_m)
+        self.lidar_sensor = Lidar(self.client, lidar_rays, lidar_max_range_m, lidar_height_m, lidar_noise_std_m,
+                                  lidar_beams_deg, lidar_ground_clearance_m)
         self.camera = self.camera_sensor.camera
         self.lidar_angles_rad, self.lidar_max_range_m = self.lidar_sensor.angles_rad, self.lidar_sensor.max_range_m
 
@@ -146,7 +163,11 @@ class ForestSim:
     def lidar(self, rng=None) -> np.ndarray:
         """LiDAR ranges (m), ``lidar_rays`` of them; with ``rng``, range noise on every return."""
         ground, rot, _, _ = self.robot.base_state()
-        return self.lidar_sensor.scan(ground, rot, rng)
+        return self.lidar_sensor.scan(ground, rot, rng, ground_height=self._ground_height)
+
+    def _ground_height(self, xy: np.ndarray) -> np.ndarray:
+        terrain = self.scene.world.terrain
+        return terrain.height(xy) if terrain.amplitude else np.zeros(len(xy))
 
     def obstacle_contacts(self) -> set[int]:
         """Ids of obstacle bodies (trunks, bushes, rocks, logs) touching the robot now."""

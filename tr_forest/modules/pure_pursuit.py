@@ -217,7 +217,9 @@ class PurePursuit(TensorDictModuleBase):
     the "*_to_goal" behaviours), ``fork_turn_back`` [..., 1] (optional, read when present: the dead-end fallback; not
     in ``in_keys``, so envs without ``ForkChoice`` need not have it). Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of
     the trail, 1/m, left positive, 0 when the centerline is invalid; read by ``ActionBlend(mode="curvature")``)
-    and ``pp_lookahead_m`` [..., 1] (for logging). Any leading batch dims; non-finite centerline points mark the centerline
+    ``pp_lookahead_m`` [..., 1] (for logging), ``pp_goal_point`` [..., 2] (the point it steered at, robot frame, m,
+    on the shifted path with obstacle avoidance: what the video overlay draws) and ``pp_avoid_shift`` [..., 1]
+    (the avoidance shift, m, left positive; 0 without avoidance). Any leading batch dims; non-finite centerline points mark the centerline
     invalid, non-finite LiDAR ranges count as "no return", so the output never holds NaN.
     """
 
@@ -338,7 +340,7 @@ class PurePursuit(TensorDictModuleBase):
             self.in_keys.append("lidar")
         if self.invalid_behavior.endswith("_to_goal"):
             self.in_keys.append("goal_rel")
-        self.out_keys = [out_key, "pp_curvature", "pp_lookahead_m"]
+        self.out_keys = [out_key, "pp_curvature", "pp_lookahead_m", "pp_goal_point", "pp_avoid_shift"]
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         state_dict.pop(prefix + "lidar_angles_rad", None)  # saved by versions that kept the ray angles persistent
@@ -420,8 +422,9 @@ class PurePursuit(TensorDictModuleBase):
         lidar: torch.Tensor | None = None,
         goal_rel: torch.Tensor | None = None,
         turn_back: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1]).
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1], the goal point g
+        [..., 2] it steered at (robot frame, m; 0 without a centerline), the avoidance shift [..., 1] (m, left +)).
 
         ``turn_back`` [..., 1] bool (``fork_turn_back``): the centerline is a path back to the last fork (it starts
         behind the robot); while the goal point's bearing exceeds ``turn_back_rotate_rad`` the robot rotates in
@@ -432,6 +435,7 @@ class PurePursuit(TensorDictModuleBase):
         lookahead = self._lookahead(velocity, like)
         proximity = self._proximity_scale(lidar, like)
 
+        shift = torch.zeros_like(like)
         if points.shape[-2] == 0:
             kappa = torch.zeros_like(like)
             goal = torch.zeros((*like.shape[:-1], 2), dtype=like.dtype, device=like.device)
@@ -472,10 +476,11 @@ class PurePursuit(TensorDictModuleBase):
             omega = torch.where(rotate, self.rotate_gain * bearing, omega)
         omega = omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
         kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
-        return torch.cat([v, omega], dim=-1), kappa, lookahead
+        goal = torch.where(valid, goal, torch.zeros_like(goal))
+        return torch.cat([v, omega], dim=-1), kappa, lookahead, goal, torch.where(valid, shift, torch.zeros_like(shift))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action, kappa, lookahead = self.command(
+        action, kappa, lookahead, goal, shift = self.command(
             tensordict.get("centerline"),
             tensordict.get("centerline_valid"),
             velocity=tensordict.get("velocity", None),
@@ -483,8 +488,6 @@ class PurePursuit(TensorDictModuleBase):
             goal_rel=tensordict.get("goal_rel", None),
             turn_back=tensordict.get("fork_turn_back", None),
         )
-        out_key, curvature_key, lookahead_key = self.out_keys
-        tensordict.set(out_key, action)
-        tensordict.set(curvature_key, kappa)
-        tensordict.set(lookahead_key, lookahead)
+        for key, value in zip(self.out_keys, (action, kappa, lookahead, goal, shift)):
+            tensordict.set(key, value)
         return tensordict
