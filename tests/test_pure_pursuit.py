@@ -298,3 +298,44 @@ def test_closed_loop_avoidance_passes_a_rock_on_the_trail(rock, radius_m):
     assert gap_plain < 0.15  # the paper's Pure Pursuit drives into it
     assert gap > 0.3  # passes it with room
     assert x > 5.5 and abs(y) < 0.05 and abs(th) < 0.05  # and is back on the trail centre afterwards
+
+
+def test_best_effort_takes_the_widest_squeeze_when_no_shift_is_clear():
+    # rocks 1 m ahead on both sides, 0.2 m from the path each (radius 0.15): no shift up to 0.5 m leaves 0.35 m
+    both = torch.minimum(disc_scan((0.0, 0.0, 0.0), (1.0, 0.35), 0.15), disc_scan((0.0, 0.0, 0.0), (1.0, -0.5), 0.15))
+    line = straight(0.0)
+    strict = PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES)
+    assert strict.avoidance_shift(line, both).item() == 0.0  # unshifted: 0.2 m from the left rock
+    best = PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES, avoid_best_effort=True)
+    # the gap between the rocks' edges runs from y = 0.2 to y = -0.35: its middle is y = -0.075, the nearest
+    # tried shift -0.1 m
+    assert best.avoidance_shift(line, both).item() == pytest.approx(-0.1)
+    # with a clear shift, best effort changes nothing
+    left_rock = disc_scan((0.0, 0.0, 0.0), (1.5, 0.3), 0.2)
+    assert best.avoidance_shift(line, left_rock).item() == pytest.approx(-0.3)
+
+
+def test_avoid_speed_caps_v_only_while_the_path_is_blocked():
+    pp = PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES, avoid_speed_mps=0.5)
+    line = straight(0.0)
+    free = torch.full((72,), 12.0)
+    assert run(pp, line, lidar=free)["pp_action"][0].item() == pytest.approx(0.8)
+    left_rock = disc_scan((0.0, 0.0, 0.0), (1.5, 0.3), 0.2)
+    out = run(pp, line, lidar=left_rock)
+    assert out["pp_action"][0].item() == pytest.approx(0.5)
+    assert out["pp_avoid_shift"].item() == pytest.approx(-0.3)
+    # the point it steered at lies on the shifted path, 1 m ahead
+    assert out["pp_goal_point"][1].item() == pytest.approx(-0.3, abs=1e-4)
+    with pytest.raises(ValueError, match="avoid_speed_mps"):
+        PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES, avoid_speed_mps=0.0)
+
+
+def test_avoid_behind_holds_the_shift_until_the_obstacle_is_past():
+    line = straight(0.0)
+    # a rock behind the robot's centre on the left: its returns lie at x < -0.35 m, within 0.5 m of the path's start
+    beside_rear = disc_scan((0.0, 0.0, 0.0), (-0.45, 0.25), 0.1)
+    kw = dict(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES, avoid_clearance_m=0.5)
+    short = PurePursuit(**kw)
+    assert short.avoidance_shift(line, beside_rear).item() == 0.0  # behind -0.3 m: not counted
+    long = PurePursuit(**kw, avoid_behind_m=0.6)
+    assert long.avoidance_shift(line, beside_rear).item() < 0.0

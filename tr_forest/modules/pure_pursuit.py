@@ -198,11 +198,14 @@ class PurePursuit(TensorDictModuleBase):
     | ``proximity_slow_m`` | 1.0 | m | obstacles nearer than this start slowing. |
     | ``proximity_stop_m`` | 0.3 | m | v = 0 at this range: 0.25 m half-length of the chassis plus 5 cm. |
     | ``proximity_sector_rad`` | 0.35 | rad | half-width of the forward sector (+-20 deg: ~0.7 m wide at 1 m, the trail itself), so trees beside the trail do not slow it. |
-    | ``use_obstacle_avoidance`` | False | - | LiDAR look-ahead around an obstacle on the trail (a rock, a log end): if a LiDAR return ahead of or beside the robot (x > -0.3 m) lies within ``avoid_clearance_m`` of the centerline's first ``avoid_range_m``, the path is shifted sideways (along its normals) by the smallest multiple of ``avoid_shift_step_m`` up to ``avoid_max_shift_m`` that clears every return, and the goal point is taken on the shifted path; with no clear shift the path is left as it is (proximity regulation, if on, then stops the robot). Reads ``lidar``. See ``avoidance_shift``. |
+    | ``use_obstacle_avoidance`` | False | - | LiDAR look-ahead around an obstacle on the trail (a rock, a log end): if a LiDAR return ahead of or beside the robot (x > -``avoid_behind_m``) lies within ``avoid_clearance_m`` of the centerline's first ``avoid_range_m``, the path is shifted sideways (along its normals) by the smallest multiple of ``avoid_shift_step_m`` up to ``avoid_max_shift_m`` that clears every return, and the goal point is taken on the shifted path; with no clear shift the path is left as it is (or, with ``avoid_best_effort``, shifted through the widest squeeze; proximity regulation, if on, then stops the robot). Reads ``lidar``. See ``avoidance_shift``. |
     | ``avoid_range_m`` | 1.5 | m | how far along the centerline (arc length) returns are checked: about 2 s at cruise speed; an obstacle further on is passed when it comes nearer. |
     | ``avoid_clearance_m`` | 0.35 | m | a return nearer the path than this blocks it: the robot's half width (0.28 m over the wheels) plus 7 cm. |
     | ``avoid_max_shift_m`` | 0.5 | m | largest sideways shift tried: trails are 0.6-1.2 m wide (Map B's on-trail rocks and logs leave >= 0.75 m to pass), so half a metre reaches the free side of any of them without leaving for the trees. |
     | ``avoid_shift_step_m`` | 0.1 | m | shifts tried: +-step, +-2 step, ...; at each size first on the side away from the blocking returns (their sum of sides, left on a tie). |
+    | ``avoid_behind_m`` | 0.3 | m | returns count from this far behind the robot's centre (x > -avoid_behind_m): the shift holds until the obstacle is past the chassis' rear (0.25 m) by the difference, so the robot does not turn back into it. |
+    | ``avoid_best_effort`` | False | - | when no tried shift clears every return, take the one whose nearest return is farthest from the path (the widest squeeze) instead of the unshifted path. |
+    | ``avoid_speed_mps`` | None | m/s | while the unshifted path is blocked, v is capped at this (closer tracking of the shifted path, a softer touch when it fails); None: no cap. |
     | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count for proximity regulation; obstacle avoidance needs them. |
     | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
     | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
@@ -245,6 +248,9 @@ class PurePursuit(TensorDictModuleBase):
         avoid_clearance_m: float = 0.35,
         avoid_max_shift_m: float = 0.5,
         avoid_shift_step_m: float = 0.1,
+        avoid_behind_m: float = 0.3,
+        avoid_best_effort: bool = False,
+        avoid_speed_mps: float | None = None,
         lidar_angles_rad: Sequence[float] | torch.Tensor | None = None,
         invalid_behavior: str = "creep_to_goal",
         creep_speed_mps: float = 0.2,
@@ -268,6 +274,7 @@ class PurePursuit(TensorDictModuleBase):
             avoid_clearance_m=avoid_clearance_m,
             avoid_max_shift_m=avoid_max_shift_m,
             avoid_shift_step_m=avoid_shift_step_m,
+            avoid_behind_m=avoid_behind_m,
             goal_heading_gain=goal_heading_gain,
             turn_back_rotate_rad=turn_back_rotate_rad,
             rotate_gain=rotate_gain,
@@ -293,6 +300,9 @@ class PurePursuit(TensorDictModuleBase):
             raise ValueError(
                 f"avoid_shift_step_m ({avoid_shift_step_m}) must be <= avoid_max_shift_m ({avoid_max_shift_m})"
             )
+        if avoid_speed_mps is not None and not 0.0 < avoid_speed_mps <= max_linear_speed_mps:
+            raise ValueError(f"avoid_speed_mps must be None or in (0, max_linear_speed_mps={max_linear_speed_mps}], "
+                             f"got {avoid_speed_mps}")
         if use_obstacle_avoidance and lidar_angles_rad is None:
             raise ValueError("use_obstacle_avoidance=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
         check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
@@ -315,6 +325,9 @@ class PurePursuit(TensorDictModuleBase):
         self.use_obstacle_avoidance = bool(use_obstacle_avoidance)
         self.avoid_range_m = float(avoid_range_m)
         self.avoid_clearance_m = float(avoid_clearance_m)
+        self.avoid_behind_m = float(avoid_behind_m)
+        self.avoid_best_effort = bool(avoid_best_effort)
+        self.avoid_speed_mps = None if avoid_speed_mps is None else float(avoid_speed_mps)
         steps = math.floor(avoid_max_shift_m / avoid_shift_step_m + 1e-9)
         # 0 first, then +-step, +-2 step, ...: the first clear one is the smallest detour
         shifts = [0.0] + [sign * i * avoid_shift_step_m for i in range(1, steps + 1) for sign in (1.0, -1.0)]
@@ -378,9 +391,13 @@ class PurePursuit(TensorDictModuleBase):
 
     def avoidance_shift(self, points: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:
         """The sideways shift [..., 1] (m, left positive) of the path ``points`` [..., K, 2] that clears the LiDAR
-        returns ``lidar`` [..., N]: 0 when nothing blocks it or no tried shift is clear.
+        returns ``lidar`` [..., N]: 0 when nothing blocks it or no tried shift is clear (see ``avoidance``)."""
+        return self.avoidance(points, lidar)[0]
 
-        Returns ahead and beside the robot count (x > -0.3 m, the chassis' rear): while the robot passes an
+    def avoidance(self, points: torch.Tensor, lidar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the shift [..., 1] of ``avoidance_shift``, whether the unshifted path is blocked [..., 1] bool).
+
+        Returns ahead and beside the robot count (x > -``avoid_behind_m``; the chassis' rear is at -0.25 m): while the robot passes an
         obstacle the shift must hold, and the rays see nothing nearer than 0.34 m, so an obstacle counted only
         ahead would vanish before it is passed and the robot steer back into it. A path is the polyline up to
         ``avoid_range_m`` of arc, moved by the shift along its normals; it is clear when every counted return is at
@@ -388,13 +405,14 @@ class PurePursuit(TensorDictModuleBase):
         from the returns blocking the unshifted path (the sum of their sides): a choice that does not flip as the
         view of the obstacle changes."""
         if points.shape[-2] < 2:
-            return torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
+            zero = torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
+            return zero, zero.to(torch.bool)
         ranges = self._ranges(lidar)
         angles = self.lidar_angles_rad.to(points)
         far = self.avoid_range_m + self.avoid_clearance_m
         ranges = ranges.clamp(max=far + 1.0)  # no return -> a point out of reach (finite: no inf - inf below)
         returns = torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)  # [..., N, 2]
-        counted = (returns[..., 0] > -0.3) & (ranges <= far)  # [..., N]
+        counted = (returns[..., 0] > -self.avoid_behind_m) & (ranges <= far)  # [..., N]
         # segments of the near path (arc length of their start below avoid_range_m)
         seg = points[..., 1:, :] - points[..., :-1, :]
         arc = torch.cat([torch.zeros_like(seg[..., :1, 0]), seg.norm(dim=-1).cumsum(-1)[..., :-1]], dim=-1)
@@ -412,7 +430,15 @@ class PurePursuit(TensorDictModuleBase):
         dist, _ = _segment_offsets(returns.unsqueeze(-3), moved, normals.unsqueeze(-3))  # [..., M, N, S]
         hits = (dist < self.avoid_clearance_m) & counted[..., None, :, None] & near[..., None, None, :]
         clear = ~hits.flatten(-2).any(-1)  # [..., M]
-        return shifts.gather(-1, clear.to(torch.int64).argmax(-1, keepdim=True))
+        choice = clear.to(torch.int64).argmax(-1, keepdim=True)  # the first clear shift (0 when none is)
+        if self.avoid_best_effort:
+            # no clear shift: the one that keeps the nearest counted return farthest from the path (the widest
+            # squeeze), rather than the unshifted path straight into the obstacle
+            counted_near = counted[..., None, :, None] & near[..., None, None, :]
+            gap = torch.where(counted_near, dist, torch.full_like(dist, math.inf)).flatten(-2).amin(-1)  # [..., M]
+            widest = gap.argmax(-1, keepdim=True)
+            choice = torch.where(clear.any(-1, keepdim=True), choice, widest)
+        return shifts.gather(-1, choice), ~clear[..., :1]
 
     def command(
         self,
@@ -443,7 +469,7 @@ class PurePursuit(TensorDictModuleBase):
             if self.use_obstacle_avoidance:
                 if lidar is None:
                     raise ValueError("use_obstacle_avoidance=True needs lidar")
-                shift = self.avoidance_shift(points, lidar.to(points))
+                shift, blocked = self.avoidance(points, lidar.to(points))
                 points = points + shift.unsqueeze(-1) * _normals(points)
             goal = lookahead_point(points, lookahead)
             dist_sq = (goal * goal).sum(-1, keepdim=True)
@@ -455,6 +481,8 @@ class PurePursuit(TensorDictModuleBase):
             floor = min(self.regulated_min_speed_mps, self.desired_speed_mps)
             speed = (speed * radius_ratio.clamp(max=1.0)).clamp_min(floor)
         speed = speed * proximity
+        if self.use_obstacle_avoidance and self.avoid_speed_mps is not None and points.shape[-2] > 0:
+            speed = torch.where(blocked, speed.clamp(max=self.avoid_speed_mps), speed)
         # Keep the arc through g when omega saturates: slow down instead of widening the turn.
         speed = torch.minimum(speed, self.max_angular_speed_radps / kappa.abs().clamp_min(_EPS))
         speed = speed.clamp(0.0, self.max_linear_speed_mps)
