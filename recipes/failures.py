@@ -24,9 +24,9 @@ def failure_table(path: str | Path) -> dict:
     doc = json.loads(Path(path).read_text())
     if "episodes" not in doc:
         raise ValueError(f"{path}: not a rollout metrics.json or evaluation row file (no 'episodes')")
-    records = [EpisodeRecord.from_json(e) for e in doc["episodes"]]
-    if records and not any("contacts" in e for e in doc["episodes"]):
+    if doc["episodes"] and not any("contacts" in e for e in doc["episodes"]):
         raise ValueError(f"{path}: its episodes have no contact records (written by older code): run it again")
+    records = [EpisodeRecord.from_json(e) for e in doc["episodes"]]
     failures: dict[str, int] = {}
     for r in records:
         if r.failure:

@@ -8,7 +8,9 @@ import pytest
 from tr_forest.envs.robot import Lidar
 
 SLOPE_DEG = 8.0  # Map B's largest ground gradient (MapSpec.terrain_max_slope_deg)
-MULTI = dict(beams_deg=(0.0, -4.0, -8.0), ground_clearance_m=0.06)
+# the recipes' LiDAR: returns under 0.10 m are ground (a root on a hollow stands up to ~8 cm; the robot climbs an
+# 11 cm step), Map B's smallest rock stands 0.13 m
+MULTI = dict(beams_deg=(0.0, -4.0, -8.0), ground_clearance_m=0.10)
 PLANE = dict(beams_deg=(0.0,), ground_clearance_m=None)
 
 
@@ -94,3 +96,12 @@ def test_ground_removal_needs_the_ground_height(client):
     lidar = Lidar(client, rays=8, max_range_m=5.0, height_m=0.22, noise_std_m=0.0, **MULTI)
     with pytest.raises(ValueError, match="ground_height"):
         lidar.scan(np.zeros(3), np.eye(3))
+
+
+def test_root_lying_across_the_trail_is_ground(client):
+    height = ground_plane(client)
+    # a root of radius 3 cm lying across the trail 1.2 m ahead, floating 4 cm over a hollow: top 10 cm... less 1 mm
+    col = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.03, height=2.0, physicsClientId=client)
+    p.createMultiBody(0, col, -1, [1.2, 0.0, 0.069], p.getQuaternionFromEuler([np.pi / 2, 0, 0]), physicsClientId=client)
+    multi, _, lidar = scan(client, height, **MULTI)
+    assert np.all(multi == 12.0) and np.all(lidar.last_hit_ids == -1)
