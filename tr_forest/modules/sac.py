@@ -29,7 +29,7 @@ import warnings
 from collections.abc import Callable, Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.data import (
@@ -336,6 +336,43 @@ def make_replay_buffer(
     else:
         storage = LazyMemmapStorage(size, scratch_dir=scratch_dir, existsok=True)
     return TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
+
+
+def replay_buffer_state(rb: TensorDictReplayBuffer) -> dict:
+    """What a checkpoint needs of ``rb``: the filled part of its storage only (``len(rb)`` transitions, copied),
+    the writer's cursor and the sampler's state. ``rb.state_dict()`` holds the whole preallocated storage (a
+    1M-slot buffer after 600 frames wrote a 1.2 GB ``last.pt``); this is about ``len(rb)`` x the bytes of one
+    transition. Plain tensors, numbers and dicts: it loads with ``weights_only=True``."""
+    storage = rb._storage
+    n = len(storage)
+    state = {k: v for k, v in rb.state_dict().items() if k != "_storage"}
+    data = None
+    if n:  # a copy (not a view: torch.save would write the whole underlying storage of a view)
+        data = storage.get(torch.arange(n)).apply(lambda t: t.as_subclass(torch.Tensor).clone())
+        data = data.to_dict()
+    state["_filled_storage"] = {"len": n, "max_size": storage.max_size, "data": data}
+    return state
+
+
+def load_replay_buffer_state(rb: TensorDictReplayBuffer, state: dict) -> None:
+    """Restore what :func:`replay_buffer_state` saved into an empty ``rb`` of the same capacity: the same
+    transitions at the same indices, the same cursor, so sampling continues exactly (given the same torch RNG
+    state). A full ``rb.state_dict()`` (older checkpoints) loads as TorchRL loads it."""
+    if "_filled_storage" not in state:
+        rb.load_state_dict(state)
+        return
+    filled = state["_filled_storage"]
+    storage = rb._storage
+    if filled["max_size"] != storage.max_size:
+        raise ValueError(f"the checkpoint's replay buffer holds {filled['max_size']} slots but this one "
+                         f"{storage.max_size} (replay_buffer.size must be the run's)")
+    if len(storage):
+        raise ValueError(f"load_replay_buffer_state needs an empty buffer, this one holds {len(storage)} items")
+    n = filled["len"]
+    if n:
+        storage.set(torch.arange(n), TensorDict(filled["data"], batch_size=[n]))
+    rb.load_state_dict({**{k: v for k, v in state.items() if k != "_filled_storage"},
+                        "_storage": storage.state_dict()})
 
 
 def sac_update(
