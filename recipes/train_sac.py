@@ -7,9 +7,12 @@
 Each run writes to its own ``checkpoint.dir`` (timestamped by default) and refuses a non-empty one unless
 ``checkpoint.overwrite=true`` (or ``checkpoint.resume=true``). Every file is written atomically
 (``tr_forest.io``); ``config.yaml`` only once the config passed its checks and the run has started. A resumed
-run continues exactly: models, optimisers, replay buffer, RNG states, frame and episode counters come from
-``last.pt``, and the training envs are reseeded and reset at every checkpoint in both the uninterrupted and the
-resumed run.
+run continues exactly: it runs with the run's own ``config.yaml`` (the command line may change only
+``tr_forest.checkpointing.RESUMABLE_KEYS``: total frames, logging, checkpoint cadence, threads; anything else
+that differs is refused, and ``config.yaml`` is never rewritten); models, optimisers, replay buffer (its filled
+part), RNG states, frame and episode counters come from ``last.pt``; the training envs are reseeded and reset at
+every checkpoint in both the uninterrupted and the resumed run; wandb logs to the same run. Ctrl-C stops at the
+end of the batch with a checkpoint and prints the command that continues the run (exit status 130).
 
 Reads top to bottom: setup, one factory call per part, the update step, then the loop (collect → extend →
 update → log → evaluate → checkpoint). Factories live in ``tr_forest.factories``; the config is
@@ -17,37 +20,54 @@ update → log → evaluate → checkpoint). Factories live in ``tr_forest.facto
 """
 
 import random
+import sys
 import time
 import warnings
 
 import hydra
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from torchrl._utils import timeit
 from tqdm import tqdm
 
+from tr_forest import checkpointing as C
 from tr_forest import factories as F
+from tr_forest import validation as V
+from tr_forest.collection import finished_episodes
 from tr_forest.curves import frames_to_success_rate, plot_training_curve
 from tr_forest.envs import base_env
-from tr_forest.evaluation import evaluate, is_success
+from tr_forest.evaluation import evaluate
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
 from tr_forest.media import episode_video, log_image, log_video
+from tr_forest.modules.sac import load_replay_buffer_state, replay_buffer_state
 
 
 @hydra.main(config_path="../configs", config_name="train_sac", version_base=None)
 def main(cfg: DictConfig) -> None:
     # ---- checks: nothing is built or written before the config and the run directory pass
+    resume = V.check_bool("checkpoint.resume", cfg.checkpoint.resume)
+    if resume:  # the run's own config.yaml, with the command line's changes to what may change mid-run
+        ckpt_dir = check_run_dir(hydra.utils.to_absolute_path(cfg.checkpoint.dir), resume)
+        cfg, resume_notes = C.resume_config(
+            OmegaConf.merge(cfg, {"checkpoint": {"dir": str(ckpt_dir)}}), HydraConfig.get().overrides.task)
     F.validate_run_config(cfg)
-    resume, overwrite = cfg.checkpoint.resume, cfg.checkpoint.overwrite
+    overwrite = cfg.checkpoint.overwrite
     ckpt_dir = check_run_dir(hydra.utils.to_absolute_path(cfg.checkpoint.dir), resume, overwrite)
+    notes = []  # recorded in history.json
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     config = OmegaConf.to_container(cfg, resolve=True)
     trainable = F.policy_is_trained(cfg)
-    notes = []  # recorded in history.json
+    num_envs = cfg.collector.ray.num_collectors if cfg.collector.get("backend", "local") == "ray" \
+        else cfg.collector.num_workers
+    for w in C.cadence_warnings(cfg.checkpoint.every_frames,
+                                round(cfg.env.max_episode_s * cfg.env.control_hz), num_envs):
+        notes.append(w)
+        warnings.warn(w, stacklevel=1)
     untrained = (f"the actor is never trained: collector.total_frames={cfg.collector.total_frames} <= "
                  f"optim.actor_delay_frames={cfg.optim.actor_delay_frames} (critic warm-up), so actor.pt is the "
                  "initial actor")
@@ -80,24 +100,29 @@ def main(cfg: DictConfig) -> None:
             actor.load_state_dict(state["actor"])
             optimizer.load_state_dict(state["optimizer"])
             if "replay_buffer" in state:
-                rb.load_state_dict(state["replay_buffer"])
+                load_replay_buffer_state(rb, state["replay_buffer"])
             else:
                 notes.append("resumed without a saved replay buffer (checkpoint.save_replay_buffer was false): "
                              "the buffer restarts empty, so this is not an exact continuation")
                 warnings.warn(notes[-1], stacklevel=1)
         if "eval_env" in state:
             base_env(eval_env).set_rng_state(state["eval_env"])
+        if "interrupted_at" in state:
+            notes.append(f"stopped by Ctrl-C at {state['interrupted_at']} frames and resumed: the training envs "
+                         "restarted there, so from then on this run is a continuation but not bit-identical to an "
+                         "uninterrupted one")
+        notes.extend(resume_notes)
         print(f"resumed from {ckpt_dir / 'last.pt'} at {frames} frames")
 
-    def checkpoint(name: str, collection: dict | None = None) -> None:
+    def checkpoint(name: str, collection: dict | None = None, **extra) -> None:
         state = {"frames": frames, "episodes": episodes, "actor_updates": actor_updates, "history": history,
                  "config": config, "rng": F.rng_states(), "eval_env": base_env(eval_env).rng_state(),
-                 **(collection or {})}
+                 **(collection or {}), **extra}
         if trainable:
             state.update(loss=loss.state_dict(), optimizer=optimizer.state_dict(),
                          actor=actor.state_dict())
-            if cfg.checkpoint.save_replay_buffer:
-                state["replay_buffer"] = rb.state_dict()
+            if cfg.checkpoint.save_replay_buffer:  # the filled part only, not the preallocated slots
+                state["replay_buffer"] = replay_buffer_state(rb)
         F.save_checkpoint(ckpt_dir / name, **state)
         save_json({**history, "frames_total": frames, "episodes_total": episodes, "actor_updates": actor_updates,
                    "actor_trained": actor_updates > 0 or not trainable, "notes": notes}, ckpt_dir / "history.json")
@@ -111,13 +136,17 @@ def main(cfg: DictConfig) -> None:
     batches = F.TrainingBatches(
         OmegaConf.merge(cfg, {"collector": {"init_random_frames": max(0, cfg.collector.init_random_frames - frames)}}),
         policy, make_train_env, frames, pending_batch=state.get("pending_batch") if state else None)
-    logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config)
+    run_id, new_run_id = C.wandb_run_id(ckpt_dir, resume)
+    logger = F.make_logger(cfg.logger, cfg.logger.exp_name, config, run_id=run_id)
     if state is not None:
         F.set_rng_states(state["rng"])  # last, after everything that draws random numbers while being built
     batches.restart(frames)
     # ---- the run has started: claim the directory, then record the config that the artifacts come from
     prepare_run_dir(ckpt_dir, resume, overwrite)
-    save_yaml(cfg, ckpt_dir / "config.yaml")
+    if not resume:  # a resumed run keeps its config.yaml (the command line's changes go to history.json notes)
+        save_yaml(cfg, ckpt_dir / "config.yaml")
+    if new_run_id:
+        C.save_wandb_run_id(ckpt_dir, run_id)
 
     # ---- loop (timeit, as TorchRL's sota recipes: time/collect, time/rb_extend, time/rb_sample, time/update,
     # time/eval are per-call seconds; the totals go to history.json)
@@ -127,28 +156,26 @@ def main(cfg: DictConfig) -> None:
     next_ckpt = (frames // cfg.checkpoint.every_frames + 1) * cfg.checkpoint.every_frames
     bar = tqdm(total=cfg.collector.total_frames, initial=frames, desc="frames")
     loop_start = time.perf_counter()
+    stop = C.StopOnInterrupt(f" in {ckpt_dir / 'last.pt'}")
+    stop.__enter__()  # until the loop ends: the first Ctrl-C ends it at a batch boundary
     while True:
         with timeit("collect"):
             data = batches.next()
         if data is None:
             break
+        ended = finished_episodes(data, frames)  # each at the frame it ended, not at the batch's end
         data = data.reshape(-1)
         frames += data.numel()
         bar.update(data.numel())
-        done = data["next", "done"].squeeze(-1)
-        if done.any():
-            ep_r = data["next", "episode_reward"][done].squeeze(-1).tolist()
-            priv = data["next", "privileged"][done]
-            succ = is_success(priv["status"], priv["collision_count"]).squeeze(-1).tolist()
-            episodes += len(ep_r)
-            history["frames"] += [frames] * len(ep_r)
-            history["episode_reward"] += ep_r
-            history["success"] += [bool(s) for s in succ]
+        if ended["frames"]:
+            episodes += len(ended["frames"])
+            for key in ("frames", "episode_reward", "success"):
+                history[key] += ended[key]
             history.setdefault("map_index", [])  # which of env.map's families (several: one policy for all)
-            history["map_index"] += priv["map_index"].squeeze(-1).tolist()
-            if ("next", "step_count") in data.keys(True):
+            history["map_index"] += ended["map_index"]
+            if ended["episode_length"]:
                 history.setdefault("episode_length", [])
-                history["episode_length"] += data["next", "step_count"][done].squeeze(-1).tolist()
+                history["episode_length"] += ended["episode_length"]
         metrics = {"train/frames": frames, "train/episodes": episodes}
         if history["episode_reward"]:
             metrics["train/episode_reward"] = float(np.mean(history["episode_reward"][-20:]))
@@ -198,6 +225,8 @@ def main(cfg: DictConfig) -> None:
         metrics.update(timeit.todict(prefix="time"))
         if logger is not None:
             logger.log_metrics(metrics, step=frames)
+        if stop.requested and frames < cfg.collector.total_frames:
+            break
         if frames >= next_ckpt:
             checkpoint("last.pt", batches.checkpoint_state() if frames < cfg.collector.total_frames else None)
             next_ckpt += cfg.checkpoint.every_frames
@@ -207,6 +236,17 @@ def main(cfg: DictConfig) -> None:
                          if k in ("train/episode_reward", "train/success_rate_last20", "train/alpha")})
     bar.close()
     loop_s = time.perf_counter() - loop_start  # the loop's wall time: frames / loop_s is the training speed
+    if stop.requested and frames < cfg.collector.total_frames:  # Ctrl-C: a checkpoint to resume from, then exit
+        checkpoint("last.pt", batches.checkpoint_state(), interrupted_at=frames)
+        batches.shutdown()
+        stop.__exit__()
+        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+            logger.experiment.finish()
+        eval_env.close()
+        print(f"interrupted at {frames} frames; checkpoint {ckpt_dir / 'last.pt'}. Continue with:\n"
+              f"  {C.resume_command(ckpt_dir, hydra.utils.get_original_cwd())}", flush=True)
+        sys.exit(130)
+    stop.__exit__()
     batches.shutdown()
 
     # ---- wrap up: checkpoint, curve, final evaluation summary
@@ -223,6 +263,10 @@ def main(cfg: DictConfig) -> None:
                                  eval_frames=[e["frames"] for e in history["eval"]],
                                  eval_success=[e["success_rate"] for e in history["eval"]])
         log_image(logger, "train/training_curve", ckpt_dir / "training_curve.png", step=frames)
+    if not history["episode_reward"]:
+        notes.append(f"no training episode ended in {frames} frames: history.json has no episodes and there is no "
+                     "training curve (episodes are cut at every checkpoint, see checkpoint.every_frames)")
+        warnings.warn(notes[-1], stacklevel=1)
     timings = {**timeit.todict(percall=False), "loop_s": loop_s}
     map_index = history.get("map_index")  # per episode; older histories (before env.map could be several) lack it
     to_90 = frames_to_success_rate(history["frames"], history["success"],

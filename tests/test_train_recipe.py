@@ -1,61 +1,105 @@
-"""recipes/train_sac.py end to end: trains, checkpoints, resumes (subprocess, as a user runs it)."""
+"""recipes/train_sac.py end to end on the smoke preset (configs/preset/smoke.yaml): trains, checkpoints, stops on
+Ctrl-C with a checkpoint, resumes with its own config (subprocess, as a user runs it)."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
 
 
-def train(tmp_path, total, *extra):
-    cmd = [sys.executable, str(ROOT / "recipes/train_sac.py"), f"collector.total_frames={total}",
-           "collector.frames_per_batch=100", "logger.backend=csv", f"logger.log_dir={tmp_path / 'logs'}",
-           "logger.eval_every_frames=100000", "checkpoint.every_frames=100", f"checkpoint.dir={tmp_path / 'ckpt'}",
-           "env.map_seeds=[1,2]", f"hydra.run.dir={tmp_path / 'hydra'}", *extra]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900, check=False)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc.stdout
+def args(tmp_path, *extra):
+    return [sys.executable, str(ROOT / "recipes/train_sac.py"), "+preset=smoke", f"logger.log_dir={tmp_path / 'logs'}",
+            f"checkpoint.dir={tmp_path / 'ckpt'}", f"hydra.run.dir={tmp_path / 'hydra'}", *extra]
 
 
-def check_resume(tmp_path, first, total):
-    train(tmp_path, first, "optim.actor_delay_frames=0")
-    state = torch.load(tmp_path / "ckpt/last.pt", map_location="cpu", weights_only=False)
-    assert state["frames"] == first
-    assert {"loss", "optimizer", "actor"} <= set(state)
-    log_alpha_before = state["loss"]["log_alpha"].clone()
-    out = train(tmp_path, total, "optim.actor_delay_frames=0", "checkpoint.resume=true")
-    assert f"resumed from {tmp_path / 'ckpt/last.pt'} at {first} frames" in out
-    state = torch.load(tmp_path / "ckpt/last.pt", map_location="cpu", weights_only=False)
-    assert state["frames"] == total
-    assert not torch.equal(state["loss"]["log_alpha"], log_alpha_before)  # it kept training
-    history = json.loads((tmp_path / "ckpt/history.json").read_text())
-    assert "timings_s" in history
+def train(tmp_path, *extra, returncode=0):
+    proc = subprocess.run(args(tmp_path, *extra), cwd=ROOT, capture_output=True, text=True, timeout=900,
+                          check=False, env=ENV)
+    assert proc.returncode == returncode, proc.stderr[-3000:]
+    return proc
 
 
-def test_short_training_checkpoints_and_resumes(tmp_path):
-    check_resume(tmp_path, 200, 300)
+def resume(tmp_path, *extra, returncode=0):
+    """A resume as the README shows it: the run directory and what may change, nothing else."""
+    cmd = [sys.executable, str(ROOT / "recipes/train_sac.py"), "checkpoint.resume=true",
+           f"checkpoint.dir={tmp_path / 'ckpt'}", f"hydra.run.dir={tmp_path / 'hydra2'}", *extra]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900, check=False, env=ENV)
+    assert proc.returncode == returncode, proc.stderr[-3000:]
+    return proc
+
+
+def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config(tmp_path):
+    ckpt = tmp_path / "ckpt"
+    proc = subprocess.Popen(args(tmp_path, "collector.total_frames=300"), cwd=ROOT, env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 600
+    while not (ckpt / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)  # after the checkpoint at 100 frames: the loop stops at the end of batch 2
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 130, err[-3000:]
+    assert "Ctrl-C: stopping at the end of this batch with a checkpoint in" in err
+    command = f"python recipes/train_sac.py checkpoint.resume=true checkpoint.dir={ckpt}"
+    assert f"interrupted at 200 frames; checkpoint {ckpt / 'last.pt'}. Continue with:\n  {command}\n" in out
+    state = torch.load(ckpt / "last.pt", map_location="cpu", weights_only=True)
+    assert state["frames"] == state["interrupted_at"] == 200 and len(state["replay_buffer"]["_filled_storage"]
+                                                                     ["data"]["action"]) == 200
+    config_yaml = (ckpt / "config.yaml").read_text()
+    log_alpha = state["loss"]["log_alpha"].clone()
+
+    # a resume may not change the run's replay buffer (or anything but length, logging, cadence, threads)
+    refused = resume(tmp_path, "replay_buffer.size=1000000", "collector.total_frames=400", returncode=1)
+    assert "  replay_buffer.size: 10000 (config.yaml) -> 1000000 (command line)" in refused.stderr
+    # the printed command, with a longer run: the smoke preset's values come from config.yaml, not the defaults
+    done = resume(tmp_path, *command.split()[3:], "collector.total_frames=400", f"logger.log_dir={tmp_path / 'logs'}")
+    assert f"resumed from {ckpt / 'last.pt'} at 200 frames" in done.stdout
+    state = torch.load(ckpt / "last.pt", map_location="cpu", weights_only=True)
+    assert state["frames"] == 400 and state["config"]["replay_buffer"]["size"] == 10000
+    assert state["config"]["collector"]["frames_per_batch"] == 100
+    assert not torch.equal(state["loss"]["log_alpha"], log_alpha)  # it kept training
+    assert (ckpt / "config.yaml").read_text() == config_yaml
+    history = json.loads((ckpt / "history.json").read_text())
+    assert "resumed with command-line changes: collector.total_frames 300 -> 400" in history["notes"]
+    assert any("stopped by Ctrl-C at 200 frames and resumed" in n for n in history["notes"])
+    assert history["frames_total"] == 400 and "timings_s" in history
+    # each episode at the frame it ended (5 s episodes: 50 steps), not at the end of its 100-frame batch
+    assert history["frames"][:2] == [50, 100] and history["episode_length"][0] == 50
+
+
+def test_a_total_that_is_not_whole_batches_is_refused_before_anything_runs(tmp_path):
+    proc = train(tmp_path, "collector.total_frames=250", returncode=1)
+    assert ("collector.total_frames=250 is not a multiple of collector.frames_per_batch=100: the collector collects "
+            "whole batches, so it would run 300 frames. Use collector.total_frames=200 or 300") in proc.stderr
+    assert not (tmp_path / "ckpt").exists()
 
 
 @pytest.mark.slow
 def test_2k_frame_training_run_resumes(tmp_path):
-    check_resume(tmp_path, 2000, 2500)
+    train(tmp_path, "collector.total_frames=2000", "checkpoint.every_frames=500", "logger.eval_every_frames=1000")
+    resume(tmp_path, "collector.total_frames=2500")
+    state = torch.load(tmp_path / "ckpt/last.pt", map_location="cpu", weights_only=True)
+    assert state["frames"] == 2500
 
 
 def test_controller_prior_run_rolls_out_with_its_training_config(tmp_path):
     """A prior-actor checkpoint loads in rollout.py without repeating network.controller_prior=true: rollout
     takes the policy blocks from the run's config.yaml; the command line still wins (blend.lambda_static)."""
-    train(tmp_path, 200, "network.controller_prior=true", "network.hidden=[32,32]", "optim.actor_delay_frames=100",
-          "checkpoint.actor_snapshots=true", "logger.eval_every_frames=200", "logger.eval_episodes=1",
-          "env.max_episode_s=3.0")
+    train(tmp_path, "collector.total_frames=200", "network.controller_prior=true", "checkpoint.actor_snapshots=true",
+          "logger.eval_every_frames=200", "env.max_episode_s=3.0")
     assert (tmp_path / "ckpt/actor_200.pt").is_file()
     cmd = [sys.executable, str(ROOT / "recipes/rollout.py"), f"rollout.checkpoint={tmp_path / 'ckpt/actor.pt'}",
            "rollout.episodes=1", "rollout.video_episodes=0", "rollout.trajectory_plots=0", "env.max_episode_s=3.0",
            "blend.lambda_static=0.25", f"rollout.out_dir={tmp_path / 'rollout'}", f"hydra.run.dir={tmp_path / 'h2'}"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=False, env=ENV)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((tmp_path / "rollout/metrics.json").read_text())
     assert result["config"]["network"]["controller_prior"] is True

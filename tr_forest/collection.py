@@ -105,7 +105,8 @@ class TrainingBatches:
     def _build(self, frames: int) -> None:
         pending = 0 if self._pending is None else self._pending.numel()
         left = self.cfg.collector.total_frames - frames - pending
-        self.collector = make_collector(self.cfg, self.policy, self.make_train_env, total_frames=max(left, 1))
+        with _children_ignore_sigint():  # Ctrl-C goes to the learner only: it stops with a checkpoint
+            self.collector = make_collector(self.cfg, self.policy, self.make_train_env, total_frames=max(left, 1))
         self._exhausted = left <= 0
         self._iter = None
 
@@ -149,6 +150,37 @@ class TrainingBatches:
 
     def shutdown(self) -> None:
         self.collector.shutdown()
+
+
+def _children_ignore_sigint():
+    from tr_forest.checkpointing import StopOnInterrupt
+
+    return StopOnInterrupt.children_ignore()
+
+
+def finished_episodes(batch: TensorDictBase, frames_before: int) -> dict:
+    """The episodes that end in ``batch`` (as the collector gives it: ``[T]`` for one env, ``[n_envs, T]`` for
+    several stepping together), in the order they end, as lists: ``frames`` (the run's frame counter at the step
+    the episode ended: ``frames_before`` + (t + 1) x the envs stepping together), ``episode_reward``,
+    ``success``, ``map_index`` and ``episode_length`` (when the batch has ``step_count``)."""
+    from tr_forest.evaluation import is_success
+
+    done = batch["next", "done"].squeeze(-1)
+    envs = done[..., 0].numel()  # the leading dims: envs stepping together
+    t = np.nonzero(done.reshape(envs, -1).numpy())
+    if not len(t[0]):
+        return {"frames": [], "episode_reward": [], "success": [], "map_index": [], "episode_length": []}
+    order = np.lexsort((t[0], t[1]))  # by step, then env
+    env_i, step_i = t[0][order], t[1][order]
+    flat = batch.reshape(envs, -1)[env_i, step_i]["next"]
+    priv = flat["privileged"]
+    out = {"frames": [int(frames_before + (s + 1) * envs) for s in step_i],
+           "episode_reward": flat["episode_reward"].squeeze(-1).tolist(),
+           "success": [bool(x) for x in is_success(priv["status"], priv["collision_count"]).squeeze(-1).tolist()],
+           "map_index": priv["map_index"].squeeze(-1).tolist()}
+    steps = flat.get("step_count", None)
+    out["episode_length"] = [] if steps is None else steps.squeeze(-1).tolist()
+    return out
 
 
 def _batch_from_state(state: dict) -> TensorDictBase:

@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 
 from tr_forest import validation as V
+from tr_forest.checkpointing import check_frame_counts
 from tr_forest.collection import (  # noqa: F401 (the recipes' one import)
     COLLECTOR_MODES,
     TrainingBatches,
@@ -287,8 +288,10 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
 
 
 # ------------------------------------------------------------------------------------------------- logging
-def make_logger(logger_cfg, exp_name: str, config: dict):
-    """wandb (offline by default), CSV, or None (backend "")."""
+def make_logger(logger_cfg, exp_name: str, config: dict, run_id: str | None = None):
+    """wandb (offline by default), CSV, or None (backend ""). ``run_id``: the wandb run's id, kept in the run
+    directory (``tr_forest.checkpointing.wandb_run_id``), so a resumed run logs to the same wandb run
+    (``resume="allow"``: the run is created when it does not exist yet)."""
     from torchrl.record.loggers import CSVLogger, get_logger
 
     backend = logger_cfg.backend
@@ -300,7 +303,8 @@ def make_logger(logger_cfg, exp_name: str, config: dict):
         os.environ.setdefault("WANDB_MODE", logger_cfg.mode)
         return get_logger("wandb", logger_name=logger_cfg.log_dir, experiment_name=exp_name,
                           wandb_kwargs={"mode": logger_cfg.mode, "project": logger_cfg.project,
-                                        "group": logger_cfg.group, "config": config})
+                                        "group": logger_cfg.group, "config": config, "id": run_id,
+                                        "resume": "allow"})
     raise ValueError(f"logger.backend must be 'wandb', 'csv' or '' (none), got {backend!r}")
 
 
@@ -328,6 +332,7 @@ def validate_run_config(cfg) -> None:
     V.check_int("collector.frames_per_batch", c.frames_per_batch, low=1)
     V.check_int("collector.init_random_frames", c.init_random_frames, low=0)
     V.check_int("collector.num_workers", c.num_workers, low=1)
+    check_frame_counts(c.total_frames, c.frames_per_batch)
     V.check_choice("collector.mode", c.mode, COLLECTOR_MODES)
     check_backend(_plain(c))  # collector.backend and its ray block
     o = cfg.optim
