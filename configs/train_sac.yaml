@@ -4,8 +4,16 @@
 # (LiDAR angles, the map, the action bounds) the factory adds, and the block's comment says so. Every default
 # of the recipe sits in this file. Paper numbers are marked.
 #
-# The defaults are the configuration of artifacts/sac_mapA_gt_prior_confidence (Map A, ground-truth segmentation,
-# 30/30 held-out worlds): residual actor centred on Pure Pursuit, confidence blend, 5k-frame critic warm-up.
+# The defaults: Map A, ground-truth segmentation, residual actor centred on Pure Pursuit, confidence blend, 5k-frame
+# critic warm-up (the recipe of artifacts/sac_mapA_gt_prior_confidence, 30/30 held-out worlds), with the perception
+# and controller additions made after that run switched on. That run's own config (its config.yaml) had no fork
+# choice, no LiDAR obstacle avoidance, carry-over smoothing_gain 0.4, a 5.0 m centerline, checkpoints and
+# evaluations every 5000 frames and no video, and predates the centerline keys half_width_range_m,
+# max_abs_curvature and near_curvature_window_m. To train as it did, add:
+#   perception.fork=null controller.pure_pursuit.use_obstacle_avoidance=false perception.carry_over.smoothing_gain=0.4
+#   perception.centerline.max_range_m=5.0 checkpoint.every_frames=5000 logger.eval_every_frames=5000 logger.video=false
+# A ~2-minute end-to-end run on a 2-core CPU (few frames, small networks and buffer, CSV logs): +preset=smoke
+# (configs/preset/smoke.yaml).
 # The paper's literal formulation (an MLP actor of the observation, static blend) is
 #   network.controller_prior=false optim.actor_delay_frames=0 blend.mode=static blend.lambda_static=0.5
 # and without this repository's additions to the perception and the controller (each one switch; on by default:
@@ -197,8 +205,8 @@ replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: opti
   scratch_dir: null     # a path: memory-mapped storage on disk (sparse files); null: in RAM
 
 collector:
-  total_frames: 50000   # env steps of the whole run (a resumed run continues up to this)
-  frames_per_batch: 1000  # env steps per collector batch (between update phases)
+  total_frames: 50000   # env steps of the whole run, a multiple of frames_per_batch (a resumed run continues up to this)
+  frames_per_batch: 1000  # env steps per collector batch (between update phases); fixed for the whole run
   # Random warm-up frames bypass the policy chain: the collector's RandomPolicy writes `action` only, so
   # `sac_action` is missing/zero and the buffer would teach SAC the wrong action. Keep 0: the blended policy
   # (SAC's own exploration plus Pure Pursuit) collects from the first frame.
@@ -231,7 +239,7 @@ logger:
   backend: wandb        # wandb | csv | "" (none)
   mode: offline         # wandb mode; sync later with `wandb sync logs/wandb/offline-run-*`
   project: tr-forest    # wandb project
-  group: sac            # wandb group
+  group: sac            # wandb group; a resumed run logs to the same wandb run (its id: ${checkpoint.dir}/wandb_run_id)
   exp_name: sac_map${env.map}_${controller.name}_${policy.name}_${blend.mode}  # run name (wandb, CSV folder, checkpoint folder)
   log_dir: logs         # wandb / CSV files go here
   eval_every_frames: 10000  # evaluate (eval_env worlds, deterministic) every this many frames
@@ -243,13 +251,20 @@ logger:
 
 checkpoint:
   dir: runs/sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}   # a new directory per run
-  every_frames: 10000   # also where the training envs are reseeded and reset (so a resumed run continues exactly)
-  resume: false         # true: continue from ${checkpoint.dir}/last.pt (pass checkpoint.dir=<that run's directory>)
+  # also where the training envs are reseeded and reset (so a resumed run continues exactly): shorter than an
+  # episode (env.max_episode_s * env.control_hz steps per env) cuts every long episode, and a warning says so
+  every_frames: 10000
+  # true: continue from ${checkpoint.dir}/last.pt (pass checkpoint.dir=<that run's directory>) with that run's own
+  # config.yaml; the command line may change only collector.total_frames, logger.*, checkpoint.every_frames,
+  # checkpoint.actor_snapshots and threads (anything else that differs is refused). Ctrl-C during a run stops it
+  # at the end of the batch with a checkpoint and prints this command
+  resume: false
   overwrite: false      # true: delete a non-empty checkpoint.dir's files first; false: refuse it (never overwrite)
   # The replay buffer goes into last.pt so that resume continues exactly (RNG states, counters, optimisers and
-  # models always do). last.pt then holds the whole preallocated storage, about 0.7 kB per slot of
-  # replay_buffer.size with the default keys (~700 MB at 1M); false keeps last.pt small, and a resumed run then
-  # starts with an empty buffer (it warns and records so in history.json).
+  # models always do): its filled part only, 1.2 kB per stored transition with the default keys (measured: 0.73 MB
+  # after 600 frames, ~1.2 GB once 1M are stored; saving the whole preallocated storage wrote 1.2 GB at any fill);
+  # false keeps last.pt small, and a resumed run then starts with an empty buffer (it warns and records so in
+  # history.json).
   save_replay_buffer: true
   actor_snapshots: false  # true: also save actor_<frames>.pt at every evaluation (for 30-episode re-evaluation)
 
@@ -275,7 +290,8 @@ hydra:
     footer: |-
       Examples:
         python recipes/train_sac.py env.map=C perception.segmenter=hsv collector.total_frames=100000
-        python recipes/train_sac.py checkpoint.resume=true
+        python recipes/train_sac.py checkpoint.resume=true checkpoint.dir=runs/sac/<exp_name>/<time>   # continue that run
+        python recipes/train_sac.py +preset=smoke checkpoint.dir=runs/smoke   # ~2-minute end-to-end check
       Hydra's own options: --hydra-help
   run:
     dir: outputs/train_sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder (the run's config and log)

@@ -51,8 +51,8 @@ def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config
     command = f"python recipes/train_sac.py checkpoint.resume=true checkpoint.dir={ckpt}"
     assert f"interrupted at 200 frames; checkpoint {ckpt / 'last.pt'}. Continue with:\n  {command}\n" in out
     state = torch.load(ckpt / "last.pt", map_location="cpu", weights_only=True)
-    assert state["frames"] == state["interrupted_at"] == 200 and len(state["replay_buffer"]["_filled_storage"]
-                                                                     ["data"]["action"]) == 200
+    assert state["frames"] == state["interrupted_at"] == 200
+    assert state["replay_buffer"]["_filled_storage"]["len"] == 200  # the filled part only, of 10000 slots
     config_yaml = (ckpt / "config.yaml").read_text()
     log_alpha = state["loss"]["log_alpha"].clone()
 
