@@ -107,6 +107,9 @@ def main(cfg: DictConfig) -> None:
                 warnings.warn(notes[-1], stacklevel=1)
         if "eval_env" in state:
             base_env(eval_env).set_rng_state(state["eval_env"])
+        # the earlier runs' notes first, except those each run derives from its own config again
+        recomputed = ("the actor is never trained", "checkpoint.every_frames=")
+        notes[:0] = [n for n in state.get("notes", []) if n not in notes and not n.startswith(recomputed)]
         if "interrupted_at" in state:
             notes.append(f"stopped by Ctrl-C at {state['interrupted_at']} frames and resumed: the training envs "
                          "restarted there, so from then on this run is a continuation but not bit-identical to an "
@@ -116,7 +119,7 @@ def main(cfg: DictConfig) -> None:
 
     def checkpoint(name: str, collection: dict | None = None, **extra) -> None:
         state = {"frames": frames, "episodes": episodes, "actor_updates": actor_updates, "history": history,
-                 "config": config, "rng": F.rng_states(), "eval_env": base_env(eval_env).rng_state(),
+                 "notes": notes, "config": config, "rng": F.rng_states(), "eval_env": base_env(eval_env).rng_state(),
                  **(collection or {}), **extra}
         if trainable:
             state.update(loss=loss.state_dict(), optimizer=optimizer.state_dict(),
