@@ -110,10 +110,11 @@ def main(cfg: DictConfig) -> None:
         # the earlier runs' notes first, except those each run derives from its own config again
         recomputed = ("the actor is never trained", "checkpoint.every_frames=")
         notes[:0] = [n for n in state.get("notes", []) if n not in notes and not n.startswith(recomputed)]
-        if "interrupted_at" in state:
-            notes.append(f"stopped by Ctrl-C at {state['interrupted_at']} frames and resumed: the training envs "
-                         "restarted there, so from then on this run is a continuation but not bit-identical to an "
-                         "uninterrupted one")
+        if "interrupted_at" in state:  # between two checkpoints, the envs restart where the run never would
+            between = state["interrupted_at"] % cfg.checkpoint.every_frames
+            notes.append(f"stopped by Ctrl-C at {state['interrupted_at']} frames and resumed" + (
+                ": the training envs restarted there, so from then on this run is a continuation but not "
+                "bit-identical to an uninterrupted one" if between else " (at a checkpoint: exactly)"))
         notes.extend(resume_notes)
         print(f"resumed from {ckpt_dir / 'last.pt'} at {frames} frames")
 

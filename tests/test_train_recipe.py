@@ -37,15 +37,23 @@ def resume(tmp_path, *extra, returncode=0):
     return proc
 
 
-def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config(tmp_path):
+def interrupt_after_first_checkpoint(tmp_path, *extra):
+    """Start a smoke run and send it SIGINT once its first last.pt (100 frames) exists: it stops at the end of the
+    next batch (200 frames). ``(process, stdout, stderr)``."""
     ckpt = tmp_path / "ckpt"
-    proc = subprocess.Popen(args(tmp_path, "collector.total_frames=300"), cwd=ROOT, env=ENV, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(args(tmp_path, *extra), cwd=ROOT, env=ENV, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
     deadline = time.time() + 600
     while not (ckpt / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)  # after the checkpoint at 100 frames: the loop stops at the end of batch 2
+    proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=600)
+    return proc, out, err
+
+
+def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config(tmp_path):
+    ckpt = tmp_path / "ckpt"
+    proc, out, err = interrupt_after_first_checkpoint(tmp_path, "collector.total_frames=300")
     assert proc.returncode == 130, err[-3000:]
     assert "Ctrl-C: stopping at the end of this batch with a checkpoint in" in err
     command = f"python recipes/train_sac.py checkpoint.resume=true checkpoint.dir={ckpt}"
@@ -69,7 +77,7 @@ def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config
     assert (ckpt / "config.yaml").read_text() == config_yaml
     history = json.loads((ckpt / "history.json").read_text())
     assert "resumed with command-line changes: collector.total_frames 300 -> 400" in history["notes"]
-    assert any("stopped by Ctrl-C at 200 frames and resumed" in n for n in history["notes"])
+    assert "stopped by Ctrl-C at 200 frames and resumed (at a checkpoint: exactly)" in history["notes"]
     assert history["frames_total"] == 400 and "timings_s" in history
     # each episode at the frame it ended (5 s episodes: 50 steps), not at the end of its 100-frame batch
     assert history["frames"][:2] == [50, 100] and history["episode_length"][0] == 50
@@ -80,6 +88,22 @@ def test_a_total_that_is_not_whole_batches_is_refused_before_anything_runs(tmp_p
     assert ("collector.total_frames=250 is not a multiple of collector.frames_per_batch=100: the collector collects "
             "whole batches, so it would run 300 frames. Use collector.total_frames=200 or 300") in proc.stderr
     assert not (tmp_path / "ckpt").exists()
+
+
+@pytest.mark.slow
+def test_a_run_stopped_by_ctrl_c_at_a_checkpoint_and_resumed_trains_as_the_whole_run(tmp_path):
+    whole = tmp_path / "whole"
+    train(whole, "collector.total_frames=400")
+    stopped = tmp_path / "stopped"
+    proc, _, err = interrupt_after_first_checkpoint(stopped, "collector.total_frames=400")
+    assert proc.returncode == 130, err[-3000:]
+    resume(stopped)
+    a, b = (json.loads((d / "ckpt/history.json").read_text()) for d in (whole, stopped))
+    assert [t["frames"] for t in a["train"]] == [t["frames"] for t in b["train"]] == [100, 200, 300, 400]
+    for ta, tb in zip(a["train"], b["train"], strict=True):
+        for key in ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"):
+            assert ta[key] == pytest.approx(tb[key], rel=1e-5, abs=1e-6), (ta["frames"], key)
+    assert a["frames"] == b["frames"] and a["episode_reward"] == pytest.approx(b["episode_reward"], rel=1e-5)
 
 
 @pytest.mark.slow

@@ -105,10 +105,12 @@ class TrainingBatches:
     def _build(self, frames: int) -> None:
         pending = 0 if self._pending is None else self._pending.numel()
         left = self.cfg.collector.total_frames - frames - pending
-        with _children_ignore_sigint():  # Ctrl-C goes to the learner only: it stops with a checkpoint
-            self.collector = make_collector(self.cfg, self.policy, self.make_train_env, total_frames=max(left, 1))
         self._exhausted = left <= 0
         self._iter = None
+        self.collector = None  # nothing left to collect: no collector (and no worker process) at all
+        if not self._exhausted:
+            with _children_ignore_sigint():  # Ctrl-C goes to the learner only: it stops with a checkpoint
+                self.collector = make_collector(self.cfg, self.policy, self.make_train_env, total_frames=left)
 
     def restart(self, frames: int) -> None:
         """Reseed and reset the training envs (`restart_envs`) as the run stands after ``frames`` frames."""
@@ -117,7 +119,8 @@ class TrainingBatches:
             self.collector.shutdown()
             self._build(frames)
             set_rng_states(rng)
-        restart_envs(self.collector, self.cfg.seed, frames)
+        if self.collector is not None:
+            restart_envs(self.collector, self.cfg.seed, frames)
 
     def next(self) -> TensorDictBase | None:
         if self._pending is not None:
@@ -132,6 +135,8 @@ class TrainingBatches:
     def sync_weights(self) -> None:
         """After an update phase: sync mode copies the weights to the workers now (they are idle); async mode
         stages them for the next batch boundary."""
+        if self.collector is None:
+            return
         if self.mode == "async":
             self.collector.stage_policy_weights(self.policy)
         else:
@@ -149,7 +154,8 @@ class TrainingBatches:
         return {"pending_batch": {"batch_size": list(batch.batch_size), "data": batch.to_dict()}}
 
     def shutdown(self) -> None:
-        self.collector.shutdown()
+        if self.collector is not None:
+            self.collector.shutdown()
 
 
 def _children_ignore_sigint():
