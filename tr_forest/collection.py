@@ -105,9 +105,12 @@ class TrainingBatches:
     def _build(self, frames: int) -> None:
         pending = 0 if self._pending is None else self._pending.numel()
         left = self.cfg.collector.total_frames - frames - pending
-        self.collector = make_collector(self.cfg, self.policy, self.make_train_env, total_frames=max(left, 1))
         self._exhausted = left <= 0
         self._iter = None
+        self.collector = None  # nothing left to collect: no collector (and no worker process) at all
+        if not self._exhausted:
+            with _children_ignore_sigint():  # Ctrl-C goes to the learner only: it stops with a checkpoint
+                self.collector = make_collector(self.cfg, self.policy, self.make_train_env, total_frames=left)
 
     def restart(self, frames: int) -> None:
         """Reseed and reset the training envs (`restart_envs`) as the run stands after ``frames`` frames."""
@@ -116,7 +119,8 @@ class TrainingBatches:
             self.collector.shutdown()
             self._build(frames)
             set_rng_states(rng)
-        restart_envs(self.collector, self.cfg.seed, frames)
+        if self.collector is not None:
+            restart_envs(self.collector, self.cfg.seed, frames)
 
     def next(self) -> TensorDictBase | None:
         if self._pending is not None:
@@ -131,6 +135,8 @@ class TrainingBatches:
     def sync_weights(self) -> None:
         """After an update phase: sync mode copies the weights to the workers now (they are idle); async mode
         stages them for the next batch boundary."""
+        if self.collector is None:
+            return
         if self.mode == "async":
             self.collector.stage_policy_weights(self.policy)
         else:
@@ -148,7 +154,39 @@ class TrainingBatches:
         return {"pending_batch": {"batch_size": list(batch.batch_size), "data": batch.to_dict()}}
 
     def shutdown(self) -> None:
-        self.collector.shutdown()
+        if self.collector is not None:
+            self.collector.shutdown()
+
+
+def _children_ignore_sigint():
+    from tr_forest.checkpointing import StopOnInterrupt
+
+    return StopOnInterrupt.children_ignore()
+
+
+def finished_episodes(batch: TensorDictBase, frames_before: int) -> dict:
+    """The episodes that end in ``batch`` (as the collector gives it: ``[T]`` for one env, ``[n_envs, T]`` for
+    several stepping together), in the order they end, as lists: ``frames`` (the run's frame counter at the step
+    the episode ended: ``frames_before`` + (t + 1) x the envs stepping together), ``episode_reward``,
+    ``success``, ``map_index`` and ``episode_length`` (when the batch has ``step_count``)."""
+    from tr_forest.evaluation import is_success
+
+    done = batch["next", "done"].squeeze(-1)
+    envs = done[..., 0].numel()  # the leading dims: envs stepping together
+    t = np.nonzero(done.reshape(envs, -1).numpy())
+    if not len(t[0]):
+        return {"frames": [], "episode_reward": [], "success": [], "map_index": [], "episode_length": []}
+    order = np.lexsort((t[0], t[1]))  # by step, then env
+    env_i, step_i = t[0][order], t[1][order]
+    flat = batch.reshape(envs, -1)[env_i, step_i]["next"]
+    priv = flat["privileged"]
+    out = {"frames": [int(frames_before + (s + 1) * envs) for s in step_i],
+           "episode_reward": flat["episode_reward"].squeeze(-1).tolist(),
+           "success": [bool(x) for x in is_success(priv["status"], priv["collision_count"]).squeeze(-1).tolist()],
+           "map_index": priv["map_index"].squeeze(-1).tolist()}
+    steps = flat.get("step_count", None)
+    out["episode_length"] = [] if steps is None else steps.squeeze(-1).tolist()
+    return out
 
 
 def _batch_from_state(state: dict) -> TensorDictBase:
