@@ -43,6 +43,8 @@ env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
   camera_period: 1      # render every n-th control tick (2 = 5 Hz camera, the paper's policy rate)
   v_limits_mps: [-0.3, 1.2]  # linear speed command bounds (action_spec), m/s
   omega_limit_rps: 2.0  # angular speed command bound, rad/s
+  lidar_beams_deg: [0, -4, -8]  # LiDAR beam elevations, deg (negative down): the 2D plane at 0.22 m misses rocks under it; [0] is the 2D scanner
+  lidar_ground_clearance_m: 0.10  # returns under this height over the ground are ground (roots: <= 8 cm; smallest rock: 13 cm); null keeps all
   action_out_of_range: raise  # raise | clip: what the env does with an action outside action_spec
   start_noise: true     # start pose jitter: ±0.1 m lateral, ±0.15 rad heading
   shadow_probability: 0.0  # chance an episode renders with shadows (~ +50 % render time)
@@ -157,10 +159,13 @@ controller:
     proximity_stop_m: 0.3  # stop at this range
     proximity_sector_rad: 0.35  # half-angle of the sector ahead that counts
     use_obstacle_avoidance: true  # LiDAR: shift the path sideways around a return on it (rocks, log ends); false: the paper's
-    avoid_range_m: 1.5    # m of path (arc) checked for returns
-    avoid_clearance_m: 0.35  # m, a return nearer the path blocks it (0.28 m half width + 7 cm)
-    avoid_max_shift_m: 0.5   # m, largest sideways shift tried
+    avoid_range_m: 3.0    # m of path (arc) checked for returns: the shift starts ~4 s before, time for Pure Pursuit to move over
+    avoid_clearance_m: 0.45  # m, a return nearer the path blocks it (0.28 m half width + 17 cm of tracking error)
+    avoid_max_shift_m: 0.7   # m, largest sideways shift tried (Map B trails are 1.4-2.2 m wide)
     avoid_shift_step_m: 0.1  # m, shifts tried: +-step, +-2 step, ...
+    avoid_behind_m: 0.5   # m behind the robot's centre a return still counts: the shift holds until the chassis is past
+    avoid_best_effort: true  # no clear shift: the widest squeeze, not straight on into a log
+    avoid_speed_mps: 0.5  # v cap while the path is blocked: tracks the shifted path closely
     invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
     creep_speed_mps: 0.2  # v of the creep behaviours
     goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s

@@ -52,6 +52,11 @@ def _upgrade_old_keys(trained: DictConfig) -> None:
     pure_pursuit = trained.get("controller", {}).get("pure_pursuit")
     if pure_pursuit is not None and "use_obstacle_avoidance" not in pure_pursuit:
         pure_pursuit.use_obstacle_avoidance = False  # runs from before the key existed: no avoidance
+    if pure_pursuit is not None:
+        # runs from before these avoidance keys existed drove with the class defaults (today's config sets others)
+        for key, ran_with in (("avoid_behind_m", 0.3), ("avoid_best_effort", False), ("avoid_speed_mps", None)):
+            if key not in pure_pursuit:
+                pure_pursuit[key] = ran_with
 
 
 def with_training_config(cfg: DictConfig, config_file: str | Path, overrides: Sequence[str] = (),
