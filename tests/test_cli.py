@@ -50,3 +50,16 @@ def test_recipe_help_header_points_to_the_commented_config(recipe):
     cfg = OmegaConf.load(root / f"configs/{recipe}.yaml")
     header = cfg.hydra.help.header
     assert header.startswith(f"recipes/{recipe}.py:") and "configs/" in header and cfg.hydra.help.footer
+
+
+def test_difficulty_prints_three_decimals(capsys):
+    import json
+
+    assert main(["difficulty", "--map", "B", "--first", "0", "--count", "3"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["map"] == "B" and out["seeds"] == [0, 2]
+    values = [v for stats in out["metrics"].values() for v in stats.values()]
+    assert len(values) == 5 * len(out["metrics"]) and len(values) >= 35
+    for v in values:
+        assert v == round(v, 3), v  # no 16-digit floats
+    assert any(v != round(v) for v in values)  # rounded, not truncated to integers

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+DIFFICULTY_DECIMALS = 3  # decimals of the numbers `tr-forest difficulty` prints
+
 
 def _preview(args) -> int:
     import torch
@@ -64,7 +66,8 @@ def _difficulty(args) -> int:
 
     spec = get_map_spec(args.map)
     rows = [generate_world(spec, s).difficulty for s in range(args.first, args.first + args.count)]
-    stats = {k: {q: float(np.percentile([r[k] for r in rows], p)) for q, p in
+    # 3 decimals: a millimetre of width, a thousandth of tortuosity, well below what tells worlds apart
+    stats = {k: {q: round(float(np.percentile([r[k] for r in rows], p)), DIFFICULTY_DECIMALS) for q, p in
                  (("min", 0), ("p10", 10), ("median", 50), ("p90", 90), ("max", 100))} for k in rows[0]}
     print(json.dumps({"map": spec.name, "seeds": [args.first, args.first + args.count - 1], "metrics": stats}))
     return 0
