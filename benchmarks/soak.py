@@ -6,7 +6,7 @@
 Drives the privileged route follower (``ForestTrailEnv.route_follow_action``) through episodes of at most
 ``--episode-s`` seconds; every reset draws a new training world. Prints one JSON line: per map the RSS (MiB),
 pybullet body count and mean step time (ms, resets included) over the first and the last ``--window`` steps,
-and the worlds seen.
+and the worlds seen. Needs psutil (``pip install -e '.[bench]'``).
 """
 
 from __future__ import annotations
@@ -15,8 +15,13 @@ import argparse
 import json
 import time
 
-import psutil
 import torch
+
+try:
+    import psutil
+except ImportError as e:  # psutil is in the bench extra, not a core dependency
+    raise SystemExit("benchmarks/soak.py reads the process's memory with psutil: pip install -e '.[bench]' "
+                     "(or pip install psutil)") from e
 
 
 def soak_map(map_name: str, steps: int, window: int, episode_s: float, seed: int) -> dict:
