@@ -25,9 +25,10 @@ except ImportError as e:  # psutil is in the bench extra, not a core dependency
 
 
 def soak_map(map_name: str, steps: int, window: int, episode_s: float, seed: int) -> dict:
-    import pybullet as p
-
     from tr_forest.envs import ForestTrailEnv
+    from tr_forest.envs._pybullet import import_pybullet
+
+    p = import_pybullet()  # without the build-time banner
 
     proc = psutil.Process()
     env = ForestTrailEnv(map=map_name, max_episode_s=episode_s)

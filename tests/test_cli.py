@@ -63,3 +63,22 @@ def test_difficulty_prints_three_decimals(capsys):
     for v in values:
         assert v == round(v, 3), v  # no 16-digit floats
     assert any(v != round(v) for v in values)  # rounded, not truncated to integers
+
+
+@pytest.mark.parametrize("argv", [["-m", "tr_forest.cli", "--help"],
+                                  ["-m", "tr_forest.cli", "difficulty", "--map", "A", "--count", "1"],
+                                  ["-c", "import tr_forest.envs.robot, tr_forest.envs.scene, pybullet; print('ok')"]])
+def test_no_pybullet_banner(argv):
+    """pybullet prints "pybullet build time: ..." at import; the package imports it with the banner silenced."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    res = subprocess.run([sys.executable, *argv], check=False, capture_output=True, text=True, cwd=root, env=env, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "build time" not in res.stdout + res.stderr
+    assert res.stdout.strip()  # what the command prints still gets through
+    assert res.stderr == ""

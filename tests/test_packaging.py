@@ -31,7 +31,7 @@ def test_psutil_is_in_the_bench_extra_only():
 def test_soak_without_psutil_says_how_to_install_it():
     code = ("import sys, runpy; sys.modules['psutil'] = None; "
             f"runpy.run_path({str(ROOT / 'benchmarks/soak.py')!r}, run_name='not_main')")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120)
     assert res.returncode == 1
     assert "pip install -e '.[bench]'" in res.stderr and "psutil" in res.stderr
 
