@@ -111,3 +111,46 @@ def test_envs_package_does_not_import_perception_or_gymnasium_registration():
                 for name in names:
                     assert not name.startswith(("tr_forest.transforms", "tr_forest.segmenters", "tr_forest.gym_envs",
                                                 "gymnasium")), f"{path.name} imports {name}"
+
+
+def test_unknown_keyword_is_refused_naming_the_accepted_ones():
+    with pytest.raises(TypeError) as err:
+        gymnasium.make(PERCEPTION_GYM_IDS["A"], perceptoin_cfg={"segmenter": "hsv"}, **SHORT)
+    msg = str(err.value)
+    assert msg.startswith("unknown keyword argument perceptoin_cfg; accepted: map, perception, render_mode, "
+                          "render_view, reward_kwargs, perception_cfg, action_out_of_range and ForestTrailEnv's "
+                          "map_seeds, seed_mode, map_overrides, ")
+    assert "max_episode_s" in msg and "self" not in msg
+
+
+def test_perception_options_in_perception_are_refused():
+    """The documented keyword is perception_cfg; a dict in ``perception`` once ran ground truth silently."""
+    with pytest.raises(TypeError, match=r"perception must be True or False .*got \{'segmenter': 'hsv'\}; the "
+                                         r"perception chain's options go in perception_cfg"):
+        gymnasium.make(PERCEPTION_GYM_IDS["A"], perception={"segmenter": "hsv"}, **SHORT)
+    with pytest.raises(ValueError, match="perception_cfg is for the perception ids"):
+        gymnasium.make(GYM_IDS["A"], perception_cfg={"segmenter": "hsv"}, **SHORT)
+
+
+def test_perception_cfg_picks_the_segmenter_and_the_fork_keys_reach_info():
+    from tr_forest.gym_envs import FORK_INFO_KEYS
+    from tr_forest.segmenters import HSVSegmenter
+    from tr_forest.transforms.fork import FORK_KEYS
+
+    assert FORK_INFO_KEYS == FORK_KEYS
+    env = gymnasium.make(PERCEPTION_GYM_IDS["C"], perception_cfg={"segmenter": "hsv", "fork": {}}, **SHORT)
+    chain = env.unwrapped._env.transform
+    assert any(isinstance(getattr(t, "segmenter", None), HSVSegmenter) for t in chain)
+    _, info = env.reset(seed=1)
+    _, _, _, _, info = env.step(np.array([0.5, 0.0], np.float32))
+    n_slots = info["centerline_branches_valid"].shape[0]
+    assert set(FORK_KEYS) <= set(info)
+    assert info["fork_choice"].shape == (1,) and -1 <= int(info["fork_choice"][0]) < n_slots
+    assert info["fork_scores"].shape == (n_slots,)
+    assert info["fork_num_candidates"].dtype == np.int64 and info["fork_dead_end"].dtype == np.bool_
+    assert "centerline_chosen_branch" not in info
+    env.close()
+    env = gymnasium.make(PERCEPTION_GYM_IDS["C"], **SHORT)  # default {"segmenter": "gt"}: no ForkChoice
+    _, info = env.reset(seed=1)
+    assert not set(FORK_KEYS) & set(info) and "trail_visible" in info
+    env.close()

@@ -15,16 +15,23 @@ reward is the paper's five-term reward (`tr_forest.transforms.TrailReward`, from
 ``truncated`` (time limit) are bools. ``info`` holds what a policy must not see: ``privileged`` (the truth of
 ``docs/KEYS.md``), ``reward_terms``, ``trail_mask_gt``, ``status`` (a name), ``map_seed``, and ``is_success``
 (goal reached with no collision; SB3 reads this key) at the end of an episode; the perception family adds
-``trail_mask``, ``trail_confidence``, ``centerline``, ``centerline_valid`` (and the fork keys where the chain
-writes them).
+``trail_mask``, ``trail_confidence``, ``centerline``, ``centerline_valid``, ``centerline_branches``,
+``centerline_branches_valid``, ``trail_visible`` and, when ``perception_cfg`` has a ``fork`` block (``ForkChoice``
+in the chain), the fork keys ``fork_choice``, ``fork_scores``, ``fork_num_candidates``, ``fork_dead_end``,
+``fork_turn_back`` and ``fork_known`` (``docs/KEYS.md``).
 
 ``render_mode="rgb_array"``: ``render()`` returns the camera frame, or with ``render_view="top_down"`` a top-down
 map with the robot's path (``tr_forest.viz.TopDownRenderer``), so ``gymnasium.wrappers.RecordVideo`` works.
 ``gymnasium.make_vec(id, num_envs, vectorization_mode="sync" | "async")`` works (one pybullet client per env).
 
 Keyword arguments of ``gymnasium.make`` (all optional): ``render_mode``, ``render_view``, ``reward_kwargs``,
-for the perception family ``perception`` (the ``perception`` block of ``configs/train_sac.yaml``, default
-``{"segmenter": "gt"}``), and every other one goes to ``ForestTrailEnv`` (``map_seeds``, ``max_episode_s``, ...).
+``action_out_of_range``, for the perception family ``perception_cfg`` (the ``perception`` block of
+``configs/train_sac.yaml`` as a dict, default ``{"segmenter": "gt"}``: ground-truth segmentation, no
+``ForkChoice``; ``{"segmenter": "hsv", "fork": {}}`` for colour thresholds and the fork rule), and the keyword
+arguments of ``ForestTrailEnv`` (``map_seeds``, ``max_episode_s``, ...). Any other keyword is refused with a
+``TypeError`` that lists the accepted ones, so a misspelt option never runs silently with the defaults.
+
+    gymnasium.make("tr_forest/MapC-Perception-v0", perception_cfg={"segmenter": "hsv", "fork": {}}, map_seeds=3)
 """
 
 from __future__ import annotations
@@ -41,9 +48,16 @@ GYM_IDS = {m: f"tr_forest/Map{m}-v0" for m in MAPS}
 PERCEPTION_GYM_IDS = {m: f"tr_forest/Map{m}-Perception-v0" for m in MAPS}
 VECTOR_KEYS = ("lidar", "odom", "imu", "velocity", "goal_rel")
 RENDER_VIEWS = ("camera", "top_down")
-# Keys of the perception chain copied into ``info`` (when present: the fork keys only exist on newer chains).
+# Keys of the perception chain copied into ``info`` when the chain writes them: the fork keys
+# (tr_forest.transforms.fork.FORK_KEYS, spelt out so that ``import tr_forest`` stays free of torch) only with a
+# ``fork`` block in ``perception_cfg``.
+FORK_INFO_KEYS = ("fork_choice", "fork_scores", "fork_num_candidates", "fork_dead_end", "fork_turn_back",
+                  "fork_known")
 PERCEPTION_INFO_KEYS = ("trail_mask", "trail_confidence", "centerline", "centerline_valid", "centerline_branches",
-                        "centerline_branches_valid", "centerline_chosen_branch", "trail_visible")
+                        "centerline_branches_valid", "trail_visible", *FORK_INFO_KEYS)
+# ForestGymEnv's own keyword arguments; every other one must be a ForestTrailEnv argument
+GYM_KWARGS = ("map", "perception", "render_mode", "render_view", "reward_kwargs", "perception_cfg",
+              "action_out_of_range")
 
 
 def _np(x):
@@ -63,13 +77,13 @@ class ForestGymEnv(gymnasium.Env):
     | parameter | default | unit | effect |
     |---|---|---|---|
     | ``map`` | "A" | - | "A", "B" or "C" (or a ``MapSpec``). |
-    | ``perception`` | False | - | False: the sensor dict observation; True: the perception chain's ``observation`` vector. |
+    | ``perception`` | False | - | False: the sensor dict observation; True: the perception chain's ``observation`` vector (a bool: the chain's options go in ``perception_cfg``). |
     | ``render_mode`` | None | - | None or "rgb_array". |
     | ``render_view`` | "camera" | - | "camera" (the robot's camera) or "top_down" (map with the robot's path). |
     | ``reward_kwargs`` | None | - | ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ...). |
-    | ``perception_cfg`` | None | - | the ``perception`` config block for the perception family (segmenter "gt", "hsv" or "maskrcnn" and the options of each), as in ``configs/train_sac.yaml``. |
+    | ``perception_cfg`` | None | - | the ``perception`` config block for the perception family (segmenter "gt", "hsv" or "maskrcnn" and the options of each; a ``fork`` block adds ``ForkChoice``), as in ``configs/train_sac.yaml``; None: ``{"segmenter": "gt"}``. Refused on the sensor family, which has no chain. |
     | ``action_out_of_range`` | "clip" | - | "clip" (default here) or "raise". |
-    | ``**env_kwargs`` | - | - | ``ForestTrailEnv`` keyword arguments. |
+    | ``**env_kwargs`` | - | - | ``ForestTrailEnv`` keyword arguments; any other name raises ``TypeError`` listing the accepted ones. |
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -82,6 +96,16 @@ class ForestGymEnv(gymnasium.Env):
 
         from tr_forest.envs.forest_env import ForestTrailEnv
 
+        _check_kwargs(env_kwargs, ForestTrailEnv)
+        if not isinstance(perception, bool):
+            raise TypeError(f"perception must be True or False (which family of ids), got {perception!r}; the "
+                             f"perception chain's options go in perception_cfg={{...}}")
+        if perception_cfg is not None and not perception:
+            raise ValueError("perception_cfg is for the perception ids (tr_forest/Map*-Perception-v0, "
+                             "perception=True); the sensor ids run no perception chain")
+        if perception_cfg is not None and not isinstance(perception_cfg, Mapping):
+            raise TypeError(f"perception_cfg must be a dict (the perception block of configs/train_sac.yaml) or "
+                             f"None, got {perception_cfg!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if render_view not in RENDER_VIEWS:
@@ -202,6 +226,18 @@ class ForestGymEnv(gymnasium.Env):
         if done:
             info["is_success"] = bool(is_success(status, int(priv["collision_count"][0])))
         return info
+
+
+def _check_kwargs(env_kwargs: Mapping, env_cls) -> None:
+    """Refuse keyword arguments that are neither ForestGymEnv's nor ``env_cls``'s, naming the accepted ones."""
+    import inspect
+
+    env_params = [n for n, prm in inspect.signature(env_cls.__init__).parameters.items()
+                  if n not in ("self", *GYM_KWARGS) and prm.kind in (prm.POSITIONAL_OR_KEYWORD, prm.KEYWORD_ONLY)]
+    unknown = sorted(set(env_kwargs) - set(env_params))
+    if unknown:
+        raise TypeError(f"unknown keyword argument{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; accepted: "
+                        f"{', '.join(GYM_KWARGS)} and ForestTrailEnv's {', '.join(env_params)}")
 
 
 def register_gym_envs() -> None:
