@@ -82,3 +82,29 @@ def test_no_pybullet_banner(argv):
     assert "build time" not in res.stdout + res.stderr
     assert res.stdout.strip()  # what the command prints still gets through
     assert res.stderr == ""
+
+
+def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_path):
+    import matplotlib.colors as mcolors
+    import torch
+
+    from tr_forest import viz
+    from tr_forest.envs import ForestTrailEnv
+
+    torch.set_num_threads(1)
+    figures = []
+    monkeypatch.setattr(viz, "save_figure", lambda fig, path, **kw: figures.append(fig))
+    monkeypatch.setattr(viz.plt, "close", lambda fig=None: None)
+    env = ForestTrailEnv(map="B", map_seeds=3, start_noise=False)
+    env.set_seed(3)
+    viz.preview_figure(env, env.reset(), str(tmp_path / "p.png"))
+    env.close()
+    (legend,) = [leg for ax in figures[0].axes if (leg := ax.get_legend()) is not None]
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert labels == ["start", "goal", "trail", "side trail", "route", "trunk", "bush", "rock", "log", "root"]
+    colour = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles)}
+    face = lambda h: mcolors.to_hex(h.get_facecolor() if hasattr(h, "get_facecolor") else h.get_color())
+    assert face(colour["trail"]) == "#c8a173" and face(colour["side trail"]) == "#d9b98f"
+    for name in ("trunk", "bush", "rock", "log", "root"):
+        assert face(colour[name]) == viz.MAP_COLOURS[name], name
+    assert face(colour["route"]) == "#7a5a32" and colour["route"].get_linestyle() == "--"

@@ -11,9 +11,23 @@ from matplotlib.patches import Circle
 
 from tr_forest.io import save_figure
 
+# Colours of the map drawing, shared by draw_map and the legend so that the two always agree
+MAP_COLOURS = {
+    "route": "#c8a173",        # the trail from the start to the goal (its surface)
+    "route_line": "#7a5a32",   # its centreline, dashed
+    "side_trail": "#d9b98f",   # side trails and dead ends (surface; dirt patches in the same colour, faint)
+    "side_line": "#b08a5a",
+    "trunk": "#3b2a1a",
+    "bush": "#4f8a3a",
+    "rock": "#8a8a8a",
+    "log": "#5a3d22",
+    "root": "#6b4a2b",
+}
+
 
 def draw_map(ax, world, trajectories=None) -> None:
     """Top-down map of ``world`` on ``ax``: trails with their widths, obstacles, start, goal, optional paths."""
+    c = MAP_COLOURS
     for trail in world.trails:
         pts = trail.points
         d = np.gradient(pts, axis=0)
@@ -21,22 +35,23 @@ def draw_map(ax, world, trajectories=None) -> None:
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         left, right = pts + n * trail.widths[:, None] / 2, pts - n * trail.widths[:, None] / 2
         poly = np.concatenate([left, right[::-1]])
-        ax.fill(poly[:, 0], poly[:, 1], color="#c8a173" if trail.is_route else "#d9b98f", zorder=1)
-        ax.plot(pts[:, 0], pts[:, 1], "--", color="#7a5a32" if trail.is_route else "#b08a5a", lw=0.8, zorder=2)
+        ax.fill(poly[:, 0], poly[:, 1], color=c["route"] if trail.is_route else c["side_trail"], zorder=1)
+        ax.plot(pts[:, 0], pts[:, 1], "--", color=c["route_line"] if trail.is_route else c["side_line"], lw=0.8,
+                zorder=2)
     for x, y, _, r in world.dirt_patches:
-        ax.add_patch(Circle((x, y), r, color="#d9b98f", alpha=0.45, zorder=1))
+        ax.add_patch(Circle((x, y), r, color=c["side_trail"], alpha=0.45, zorder=1))
     for x, y, r, _ in world.trees:
-        ax.add_patch(Circle((x, y), r, color="#3b2a1a", zorder=3))
+        ax.add_patch(Circle((x, y), r, color=c["trunk"], zorder=3))
     for x, y, r in world.bushes:
-        ax.add_patch(Circle((x, y), r, color="#4f8a3a", alpha=0.8, zorder=3))
+        ax.add_patch(Circle((x, y), r, color=c["bush"], alpha=0.8, zorder=3))
     for x, y, r in world.rocks:
-        ax.add_patch(Circle((x, y), r, color="#8a8a8a", zorder=3))
+        ax.add_patch(Circle((x, y), r, color=c["rock"], zorder=3))
     for cx, cy, yaw, length, r in world.logs:
         d = np.array([np.cos(yaw), np.sin(yaw)]) * length / 2
-        ax.plot([cx - d[0], cx + d[0]], [cy - d[1], cy + d[1]], color="#5a3d22", lw=4, zorder=3)
+        ax.plot([cx - d[0], cx + d[0]], [cy - d[1], cy + d[1]], color=c["log"], lw=4, zorder=3)
     for cx, cy, yaw, length, r in world.roots:
         d = np.array([np.cos(yaw), np.sin(yaw)]) * length / 2
-        ax.plot([cx - d[0], cx + d[0]], [cy - d[1], cy + d[1]], color="#6b4a2b", lw=1, zorder=3)
+        ax.plot([cx - d[0], cx + d[0]], [cy - d[1], cy + d[1]], color=c["root"], lw=1, zorder=3)
     sx, sy, syaw = world.start_pose
     ax.plot(sx, sy, "o", color="tab:blue", ms=8, zorder=5, label="start")
     ax.arrow(sx, sy, np.cos(syaw), np.sin(syaw), width=0.08, color="tab:blue", zorder=5)
@@ -53,6 +68,27 @@ def draw_map(ax, world, trajectories=None) -> None:
     ax.legend(loc="best", fontsize=7)
 
 
+def map_legend_handles() -> list:
+    """Legend entries for what ``draw_map`` draws besides start, goal and paths, in the same colours and marks:
+    trail (the surface of the trail from start to goal), side trail, route (its dashed centreline), trunk, bush,
+    rock, log, root."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    c = MAP_COLOURS
+    dot = {"marker": "o", "linestyle": "none", "markersize": 7}
+    return [
+        Patch(facecolor=c["route"], label="trail"),
+        Patch(facecolor=c["side_trail"], label="side trail"),
+        Line2D([], [], linestyle="--", color=c["route_line"], lw=0.8, label="route"),
+        Line2D([], [], color=c["trunk"], label="trunk", **dot),
+        Line2D([], [], color=c["bush"], alpha=0.8, label="bush", **dot),
+        Line2D([], [], color=c["rock"], label="rock", **dot),
+        Line2D([], [], color=c["log"], lw=4, label="log"),
+        Line2D([], [], color=c["root"], lw=1, label="root"),
+    ]
+
+
 def mask_overlay(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """The camera image (H, W, 3) uint8 as floats in [0, 1], with the trail ``mask`` (H, W) tinted magenta."""
     overlay = rgb.astype(float) / 255
@@ -64,8 +100,9 @@ def preview_figure(env, td, path: str) -> None:
     """One PNG: top-down map, camera image, ground-truth mask over it, LiDAR scan.
 
     The layout follows the map's aspect ratio: a wide map (Map B's long trail) takes the full top row with the
-    three small panels below it; a squarer one sits on the left with the panels on the right. The legend goes
-    outside the map's axes, so it never covers the trail."""
+    three small panels below it; a squarer one sits on the left with the panels on the right. The legend (start,
+    goal, trail, side trail, route and the obstacles, in the map's colours) goes below the map's axes, so it
+    never covers the trail."""
     world = env.world
     lo, hi = world.bounds(3.0)
     aspect = float((hi - lo)[0] / (hi - lo)[1])  # width / height of the map
@@ -87,8 +124,9 @@ def preview_figure(env, td, path: str) -> None:
         ax_cam, ax_mask = fig.add_subplot(gs[0, 1]), fig.add_subplot(gs[0, 2])
         ax_lidar = fig.add_subplot(gs[1, 1:], projection="polar")
     draw_map(ax_map, world)
-    ax_map.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0) if not wide else (0.0, -0.12), fontsize=8,
-                  ncol=1 if not wide else 3, frameon=False)
+    handles, _ = ax_map.get_legend_handles_labels()  # start, goal
+    ax_map.legend(handles=handles + map_legend_handles(), loc="upper left",
+                  bbox_to_anchor=(0.0, -0.12 if wide else -0.09), fontsize=8, ncol=5, frameon=False)
     ax_map.set_title(f"Map {world.spec.name}, seed {world.seed}: {len(world.branches)} side trails, "
                      f"{len(world.trees)} trees, {len(world.logs)} logs")
     rgb = td["pixels"].numpy()
