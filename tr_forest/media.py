@@ -1,8 +1,9 @@
 """Media for the loggers the recipes build (``tr_forest.factories.make_logger``): overlay videos and figures.
 
-A video is always written as an mp4 next to the run's other artifacts (OpenCV, no FFmpeg needed), then sent to
-the logger: wandb gets a ``wandb.Video`` (needs ``moviepy``) and an image for PNGs; the CSV logger gets the
-frames as its ``.pt`` video; no logger: only the file.
+A video is always written as an H.264 mp4 next to the run's other artifacts (``tr_forest.viz.write_mp4``:
+imageio-ffmpeg's bundled FFmpeg, written atomically), then sent to the logger: wandb gets a ``wandb.Video``
+(needs ``moviepy``) and an image for PNGs; the CSV logger gets the frames as its ``.pt`` video; no logger: only
+the file. :func:`require_video_support` checks both packages at start-up, before any frame is collected.
 """
 
 from __future__ import annotations
@@ -10,6 +11,40 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
+VIDEO_PACKAGES = {  # module: what needs it
+    "imageio_ffmpeg": "the mp4 files (tr_forest.viz.write_mp4)",
+    "moviepy": "wandb.Video (the videos in wandb)",
+}
+
+
+def require_video_support(enabled: bool, option: str = "logger.video", wandb: bool = True) -> None:
+    """Raise ``ImportError`` now, naming ``option``, when videos are on (``enabled``) and a package they need
+    (``VIDEO_PACKAGES``: imageio-ffmpeg for the mp4s, moviepy for wandb; both core dependencies) cannot be
+    imported. A recipe calls it at start-up, so a broken install fails before training, not at the first
+    evaluation.
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``enabled`` | - | - | whether the run writes videos (``cfg.logger.video``; ``rollout.video_episodes > 0``); False: nothing is checked. |
+    | ``option`` | "logger.video" | - | the config key the error names. |
+    | ``wandb`` | True | - | whether the videos also go to wandb (``logger.backend == "wandb"``): only then is moviepy needed. |
+    """
+    import importlib
+
+    if not enabled:
+        return
+    missing = []
+    for module, why in VIDEO_PACKAGES.items():
+        if module == "moviepy" and not wandb:
+            continue
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            missing.append(f"{module.replace('_', '-')} (for {why})")
+    if missing:
+        raise ImportError(f"{option} turns videos on, and they need {' and '.join(missing)}: install it "
+                          f"(pip install -e . ; tr-forest depends on both) or turn {option} off")
 
 
 def is_wandb(logger) -> bool:

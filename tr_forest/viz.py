@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -9,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Circle
 
+from tr_forest import validation as V
 from tr_forest.io import save_figure
 
 # Colours of the map drawing, shared by draw_map and the legend so that the two always agree
@@ -328,12 +331,40 @@ def episode_frames(td, camera, world, scale: int = 2) -> list[np.ndarray]:
     return [f[: f.shape[0] // 2 * 2, : f.shape[1] // 2 * 2] for f in frames]
 
 
-def write_mp4(frames, path, fps: int) -> None:
-    """Frames (RGB uint8, same size) to an mp4 (OpenCV's mp4v; no FFmpeg needed)."""
-    import cv2
+MP4_CODEC = "libx264"  # H.264 in yuv420p: what browsers, wandb and every player decode (mp4v plays in few)
 
-    h, w = frames[0].shape[:2]
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    for f in frames:
-        out.write(cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2BGR))
-    out.release()
+
+def write_mp4(frames, path, fps: float) -> Path:
+    """Frames (a sequence of (H, W, 3) RGB uint8 arrays of one size) to an H.264 mp4 at ``fps`` frames per second,
+    with the FFmpeg that imageio-ffmpeg bundles, written atomically (``tr_forest.io.atomic_write_file``: a
+    failure mid-video leaves the previous file or none, never a partial one). 4:2:0 chroma needs even sizes, so an
+    odd height or width loses its last row or column. Returns the path."""
+    import imageio_ffmpeg
+
+    from tr_forest.io import atomic_write_file
+
+    fps = V.check_float("fps", fps, 0.0, low_open=True)
+    if len(frames) == 0:
+        raise ValueError("frames must hold at least one (H, W, 3) uint8 frame, got none")
+    first = np.asarray(frames[0])
+    if first.ndim != 3 or first.shape[2] != 3 or first.shape[0] < 2 or first.shape[1] < 2:
+        raise ValueError(f"frames must be (H, W, 3) RGB arrays with H, W >= 2, got frames[0] of shape {first.shape}")
+    h, w = first.shape[0] // 2 * 2, first.shape[1] // 2 * 2
+
+    def write(name: str) -> None:
+        writer = imageio_ffmpeg.write_frames(
+            name, (w, h), fps=fps, codec=MP4_CODEC, pix_fmt_in="rgb24", pix_fmt_out="yuv420p",
+            macro_block_size=1,  # the size as given (already even), not rounded up to 16 by rescaling
+            ffmpeg_log_level="error", output_params=["-movflags", "+faststart"])  # playable while downloading
+        writer.send(None)
+        try:
+            for i, frame in enumerate(frames):
+                frame = np.asarray(frame)
+                if frame.shape != first.shape or frame.dtype != np.uint8:
+                    raise ValueError(f"frames must all be {first.shape} uint8 like frames[0], got frames[{i}] of "
+                                     f"shape {frame.shape}, dtype {frame.dtype}")
+                writer.send(np.ascontiguousarray(frame[:h, :w]))
+        finally:
+            writer.close()
+
+    return atomic_write_file(path, write)
