@@ -34,7 +34,6 @@ from tr_forest import factories as F
 from tr_forest.geometry import arc_length
 
 
-
 def true_lateral(xy: np.ndarray, yaw: float, trails, trees) -> float:
     """Signed lateral offset (left positive) of the robot at ``xy`` from the nearest true trail centerline, in the
     convention of ``trail_lateral_offset`` (robot relative to the trail, w.r.t. the trail's direction of travel as

@@ -20,9 +20,11 @@ from tr_forest.io import save_json
 from tr_forest.segmenters.dataset import TrailSegDataset
 from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint
 from tr_forest.segmenters.train import evaluate_segmenter, example_figure
+from tr_forest.validation import exit_on_config_error
 
 
 @hydra.main(config_path="../configs", config_name="eval_segmenter", version_base="1.3")
+@exit_on_config_error  # a refused config value: one line on stderr, exit status 2
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads)
     model, info = load_maskrcnn_checkpoint(cfg.checkpoint, expected_config=cfg.segmenter.config)

@@ -38,6 +38,7 @@ from tr_forest.eval_runs import EpisodeResult, check_rows, iter_results, make_ta
 from tr_forest.evaluation import EpisodeRecord, records_to_json, summarize
 from tr_forest.io import save_json
 from tr_forest.trained_policy import with_training_config
+from tr_forest.validation import ConfigError, exit_on_config_error
 
 EVAL_BLOCKS = ("evaluate", "row_specs")  # this recipe's own blocks: not part of a row's train_sac config
 # train_sac blocks that say where a training run writes (checkpoint.dir holds a timestamp): they never reach an
@@ -50,16 +51,16 @@ def validate_evaluate_config(cfg) -> None:
     specs = cfg.row_specs
     rows = list(e.rows)
     if not rows or len(set(rows)) != len(rows):
-        raise ValueError(f"evaluate.rows must be a non-empty list of distinct row names, got {rows}")
+        raise ConfigError(f"evaluate.rows must be a non-empty list of distinct row names, got {rows}")
     for row in rows:
         if row not in specs:
-            raise ValueError(f"evaluate.rows: unknown row {row!r}; allowed: {sorted(specs)} (row_specs)")
+            raise ConfigError(f"evaluate.rows: unknown row {row!r}; allowed: {sorted(specs)} (row_specs)")
         if not re.fullmatch(r"[A-Za-z0-9_]+", row):
-            raise ValueError(f"evaluate.rows: row name {row!r} must be letters, digits and _ (it names files)")
+            raise ConfigError(f"evaluate.rows: row name {row!r} must be letters, digits and _ (it names files)")
     maps = list(e.maps)
     if not maps or len(set(maps)) != len(maps) or any(m not in MAPS for m in maps):
-        raise ValueError(f"evaluate.maps must be a non-empty list of distinct map names from {sorted(MAPS)}, "
-                         f"got {maps}")
+        raise ConfigError(f"evaluate.maps must be a non-empty list of distinct map names from {sorted(MAPS)}, "
+                          f"got {maps}")
     V.check_int("evaluate.episodes", e.episodes, low=1)
     V.check_int("evaluate.world_seed_first", e.world_seed_first, low=TRAIN_SEED_POOL)  # never a training world
     V.check_int("evaluate.workers", e.workers, low=1)
@@ -67,8 +68,8 @@ def validate_evaluate_config(cfg) -> None:
     V.check_bool("evaluate.overwrite", e.overwrite)
     V.check_bool("evaluate.resume", e.resume)
     if e.overwrite and e.resume:
-        raise ValueError("evaluate.overwrite and evaluate.resume are both true: pick one (overwrite replaces the "
-                         "existing row files, resume extends them)")
+        raise ConfigError("evaluate.overwrite and evaluate.resume are both true: pick one (overwrite replaces the "
+                          "existing row files, resume extends them)")
     V.check_float("evaluate.v_ref_mps", e.v_ref_mps, 0.0, low_open=True)
     V.check_float("evaluate.confidence", e.confidence, 0.0, 1.0, low_open=True, high_open=True)
     V.check_int("seed", cfg.seed, low=0)
@@ -127,15 +128,15 @@ def earlier_results(path: Path, row: str, map_name: str, spec: dict, e,
               "summary.v_ref_mps": doc["summary"].get("v_ref_mps"), "summary.confidence": doc["summary"]["confidence"]}
     differ = [k for key in ours for k in _differing_keys(ours[key], theirs[key], key)]
     if differ:
-        raise ValueError(f"evaluate.resume: {path} was made with other {differ} than this run's row {row}; extend "
-                         "it only with the same settings, or replace it with evaluate.overwrite=true")
+        raise ConfigError(f"evaluate.resume: {path} was made with other {differ} than this run's row {row}; extend "
+                          "it only with the same settings, or replace it with evaluate.overwrite=true")
     n = len(doc["episodes"])
     if n > e.episodes:
-        raise ValueError(f"evaluate.resume: {path} already holds {n} episodes, more than evaluate.episodes="
-                         f"{e.episodes}; resume extends a file, it never shortens one")
+        raise ConfigError(f"evaluate.resume: {path} already holds {n} episodes, more than evaluate.episodes="
+                          f"{e.episodes}; resume extends a file, it never shortens one")
     tasks = make_tasks([row], [map_name], n, e.world_seed_first, seed)
     if doc["episode_seeds"] != [t.seed for t in tasks] or doc["world_seeds"] != [t.world_seed for t in tasks]:
-        raise ValueError(f"evaluate.resume: {path} holds other worlds or episode seeds than this run's first {n}")
+        raise ConfigError(f"evaluate.resume: {path} holds other worlds or episode seeds than this run's first {n}")
     kept = [EpisodeResult(t, EpisodeRecord.from_json(ep), ep["wall_s"], ep["cpu_s"], tuple(doc["notes"]))
             for t, ep in zip(tasks, doc["episodes"])]
     return kept, {"episodes": n, **{k: doc.get(k) for k in ("command", "created_utc", "environment")}}
@@ -200,6 +201,7 @@ def write_row_file(cell: list, spec: dict, path: Path, e, common: dict, earlier:
 
 
 @hydra.main(config_path="../configs", config_name="evaluate", version_base=None)
+@exit_on_config_error  # a refused config value: one line on stderr, exit status 2
 def main(cfg: DictConfig) -> None:
     validate_evaluate_config(cfg)
     e = cfg.evaluate

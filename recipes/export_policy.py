@@ -36,6 +36,7 @@ from tr_forest.export import (
 )
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json
 from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint
+from tr_forest.validation import ConfigError, exit_on_config_error
 
 
 def validate_export_config(cfg) -> None:
@@ -47,10 +48,11 @@ def validate_export_config(cfg) -> None:
     V.check_bool("export.overwrite", e.overwrite)
     sizes = OmegaConf.to_container(e.image_sizes)
     if not sizes or any(len(s) != 2 or any(not isinstance(v, int) or v < 16 for v in s) for s in sizes):
-        raise ValueError(f"export.image_sizes must be a non-empty list of [H, W] ints >= 16, got {sizes}")
+        raise ConfigError(f"export.image_sizes must be a non-empty list of [H, W] ints >= 16, got {sizes}")
 
 
 @hydra.main(config_path="../configs", config_name="export_policy", version_base=None)
+@exit_on_config_error  # a refused config value: one line on stderr, exit status 2
 def main(cfg: DictConfig) -> None:
     validate_export_config(cfg)
     e = cfg.export

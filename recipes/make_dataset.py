@@ -17,6 +17,7 @@ from tqdm import tqdm
 from tr_forest.camera import CameraModel
 from tr_forest.envs import ForestTrailEnv
 from tr_forest.segmenters.dataset import DatasetWriter
+from tr_forest.validation import exit_on_config_error
 
 
 def drive_world(env: ForestTrailEnv, rng: np.random.Generator, cfg: DictConfig):
@@ -39,6 +40,7 @@ def drive_world(env: ForestTrailEnv, rng: np.random.Generator, cfg: DictConfig):
 
 
 @hydra.main(config_path="../configs", config_name="make_dataset", version_base=None)
+@exit_on_config_error  # a refused config value: one line on stderr, exit status 2
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(1)
     rng = np.random.default_rng(cfg.seed)

@@ -19,16 +19,18 @@ from tr_forest.eval_files import load_results
 from tr_forest.io import save_text
 from tr_forest.report import build_report
 from tr_forest.report_figures import segmentation_examples, training_curves, trajectory_figures
+from tr_forest.validation import ConfigError, exit_on_config_error
 
 TABLES = ("table1", "table2", "table3", "table4", "claims")
 
 
 @hydra.main(config_path="../configs", config_name="report", version_base=None)
+@exit_on_config_error  # a refused config value: one line on stderr, exit status 2
 def main(cfg: DictConfig) -> None:
     r = OmegaConf.to_container(cfg.report, resolve=True)
     unknown = [t for t in r["print"] if t not in TABLES]
     if unknown:
-        raise ValueError(f"report.print: unknown tables {unknown}; allowed: {list(TABLES)}")
+        raise ConfigError(f"report.print: unknown tables {unknown}; allowed: {list(TABLES)}")
     eval_dir = Path(hydra.utils.to_absolute_path(r["eval_dir"]))
     results = load_results(eval_dir) if eval_dir.is_dir() else {}
     if not results:

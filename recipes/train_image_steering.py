@@ -30,6 +30,7 @@ from tr_forest.modules.image_steering import (
     save_model,
     train_classifier,
 )
+from tr_forest.validation import ConfigError, exit_on_config_error
 
 
 def datasets(cfg: DictConfig, model: ImageSteeringNet) -> dict:
@@ -42,8 +43,8 @@ def datasets(cfg: DictConfig, model: ImageSteeringNet) -> dict:
     if cache is not None and cache.is_file():
         data = load_torch(cache, what="data_cache")
         if data.get("recipe") != recipe:
-            raise ValueError(f"data_cache {cache} was rendered with another configuration; delete it or pick "
-                             "another path")
+            raise ConfigError(f"data_cache {cache} was rendered with another configuration; delete it or pick "
+                              "another path")
         print(f"frames from {cache}")
         return data
     data = {"recipe": recipe}
@@ -61,14 +62,16 @@ def datasets(cfg: DictConfig, model: ImageSteeringNet) -> dict:
 
 
 @hydra.main(config_path="../configs", config_name="train_image_steering", version_base=None)
+@exit_on_config_error  # a refused config value: one line on stderr, exit status 2
 def main(cfg: DictConfig) -> None:
     V.check_int("threads", cfg.threads, low=1)
     V.check_int("seed", cfg.seed, low=0)
     if set(cfg.splits) != {"train", "val"}:
-        raise ValueError(f"splits must hold exactly train and val, got {sorted(cfg.splits)}")
+        raise ConfigError(f"splits must hold exactly train and val, got {sorted(cfg.splits)}")
     (t0, n0), (v0, m0) = cfg.splits.train, cfg.splits.val
     if max(t0, v0) < min(t0 + n0, v0 + m0):
-        raise ValueError(f"splits.train {list(cfg.splits.train)} and splits.val {list(cfg.splits.val)} share worlds")
+        raise ConfigError(f"splits.train {list(cfg.splits.train)} and splits.val {list(cfg.splits.val)} share "
+                          "worlds")
     out = check_run_dir(hydra.utils.to_absolute_path(cfg.out_dir), overwrite=cfg.overwrite, what="out_dir")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)

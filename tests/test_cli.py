@@ -77,7 +77,8 @@ def test_no_pybullet_banner(argv):
 
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
-    res = subprocess.run([sys.executable, *argv], check=False, capture_output=True, text=True, cwd=root, env=env, timeout=120)
+    res = subprocess.run([sys.executable, *argv], check=False, capture_output=True, text=True, cwd=root, env=env,
+                         timeout=120)
     assert res.returncode == 0, res.stderr
     assert "build time" not in res.stdout + res.stderr
     assert res.stdout.strip()  # what the command prints still gets through

@@ -198,3 +198,77 @@ def test_interval_and_list_checks_name_the_parameter_and_what_is_allowed():
     for bad in ([], [0], [2.0], [True], 3):
         with pytest.raises(ValueError, match=r"hidden must be a non-empty list of ints >= 1, got"):
             V.check_int_list("hidden", bad, low=1)
+
+
+# ------------------------------------------------------------------ errors name the dotted key; recipes print one line
+def test_config_block_names_the_dotted_key():
+    q = V.qualify_message
+    assert q("mode must be one of 'static', got 'x'", "blend") == "blend.mode must be one of 'static', got 'x'"
+    cfg = {"perception": {"centerline": {"max_range_m": -1.0}}, "reward": {"w_trail": "x"}}
+    assert q("max_range_m must be > 0, got -1.0", "", cfg) == "perception.centerline.max_range_m must be > 0, got -1.0"
+    assert q("w_trail must be >= 0", "", cfg) == "reward.w_trail must be >= 0"
+    assert q("perception.fork must be a block", "", cfg) == "perception.fork must be a block"  # already dotted
+    assert q("something odd happened", "blend") == "blend: something odd happened"
+    assert q("ActionBlend.__init__() got an unexpected keyword argument 'mde'", "blend", {"mde": 1}) == (
+        "blend.mde is not an option there (ActionBlend.__init__() got an unexpected keyword argument 'mde')")
+
+
+def test_config_block_turns_value_errors_into_config_errors_and_leaves_other_type_errors():
+    expected = r"^blend\.lambda_static must be a finite number in \[0.0, 1.0\], got 2.0$"
+    with pytest.raises(V.ConfigError, match=expected), V.config_block("blend"):
+        V.check_probability("lambda_static", 2)
+    with pytest.raises(TypeError, match="^unsupported operand") as err, V.config_block("blend"):
+        _ = 1 + "a"
+    assert not isinstance(err.value, V.ConfigError)  # a bug keeps its own type and traceback
+
+
+def test_factories_name_the_key_the_user_typed():
+    from tr_forest import factories as F
+
+    with pytest.raises(V.ConfigError, match=r"^blend\.mode must be one of 'static', 'confidence', 'curvature', "
+                                            r"got 'sideways'$"):
+        F.make_blend({"mode": "sideways"})
+    with pytest.raises(V.ConfigError, match=r"^env\.max_episode_s must be a finite number > 0\.0, got -1"):
+        F.make_env({"map": "A", "max_episode_s": -1}, {"segmenter": "gt"})
+    with pytest.raises(V.ConfigError, match=r"^perception\.centerline\.max_range_m must be a finite number > 0\.0"):
+        F.make_env({"map": "A"}, {"segmenter": "gt", "centerline": {"max_range_m": -1.0}})
+    with pytest.raises(V.ConfigError, match=r"^perception\.hsv\.foo is not an option there \(HSVSegmenter"):
+        F.make_segmenter({"segmenter": "hsv", "hsv": {"foo": 1}})
+
+
+def test_exit_on_config_error_prints_one_line_and_exits_2(capsys, monkeypatch):
+    @V.exit_on_config_error
+    def main(value):
+        V.check_int("collector.total_frames", value, low=1)
+        return "ran"
+
+    assert main(5) == "ran" and main.__name__ == "main"
+    monkeypatch.delenv(V.TRACEBACK_ENV, raising=False)
+    with pytest.raises(SystemExit) as exit_info:
+        main(0)
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == "error: collector.total_frames must be an int >= 1, got 0\n"
+    monkeypatch.setenv(V.TRACEBACK_ENV, "1")
+    with pytest.raises(V.ConfigError):
+        main(0)
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("blend.mode=sideways", ("error: row pure_pursuit cannot be built: blend.mode must be one of 'static', "
+                             "'confidence', 'curvature', got 'sideways'")),
+    ("evaluate.episodes=0", "error: evaluate.episodes must be an int >= 1, got 0"),
+])
+def test_a_recipe_refuses_a_bad_override_in_one_line(override, message, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    env.pop(V.TRACEBACK_ENV, None)
+    cmd = [sys.executable, "recipes/evaluate.py", override, "evaluate.rows=[pure_pursuit]", "evaluate.maps=[A]",
+           "evaluate.episodes=1" if "episodes" not in override else "evaluate.workers=1",
+           f"evaluate.out_dir={tmp_path / 'eval'}", f"hydra.run.dir={tmp_path / 'hydra'}"]
+    res = subprocess.run(cmd, check=False, capture_output=True, text=True, cwd=ROOT, env=env, timeout=170)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines() == [message]
+    assert "Traceback" not in res.stdout and not (tmp_path / "eval").exists()

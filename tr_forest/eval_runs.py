@@ -25,6 +25,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tr_forest import factories as F
 from tr_forest.evaluation import EpisodeRecord, run_episode
+from tr_forest.validation import ConfigError
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,8 @@ def check_rows(row_configs: dict, map_name: str) -> None:
         for row in row_configs:
             try:
                 runner._build(row, map_name, world_seed=0)
+            except ConfigError as err:  # a refused config value: the recipe prints it as one line
+                raise ConfigError(f"row {row} cannot be built: {err}") from err
             except Exception as err:
                 raise RuntimeError(f"row {row} cannot be built: {err}") from err
     finally:

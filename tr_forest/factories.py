@@ -64,10 +64,15 @@ def make_segmenter(perception_cfg: Mapping):
     """``perception.segmenter``: "gt" (simulator oracle), "hsv" (colour thresholds), "maskrcnn" (trained model),
     "onnx" (an exported Mask R-CNN run with onnxruntime, ``recipes/export_policy.py``); the options of each sit
     under the block of the same name (``perception.hsv``, ``perception.maskrcnn``, ``perception.onnx``)."""
-    from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
-
     cfg = _plain(perception_cfg)
     name = cfg.get("segmenter", "gt")
+    with V.config_block(f"perception.{name}", cfg.get(name)):  # "perception.hsv.<key> must be ..."
+        return _make_segmenter(name, cfg)
+
+
+def _make_segmenter(name: str, cfg: dict):
+    from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
+
     if name == "gt":
         return GroundTruthSegmenter()
     if name == "hsv":
@@ -86,7 +91,7 @@ def make_segmenter(perception_cfg: Mapping):
         if "model" not in kw:
             raise ValueError("perception.onnx.model must name an exported segmenter (recipes/export_policy.py)")
         return OnnxMaskRCNNSegmenter(**kw)
-    raise ValueError(f"perception.segmenter must be 'gt', 'hsv', 'maskrcnn' or 'onnx', got {name!r}")
+    raise V.ConfigError(f"perception.segmenter must be 'gt', 'hsv', 'maskrcnn' or 'onnx', got {name!r}")
 
 
 def _optional_block(cfg: dict, name: str, default: dict | None) -> dict | None:
@@ -111,24 +116,30 @@ def make_perception(perception_cfg: Mapping, camera=None, reward_cfg: Mapping | 
     pcfg = _plain(perception_cfg)
     carry_over = _optional_block(pcfg, "carry_over", {})
     fork = _optional_block(pcfg, "fork", None)
-    return make_perception_chain(
-        make_segmenter(pcfg),
-        camera=camera,
-        centerline_kwargs=pcfg.get("centerline", {}),
-        carry_over=carry_over is not None,
-        carry_over_kwargs=carry_over,
-        fork=fork is not None,
-        fork_kwargs=fork,
-        features_kwargs=pcfg.get("features", {}),
-        reward_kwargs=_plain(reward_cfg),
-    )
+    segmenter = make_segmenter(pcfg)
+    reward = _plain(reward_cfg)
+    # a parameter named in an error is looked up in both blocks (perception.centerline.<key>, reward.<key>)
+    with V.config_block("", {"perception": pcfg, "reward": reward}):
+        return make_perception_chain(
+            segmenter,
+            camera=camera,
+            centerline_kwargs=pcfg.get("centerline", {}),
+            carry_over=carry_over is not None,
+            carry_over_kwargs=carry_over,
+            fork=fork is not None,
+            fork_kwargs=fork,
+            features_kwargs=pcfg.get("features", {}),
+            reward_kwargs=reward,
+        )
 
 
 def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
     """ForestTrailEnv + the perception chain of :func:`make_perception` + episode bookkeeping (InitTracker,
     StepCounter → ``step_count`` (no limit: the env truncates itself), RewardSum → ``episode_reward``)."""
     torch.set_num_threads(1)
-    base = ForestTrailEnv(**_plain(env_cfg))
+    env_kw = _plain(env_cfg)
+    with V.config_block("env", env_kw):  # errors name env.<key>, the key the user typed
+        base = ForestTrailEnv(**env_kw)
     chain = make_perception(perception_cfg, base.camera, reward_cfg)
     return TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum()))
 
@@ -141,9 +152,15 @@ def env_factory(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping |
 # ------------------------------------------------------------------------------------------------- policy
 def make_controller(controller_cfg: Mapping, env) -> TensorDictModule:
     """``controller.name``: "pure_pursuit" (paper) or "naive_waypoint" (the "without Pure Pursuit" ablation)."""
+    cfg = _plain(controller_cfg)
+    name = cfg.get("name", "pure_pursuit")
+    with V.config_block(f"controller.{name}", cfg.get(name)):  # "controller.pure_pursuit.<key> must be ..."
+        return _make_controller(cfg, env)
+
+
+def _make_controller(cfg: dict, env) -> TensorDictModule:
     from tr_forest.modules import NaiveWaypointController, PurePursuit
 
-    cfg = _plain(controller_cfg)
     name = cfg.get("name", "pure_pursuit")
     base = base_env(env)
     if name == "pure_pursuit":
@@ -153,7 +170,7 @@ def make_controller(controller_cfg: Mapping, env) -> TensorDictModule:
         return PurePursuit(**kw)
     if name == "naive_waypoint":
         return NaiveWaypointController(**cfg.get("naive_waypoint", {}))
-    raise ValueError(f"controller.name must be 'pure_pursuit' or 'naive_waypoint', got {name!r}")
+    raise V.ConfigError(f"controller.name must be 'pure_pursuit' or 'naive_waypoint', got {name!r}")
 
 
 def make_blend(blend_cfg: Mapping):
@@ -161,7 +178,9 @@ def make_blend(blend_cfg: Mapping):
     bounds, and the env itself clips or refuses the rest (``env.action_out_of_range``)."""
     from tr_forest.modules import ActionBlend
 
-    return ActionBlend(**_plain(blend_cfg))
+    cfg = _plain(blend_cfg)
+    with V.config_block("blend", cfg):  # "blend.mode must be ...", the key the user typed
+        return ActionBlend(**cfg)
 
 
 def policy_is_trained(cfg) -> bool:
@@ -182,6 +201,14 @@ def make_actor(cfg, env, controller=None):
     With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
     distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
     from ``make_controller`` then."""
+    name = cfg.policy.name
+    # errors name the block the user typed: network.<key> for SAC's actor, policy.<name>.<key> for the others
+    prefix, block = ("network", cfg.network) if name == "sac" else (f"policy.{name}", cfg.policy.get(name))
+    with V.config_block(prefix, _plain(block) if block is not None else None):
+        return _make_actor(cfg, env, controller)
+
+
+def _make_actor(cfg, env, controller):
     from tr_forest.modules import RuleBasedPolicy, make_sac_actor
 
     name = cfg.policy.name

@@ -1,24 +1,119 @@
 """Value checks shared by the constructors and the recipes: one place, one message format.
 
-Every check raises ``ValueError("<name> must be <what is allowed>, got <value>")`` and returns the value in its
-canonical type. Nothing is coerced silently: a bool is not a number, a string is not a list of seeds, a float is
-not an int (``1.7`` seeds nothing), NaN and infinity are refused unless allowed.
+Every check raises ``ConfigError("<name> must be <what is allowed>, got <value>")`` (a ``ValueError``) and
+returns the value in its canonical type. Nothing is coerced silently: a bool is not a number, a string is not a
+list of seeds, a float is not an int (``1.7`` seeds nothing), NaN and infinity are refused unless allowed.
 
     >>> check_int("frames_per_batch", 0, low=1)
     Traceback (most recent call last):
     ...
-    ValueError: frames_per_batch must be an int >= 1, got 0
+    tr_forest.validation.ConfigError: frames_per_batch must be an int >= 1, got 0
+
+Where a config block builds its part (``ActionBlend(**cfg.blend)``), :func:`config_block` makes the error name the
+dotted key the user typed (``blend.mode must be ...``, not ``mode must be ...``); :func:`exit_on_config_error`
+turns a ``ConfigError`` that reaches a recipe's ``main`` into one line on stderr (``error: <message>``) and exit
+status 2, instead of a traceback. ``TR_FOREST_TRACEBACK=1`` in the environment shows the traceback as well.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import numbers
-from collections.abc import Sequence
+import os
+import re
+import sys
+from collections.abc import Callable, Iterator, Mapping, Sequence
+
+CONFIG_ERROR_EXIT_CODE = 2  # what a recipe exits with on a refused config value (argparse's code for bad usage)
+TRACEBACK_ENV = "TR_FOREST_TRACEBACK"  # set to 1: exit_on_config_error shows the traceback too
 
 
-def _fail(name: str, allowed: str, value) -> ValueError:
-    return ValueError(f"{name} must be {allowed}, got {value!r}")
+class ConfigError(ValueError):
+    """A value refused by a check of this module, or by a part built from a config block (``config_block``).
+    A ``ValueError``, so code that catches ``ValueError`` keeps working."""
+
+
+def _fail(name: str, allowed: str, value) -> ConfigError:
+    return ConfigError(f"{name} must be {allowed}, got {value!r}")
+
+
+_LEADING_NAME = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*) (must|is|are|needs)\b")
+_UNKNOWN_KEYWORD = re.compile(r"got an unexpected keyword argument '(\w+)'")
+
+
+def _paths_to(cfg, name: str, path: tuple = ()) -> list[tuple]:
+    """The key paths of ``cfg`` (nested mappings) that end in ``name``."""
+    if not isinstance(cfg, Mapping):
+        return []
+    found = [(*path, name)] if name in cfg else []
+    for key, value in cfg.items():
+        if key != name:
+            found += _paths_to(value, name, (*path, key))
+    return found
+
+
+def qualify_message(message: str, prefix: str, cfg: Mapping | None = None) -> str:
+    """``message`` of an error raised by a part built from the config block at ``prefix`` (a dotted key, "" for
+    the root), with the parameter it names replaced by its dotted key: ``mode must be ...`` under ``blend``
+    becomes ``blend.mode must be ...``. When ``cfg`` (the block) is given and the name sits in one of its
+    sub-blocks, the sub-block is named too (``perception.centerline.max_range_m``). A name that already has a dot
+    is left as it is; a message that names no parameter gets ``<prefix>: `` in front."""
+    def key_of(name: str) -> str:
+        paths = _paths_to(cfg, name) if cfg is not None else []
+        parts = paths[0] if len(paths) == 1 else (name,)
+        return ".".join(filter(None, (prefix, *parts)))
+
+    m = _LEADING_NAME.match(message)
+    if m:
+        name = m.group(1)
+        return message if "." in name else key_of(name) + message[len(name):]
+    m = _UNKNOWN_KEYWORD.search(message)
+    if m:
+        return f"{key_of(m.group(1))} is not an option there ({message})"
+    return f"{prefix}: {message}" if prefix else message
+
+
+@contextlib.contextmanager
+def config_block(prefix: str, cfg: Mapping | None = None) -> Iterator[None]:
+    """Inside it, a ``ValueError`` (any: the part's own checks too) or an unknown keyword's ``TypeError`` comes out
+    as a ``ConfigError`` naming the dotted key (:func:`qualify_message`). Other ``TypeError``s pass unchanged:
+    they are bugs, not config values.
+
+        with config_block("blend", blend_cfg):
+            blend = ActionBlend(**blend_cfg)
+    """
+    try:
+        yield
+    except ValueError as err:
+        raise ConfigError(qualify_message(str(err), prefix, cfg)) from err
+    except TypeError as err:
+        if not _UNKNOWN_KEYWORD.search(str(err)):
+            raise
+        raise ConfigError(qualify_message(str(err), prefix, cfg)) from err
+
+
+def exit_on_config_error(main: Callable) -> Callable:
+    """Decorator for a recipe's ``main`` (beneath ``@hydra.main``, which would print the traceback itself): a
+    ``ConfigError`` prints ``error: <message>`` on stderr and exits with status ``CONFIG_ERROR_EXIT_CODE`` (2).
+    Other exceptions keep their traceback. ``TR_FOREST_TRACEBACK=1`` re-raises the ``ConfigError`` too.
+
+        @hydra.main(config_path="../configs", config_name="evaluate", version_base=None)
+        @exit_on_config_error
+        def main(cfg): ...
+    """
+    @functools.wraps(main)
+    def wrapper(*args, **kwargs):
+        try:
+            return main(*args, **kwargs)
+        except ConfigError as err:
+            if os.environ.get(TRACEBACK_ENV, "") not in ("", "0"):
+                raise
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(CONFIG_ERROR_EXIT_CODE)
+
+    return wrapper
 
 
 def _range_text(low, high, low_open: bool = False, high_open: bool = False) -> str:
