@@ -25,5 +25,7 @@ hydra:
     footer: |-
       Example: python recipes/eval_segmenter.py data.split=test
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/eval_segmenter/${segmenter.config}/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/eval_segmenter/${segmenter.config}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/eval_segmenter/multirun/${now:%Y-%m-%d_%H-%M-%S}

@@ -104,5 +104,7 @@ hydra:
         python recipes/evaluate.py evaluate.rows=[pure_pursuit,oracle] evaluate.maps=[A,B,C] evaluate.episodes=30
         python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/evaluate/multirun/${now:%Y-%m-%d_%H-%M-%S}

@@ -30,5 +30,7 @@ hydra:
     footer: |-
       Example: python recipes/export_policy.py export.out_dir=runs/export/mine && python runs/export/mine/drive_onnx.py
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/export_policy/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/export_policy/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/export_policy/multirun/${now:%Y-%m-%d_%H-%M-%S}

@@ -28,3 +28,7 @@ hydra:
     footer: |-
       Example: python recipes/make_dataset.py splits.train=[0,10]
       Hydra's own options: --hydra-help
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/make_dataset/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/make_dataset/multirun/${now:%Y-%m-%d_%H-%M-%S}

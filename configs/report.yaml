@@ -64,5 +64,7 @@ hydra:
         python recipes/report.py
         python recipes/report.py report.eval_dir=runs/main/eval report.out=runs/main/REPORT.md report.print=[table1]
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/report/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/report/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/report/multirun/${now:%Y-%m-%d_%H-%M-%S}

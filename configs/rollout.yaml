@@ -29,5 +29,7 @@ hydra:
         python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt
         python recipes/rollout.py blend.mode=static blend.lambda_static=0.0   # Pure Pursuit alone
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/rollout/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/rollout/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/rollout/multirun/${now:%Y-%m-%d_%H-%M-%S}

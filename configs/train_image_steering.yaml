@@ -42,5 +42,7 @@ hydra:
     footer: |-
       Example: python recipes/train_image_steering.py splits.train=[0,10] train.epochs=2 out_dir=runs/image_steering/small
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/train_image_steering/${now:%Y-%m-%d_%H-%M-%S}
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/train_image_steering/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/train_image_steering/multirun/${now:%Y-%m-%d_%H-%M-%S}

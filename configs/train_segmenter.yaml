@@ -35,5 +35,7 @@ hydra:
     footer: |-
       Example: python recipes/train_segmenter.py segmenter=realtime resume=true
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/train_segmenter/${segmenter.config}/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/train_segmenter/${segmenter.config}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/train_segmenter/multirun/${now:%Y-%m-%d_%H-%M-%S}

@@ -109,3 +109,43 @@ def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_
     for name in ("trunk", "bush", "rock", "log", "root"):
         assert face(colour[name]) == viz.MAP_COLOURS[name], name
     assert face(colour["route"]) == "#7a5a32" and colour["route"].get_linestyle() == "--"
+
+
+# configs/train_sac.yaml gets the same hydra.run.dir / hydra.sweep.dir lines in its own change
+HYDRA_DIR_CONFIGS = ["rollout", "make_dataset", "train_segmenter", "eval_segmenter", "evaluate", "report",
+                     "export_policy", "train_image_steering"]
+
+
+@pytest.mark.parametrize("recipe", HYDRA_DIR_CONFIGS)
+def test_hydra_writes_under_runs_not_outputs(recipe):
+    from pathlib import Path
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    assert sorted(p.stem for p in root.glob("configs/*.yaml")) == sorted([*HYDRA_DIR_CONFIGS, "train_sac"])
+    hydra = yaml.safe_load((root / f"configs/{recipe}.yaml").read_text())["hydra"]
+    run_dir = hydra["run"]["dir"]
+    assert run_dir.startswith(f"runs/hydra/{recipe}/") and run_dir.endswith("${now:%Y-%m-%d_%H-%M-%S}")
+    assert hydra["sweep"]["dir"] == f"runs/hydra/{recipe}/multirun/${{now:%Y-%m-%d_%H-%M-%S}}"
+
+
+def test_a_recipe_run_leaves_no_outputs_tree(tmp_path):
+    """report.py with no row files stops at once; Hydra has made its folder by then."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    work = tmp_path / "checkout"
+    shutil.copytree(root / "configs", work / "configs")
+    shutil.copytree(root / "recipes", work / "recipes")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    res = subprocess.run([sys.executable, "recipes/report.py", f"report.eval_dir={tmp_path / 'none'}"], check=False,
+                         capture_output=True, text=True, cwd=work, env=env, timeout=120)
+    assert res.returncode != 0 and "holds no row files" in res.stderr
+    assert not (work / "outputs").exists()
+    (run_dir,) = (work / "runs/hydra/report").iterdir()
+    assert (run_dir / ".hydra/config.yaml").is_file()
