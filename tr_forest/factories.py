@@ -32,14 +32,31 @@ from tr_forest.modules import actor_runs_controller
 from tr_forest.seeding import rng_states, set_rng_states  # noqa: F401 (the recipes' one import)
 
 
+def config_dir() -> Path:
+    """The folder of the recipes' configs: the package's own ``tr_forest.configs`` (what a wheel installs, and an
+    editable install maps to ``configs/``), else the checkout's ``configs/`` beside the package (a plain
+    checkout on ``PYTHONPATH``, or an editable install made before the configs were package data)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("tr_forest.configs")
+    candidates = [Path(p) for p in (spec.submodule_search_locations or [])] if spec is not None else []
+    candidates.append(Path(__file__).resolve().parent.parent / "configs")
+    for folder in candidates:
+        if (folder / "train_sac.yaml").is_file():
+            return folder.resolve()
+    raise FileNotFoundError(f"no recipe configs (train_sac.yaml) in {[str(c) for c in candidates]}: reinstall "
+                            "tr-forest (pip install .), whose wheel holds them as tr_forest/configs")
+
+
 def compose_config(name: str = "train_sac", overrides: list[str] | tuple = ()):
-    """The ``DictConfig`` of a recipe config of ``configs/`` as the recipe sees it (Hydra defaults list included, e.g. the segmenter
-    preset its Mask R-CNN thresholds interpolate from), with dotlist ``overrides``: for scripts and tests that
-    are not Hydra apps. A plain ``OmegaConf.load`` of the yaml misses the defaults list."""
+    """The ``DictConfig`` of a recipe config (``configs/<name>.yaml``, installed as ``tr_forest/configs``:
+    :func:`config_dir`) as the recipe sees it (Hydra defaults list included, e.g. the segmenter preset its Mask
+    R-CNN thresholds interpolate from), with dotlist ``overrides``: for scripts and tests that are not Hydra
+    apps. A plain ``OmegaConf.load`` of the yaml misses the defaults list."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    configs = str(Path(__file__).resolve().parent.parent / "configs")
+    configs = str(config_dir())
     if GlobalHydra.instance().is_initialized():  # inside a Hydra app or another compose: leave it alone
         return compose(name, overrides=list(overrides))
     with initialize_config_dir(config_dir=configs, version_base=None):
