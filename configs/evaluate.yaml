@@ -102,7 +102,7 @@ hydra:
     footer: |-
       Examples:
         python recipes/evaluate.py evaluate.rows=[pure_pursuit,oracle] evaluate.maps=[A,B,C] evaluate.episodes=30
-        python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>
+        python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>/<time>
       Hydra's own options: --hydra-help
   run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
     dir: runs/hydra/evaluate/${now:%Y-%m-%d_%H-%M-%S}

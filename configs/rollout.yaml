@@ -26,7 +26,7 @@ hydra:
       configs/train_sac.yaml (the rest).
     footer: |-
       Examples:
-        python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt
+        python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/<time>/actor.pt
         python recipes/rollout.py blend.mode=static blend.lambda_static=0.0   # Pure Pursuit alone
       Hydra's own options: --hydra-help
   run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree

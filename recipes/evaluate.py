@@ -3,7 +3,7 @@ worlds of every map, episodes in parallel over spawned workers.
 
     python recipes/evaluate.py                                              # every row, Maps A-C, 30 episodes
     python recipes/evaluate.py evaluate.rows=[pure_pursuit,oracle] evaluate.maps=[A,B,C] evaluate.episodes=30
-    python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>
+    python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>/<time>
 
 A row is a name in ``row_specs`` of ``configs/evaluate.yaml``: train_sac.yaml overrides, and optionally a
 checkpoint whose run's ``config.yaml`` gives the policy blocks (``tr_forest.trained_policy``, as rollout.py).

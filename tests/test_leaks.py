@@ -73,13 +73,13 @@ def test_1000_resets_across_worlds_grow_rss_by_under_30_mib():
 
 
 def test_meshes_go_through_shared_files_and_a_rebuilt_sim_frees_them():
-    from tr_forest.envs.maps import get_map_spec
     from tr_forest.envs.assets import MeshFiles
+    from tr_forest.envs.maps import get_map_spec
     from tr_forest.envs.sim import ForestSim
     from tr_forest.envs.world import generate_world
 
-    tri = dict(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], indices=[0, 1, 2], uvs=[[0, 0], [1, 0], [0, 1]],
-               normals=[[0, 0, 1]] * 3)
+    tri = {"vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "indices": [0, 1, 2], "uvs": [[0, 0], [1, 0], [0, 1]],
+           "normals": [[0, 0, 1]] * 3}
     assert MeshFiles.path(**tri) == MeshFiles.path(**tri)  # identical meshes share one file
     with pytest.raises(ValueError, match="mesh arrays disagree"):
         MeshFiles.path(**{**tri, "indices": [0, 1, 3]})
@@ -95,3 +95,50 @@ def test_meshes_go_through_shared_files_and_a_rebuilt_sim_frees_them():
     for _ in range(4):
         cycle()
     assert (rss_mib() - before) / 4 < 1.5  # 5.4 MiB per cycle while meshes were passed in memory
+
+
+def test_bounded_pool_evicts_least_recently_used_shapes_and_keeps_worlds_identical():
+    """pool_max_bodies only caches: a world built after evictions senses exactly what a fresh env senses."""
+    from test_determinism import assert_identical, episode
+
+    env = ForestTrailEnv(map="B", map_seeds=[11], max_episode_s=1.5)
+    scene = env.sim.scene
+    scene.pool_max_bodies = 60  # far below one world's bodies: every build evicts everything stale
+    episode(env, 7, steps=1)
+    for seed in (12, 13):
+        env.set_map_seeds([seed])
+        episode(env, 7, steps=1)
+        in_use = sum(scene._in_use.values())
+        assert scene.pooled_bodies == max(60, in_use)  # the current world's bodies always stay
+        assert p.getNumBodies(physicsClientId=env.sim.client) == scene.pooled_bodies + 1  # + the robot
+    assert scene.evicted_bodies > 0
+    env.set_map_seeds([11])
+    after_evictions = episode(env, 7, steps=12)
+    env.close()
+    fresh = ForestTrailEnv(map="B", map_seeds=[11], max_episode_s=1.5)
+    fresh.sim.scene.pool_max_bodies = None
+    assert_identical(after_evictions, episode(fresh, 7, steps=12))
+    fresh.close()
+
+
+def test_pool_eviction_order_is_least_recently_used():
+    from tr_forest.envs.scene import Scene
+
+    with pytest.raises(ValueError, match=r"^pool_max_bodies must be an int >= 1, got 0$"):
+        Scene(0, pool_max_bodies=0)
+    env = ForestTrailEnv(map="A", map_seeds=[1], max_episode_s=1.0)
+    scene = env.sim.scene
+    scene.pool_max_bodies = None
+    for seed in (1, 2, 3):
+        env.set_map_seeds([seed])
+        env.reset()
+    used_now = {k for k, n in scene._in_use.items() if n}
+    last = dict(scene._last_used)
+    stale = sorted((k for k in scene._pool if k not in used_now), key=lambda k: last[k])
+    oldest, newest = [k for k in stale if last[k] == 1], [k for k in stale if last[k] == 2]
+    assert oldest and newest
+    n_oldest = sum(len(scene._pool[k]) for k in oldest)
+    scene._evict(scene.pooled_bodies - n_oldest)  # exactly the shapes last used by world 1
+    assert not set(oldest) & set(scene._pool) and set(newest) <= set(scene._pool)
+    assert used_now <= set(scene._pool)
+    env.close()

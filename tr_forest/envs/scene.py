@@ -18,6 +18,9 @@ from tr_forest.envs.lighting import LightingLayer
 from tr_forest.envs.world import TRAIL_STEP_M, Trail, World, terrain_half_extent_m
 
 PIECE_LENGTH_M = 0.3  # chord length of one trail-surface piece
+# Default bound of the body pool (Scene.pool_max_bodies): a Map B world uses 300-450 bodies, so 1000 keeps the
+# shapes of the last few worlds; benchmarks/memory.py measures RSS with and without it.
+POOL_MAX_BODIES = 1000
 TRAIL_LAYER_M = 0.0005  # height step between overlapping flat pieces (trail, dirt patches), so none tie in depth
 
 
@@ -31,10 +34,24 @@ class Scene:
 
     After ``build``: ``world``, ``trail_ids`` (bodies of the trail surface, for the trail mask), ``obstacle_ids``
     (bodies that count as collisions), ``light`` (pybullet's light arguments for the camera) and ``lighting``
-    (the frame-space `LightingLayer`)."""
+    (the frame-space `LightingLayer`).
 
-    def __init__(self, client: int, lighting_effects: bool = True):
-        self._p = dict(physicsClientId=client)
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``client`` | - | - | the pybullet client id. |
+    | ``lighting_effects`` | True | - | the frame-space lighting layer (`LightingLayer(enabled=...)`). |
+    | ``pool_max_bodies`` | 1000 (``POOL_MAX_BODIES``) | bodies | most pooled bodies (in use and parked) kept after a build; beyond it the shapes used least recently go first (``p.removeBody``), never one the current world uses. None: no bound. The pool only caches: a world is bit-identical whatever was evicted. What it saves: the note above ``_acquire``. |
+    """
+
+    def __init__(self, client: int, lighting_effects: bool = True, pool_max_bodies: int | None = POOL_MAX_BODIES):
+        from tr_forest import validation as V
+
+        self.pool_max_bodies = None if pool_max_bodies is None else V.check_int("pool_max_bodies",
+                                                                                 pool_max_bodies, low=1)
+        self._builds = 0  # worlds built so far: the clock of the least-recently-used eviction
+        self._last_used: dict[tuple, int] = {}
+        self.evicted_bodies = 0  # bodies removed by the bound so far
+        self._p = {"physicsClientId": client}
         self.textures = TextureLibrary(client)
         self.lighting = LightingLayer(enabled=lighting_effects)
         self._shape_cache: dict[tuple, int] = {}
@@ -44,8 +61,8 @@ class Scene:
         self.obstacle_ids: set[int] = set()
         self.trail_ids: np.ndarray = np.zeros(0, dtype=np.int64)
         self.world: World | None = None
-        self.light = dict(lightDirection=[1, 1, 2], lightColor=[1, 1, 1], lightAmbientCoeff=0.5,
-                          lightDiffuseCoeff=0.5, lightSpecularCoeff=0.05, shadow=0)
+        self.light = {"lightDirection": [1, 1, 2], "lightColor": [1, 1, 1], "lightAmbientCoeff": 0.5,
+                      "lightDiffuseCoeff": 0.5, "lightSpecularCoeff": 0.05, "shadow": 0}
 
     # ----------------------------------------------------------------------------------------------- shapes
     def _cached(self, key: tuple, make):
@@ -77,9 +94,13 @@ class Scene:
     # when bodies were created and removed per world). So bodies are pooled by shape: a new world re-poses and
     # re-tints the bodies it needs, and parks the rest far below the ground (out of the camera's far plane), each
     # on its own spot so the broadphase sees no overlapping pairs. Sizes are quantised (`_q`) so a bounded set of
-    # shapes serves every world. The pool holds, per shape, the most bodies any one world needed, so it still
-    # grows slowly with the number of worlds seen; benchmarks/soak.py and tests/test_leaks.py measure it
-    # (numbers in artifacts/soak/README.md).
+    # shapes serves every world. Unbounded, the pool holds per shape the most bodies any one world needed, so it
+    # grows with the worlds seen: a Map B worker +171 MiB over its first 100 worlds and still +0.2 MiB per world
+    # after. `pool_max_bodies` bounds it: after each build the shapes used least recently are removed
+    # (p.removeBody frees the body and the renderer's instance, not the shape, which stays cached here for the
+    # next world that needs it). With the default 1000 the same worker grows +121 MiB and is flat after about 30
+    # worlds (the 16 ground meshes of Map B's terrain variants are most of what stays). benchmarks/memory.py
+    # measures it; benchmarks/soak.py and tests/test_leaks.py watch it.
     @staticmethod
     def _park_position(k: int) -> tuple[float, float, float]:
         return (5000.0 + 25.0 * (k % 200), 5000.0 + 25.0 * (k // 200), -500.0)
@@ -97,6 +118,7 @@ class Scene:
             pool.append(body)
         p.resetBasePositionAndOrientation(body, position, orientation, **self._p)
         self._in_use[key] = n + 1
+        self._last_used[key] = self._builds
         self._active.append(body)
         if obstacle:
             self.obstacle_ids.add(body)
@@ -111,6 +133,7 @@ class Scene:
         for k, body in enumerate(self._active):
             p.resetBasePositionAndOrientation(body, self._park_position(k), (0, 0, 0, 1), **self._p)
         self._active, self._in_use, self.obstacle_ids = [], {}, set()
+        self._builds += 1
         self.world = world
         rng = np.random.default_rng([world.seed, 7])
         pal = world.palette
@@ -129,12 +152,45 @@ class Scene:
         self._build_low_branches(world, pal["bark"], rng)
         self._build_dirt_patches(world, rng)
         self.lighting.build_world(world)
+        if self.pool_max_bodies is not None:
+            self._evict(self.pool_max_bodies)
+
+    @property
+    def pooled_bodies(self) -> int:
+        """Bodies in the pool: the current world's and the parked ones."""
+        return sum(len(bodies) for bodies in self._pool.values())
+
+    def _evict(self, max_bodies: int) -> None:
+        """Remove parked bodies until at most ``max_bodies`` are pooled: first every body of the shapes used
+        least recently (oldest build first; ties in the order the shapes were first made), then the spare
+        bodies of shapes the current world uses fewer of than the pool holds. The current world's bodies stay,
+        so the bound can be exceeded by one world's own bodies."""
+        total = self.pooled_bodies
+        if total <= max_bodies:
+            return
+        stale = sorted((k for k in self._pool if self._in_use.get(k, 0) == 0), key=lambda k: self._last_used[k])
+        for key in stale:
+            if total <= max_bodies:
+                break
+            for body in self._pool.pop(key):
+                p.removeBody(body, **self._p)
+                total -= 1
+                self.evicted_bodies += 1
+            del self._last_used[key]
+        for key in sorted(self._pool, key=lambda k: self._last_used[k]):
+            if total <= max_bodies:
+                break
+            pool, used = self._pool[key], self._in_use.get(key, 0)
+            while len(pool) > used and total > max_bodies:
+                p.removeBody(pool.pop(), **self._p)
+                total -= 1
+                self.evicted_bodies += 1
 
     def _tint(self, body: int, rgb, texture: int | None, rng, jitter: float = 0.08) -> None:
         h, s, v = colorsys.rgb_to_hsv(*np.clip(rgb, 0, 1))
         rgb = colorsys.hsv_to_rgb((h + rng.uniform(-0.02, 0.02)) % 1.0, np.clip(s + rng.uniform(-jitter, jitter), 0, 1),
                                   np.clip(v * rng.uniform(1 - jitter, 1 + jitter), 0, 1))
-        kw = dict(rgbaColor=[*rgb, 1.0])
+        kw = {"rgbaColor": [*rgb, 1.0]}
         if texture is not None:
             kw["textureUniqueId"] = texture
         p.changeVisualShape(body, -1, **kw, **self._p)
@@ -155,12 +211,15 @@ class Scene:
             idx = np.stack([a, a + 1, a + nx, a + 1, a + nx + 1, a + nx], 1).ravel()
             uvs = verts[:, :2] / 3.0  # texture tile every 3 m
             mesh = MeshFiles.path(verts, idx, uvs, self._grid_normals(world, verts))
-            vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, **self._p)
+            # shapes cached like every other: a ground body evicted from the pool (pool_max_bodies) and built
+            # again reuses them instead of loading the mesh a second time
+            vis = self._cached(("ground_vis", *key), lambda: p.createVisualShape(p.GEOM_MESH, fileName=mesh,
+                                                                                 **self._p))
             if world.terrain.amplitude > 0:
-                col = p.createCollisionShape(p.GEOM_MESH, fileName=mesh, flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
-                                             **self._p)
+                col = self._cached(("ground_col", *key), lambda: p.createCollisionShape(
+                    p.GEOM_MESH, fileName=mesh, flags=p.GEOM_FORCE_CONCAVE_TRIMESH, **self._p))
             else:
-                col = p.createCollisionShape(p.GEOM_PLANE, **self._p)
+                col = self._cached(("ground_col", *key), lambda: p.createCollisionShape(p.GEOM_PLANE, **self._p))
             body = p.createMultiBody(0, col, vis, basePosition=pos, baseOrientation=orn, **self._p)
             p.changeDynamics(body, -1, lateralFriction=1.0, **self._p)
             return body
@@ -195,7 +254,7 @@ class Scene:
         """The trail surface as overlapping flat pieces (visual only), the source of ``trail_mask_gt``. Each piece
         is a rectangle along one 0.3 m chord, lengthened so consecutive pieces overlap and leave no gap at bends,
         and tilted to the terrain's local slope. ``layer`` is the trail's index in ``world.trails``."""
-        stride = max(1, int(round(PIECE_LENGTH_M / TRAIL_STEP_M)))
+        stride = max(1, round(PIECE_LENGTH_M / TRAIL_STEP_M))
         pts, widths = trail.points, trail.widths
         lift = 0.02 if world.terrain.amplitude == 0 else 0.05
         tex = self.trail_texture
@@ -338,12 +397,12 @@ class Scene:
         elev = rng.uniform(np.deg2rad(25), np.deg2rad(75))
         azim = rng.uniform(0, 2 * np.pi)
         warm = rng.uniform(-0.2, 0.2)  # colour cast: morning warm to overcast cool
-        self.light = dict(
-            lightDirection=[np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)],
-            lightColor=[1.0, 1.0 - abs(warm) * 0.5, 1.0 - warm],
-            lightAmbientCoeff=rng.uniform(0.25, 0.75), lightDiffuseCoeff=rng.uniform(0.2, 0.8),
-            lightSpecularCoeff=rng.uniform(0.0, 0.08), shadow=int(rng.random() < shadow_probability),
-        )
+        self.light = {
+            "lightDirection": [np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)],
+            "lightColor": [1.0, 1.0 - abs(warm) * 0.5, 1.0 - warm],
+            "lightAmbientCoeff": rng.uniform(0.25, 0.75), "lightDiffuseCoeff": rng.uniform(0.2, 0.8),
+            "lightSpecularCoeff": rng.uniform(0.0, 0.08), "shadow": int(rng.random() < shadow_probability),
+        }
         self.lighting.build_episode(self.world, rng, np.asarray(self.light["lightDirection"]))
 
 
