@@ -19,7 +19,7 @@ def python_blocks(path: Path, slow: bool) -> list[str]:
     return blocks
 
 
-def run_blocks(path: Path, blocks: list[str], monkeypatch, tmp_path) -> None:
+def run_blocks(path: Path, blocks: list[str], monkeypatch, tmp_path) -> dict:
     monkeypatch.chdir(tmp_path)  # snippets that write files write them here
     namespace = {"__name__": "__snippet__"}
     for i, code in enumerate(blocks):
@@ -27,6 +27,7 @@ def run_blocks(path: Path, blocks: list[str], monkeypatch, tmp_path) -> None:
             exec(compile(code, f"{path.name} block {i}", "exec"), namespace)  # noqa: S102 (our own docs)
         except Exception as err:
             raise AssertionError(f"{path.name}, python block {i} failed:\n{code}") from err
+    return namespace
 
 
 @pytest.mark.parametrize("name", ["README.md", "docs/EXTENDING.md"])
@@ -34,7 +35,24 @@ def test_snippets_run(name, monkeypatch, tmp_path):
     path = ROOT / name
     blocks = python_blocks(path, slow=False)
     assert blocks, f"no python blocks in {name}"
-    run_blocks(path, blocks, monkeypatch, tmp_path)
+    namespace = run_blocks(path, blocks, monkeypatch, tmp_path)
+    if name == "docs/EXTENDING.md":  # Pure Pursuit alone as a policy: it reaches the goal of world 100000
+        (record,) = namespace["records"]
+        assert record.status == "goal" and record.success and record.collisions == 0
+        assert namespace["summary"]["success_rate"] == 1.0
+
+
+def test_readme_lists_every_recipe_and_cli_command():
+    text = (ROOT / "README.md").read_text()
+    pieces = next(line for line in text.splitlines() if line.startswith("| recipes |"))
+    for recipe in sorted(p.stem for p in (ROOT / "recipes").glob("*.py")):
+        assert f"`{recipe}`" in pieces, recipe
+        assert f"recipes/{recipe}.py" in text, recipe
+    from tr_forest.cli import build_parser
+
+    for command in ("preview", "drive", "difficulty"):
+        assert f"tr-forest {command} --" in text, command
+    assert build_parser().parse_args(["drive", "--map", "A", "--seed", "3", "--episodes", "2"]).episodes == 2
 
 
 @pytest.mark.slow

@@ -9,8 +9,8 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install 'tr-forest[export]')")
-pytest.importorskip("onnxscript", reason="onnxscript is not installed (pip install 'tr-forest[export]')")
+pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install -e '.[dev]' or '.[export]')")
+pytest.importorskip("onnxscript", reason="onnxscript is not installed (pip install -e '.[dev]' or '.[export]')")
 
 from tr_forest import factories as F
 from tr_forest.export import (
