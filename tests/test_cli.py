@@ -50,3 +50,102 @@ def test_recipe_help_header_points_to_the_commented_config(recipe):
     cfg = OmegaConf.load(root / f"configs/{recipe}.yaml")
     header = cfg.hydra.help.header
     assert header.startswith(f"recipes/{recipe}.py:") and "configs/" in header and cfg.hydra.help.footer
+
+
+def test_difficulty_prints_three_decimals(capsys):
+    import json
+
+    assert main(["difficulty", "--map", "B", "--first", "0", "--count", "3"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["map"] == "B" and out["seeds"] == [0, 2]
+    values = [v for stats in out["metrics"].values() for v in stats.values()]
+    assert len(values) == 5 * len(out["metrics"]) and len(values) >= 35
+    for v in values:
+        assert v == round(v, 3), v  # no 16-digit floats
+    assert any(v != round(v) for v in values)  # rounded, not truncated to integers
+
+
+@pytest.mark.parametrize("argv", [["-m", "tr_forest.cli", "--help"],
+                                  ["-m", "tr_forest.cli", "difficulty", "--map", "A", "--count", "1"],
+                                  ["-c", "import tr_forest.envs.robot, tr_forest.envs.scene, pybullet; print('ok')"]])
+def test_no_pybullet_banner(argv):
+    """pybullet prints "pybullet build time: ..." at import; the package imports it with the banner silenced."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    res = subprocess.run([sys.executable, *argv], check=False, capture_output=True, text=True, cwd=root, env=env,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "build time" not in res.stdout + res.stderr
+    assert res.stdout.strip()  # what the command prints still gets through
+    assert res.stderr == ""
+
+
+def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_path):
+    import matplotlib.colors as mcolors
+    import torch
+
+    from tr_forest import viz
+    from tr_forest.envs import ForestTrailEnv
+
+    torch.set_num_threads(1)
+    figures = []
+    monkeypatch.setattr(viz, "save_figure", lambda fig, path, **kw: figures.append(fig))
+    monkeypatch.setattr(viz.plt, "close", lambda fig=None: None)
+    env = ForestTrailEnv(map="B", map_seeds=3, start_noise=False)
+    env.set_seed(3)
+    viz.preview_figure(env, env.reset(), str(tmp_path / "p.png"))
+    env.close()
+    (legend,) = [leg for ax in figures[0].axes if (leg := ax.get_legend()) is not None]
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert labels == ["start", "goal", "trail", "side trail", "route", "trunk", "bush", "rock", "log", "root"]
+    colour = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles)}
+    face = lambda h: mcolors.to_hex(h.get_facecolor() if hasattr(h, "get_facecolor") else h.get_color())
+    assert face(colour["trail"]) == "#c8a173" and face(colour["side trail"]) == "#d9b98f"
+    for name in ("trunk", "bush", "rock", "log", "root"):
+        assert face(colour[name]) == viz.MAP_COLOURS[name], name
+    assert face(colour["route"]) == "#7a5a32" and colour["route"].get_linestyle() == "--"
+
+
+# configs/train_sac.yaml gets the same hydra.run.dir / hydra.sweep.dir lines in its own change
+HYDRA_DIR_CONFIGS = ["rollout", "make_dataset", "train_segmenter", "eval_segmenter", "evaluate", "report",
+                     "export_policy", "train_image_steering"]
+
+
+@pytest.mark.parametrize("recipe", HYDRA_DIR_CONFIGS)
+def test_hydra_writes_under_runs_not_outputs(recipe):
+    from pathlib import Path
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    assert sorted(p.stem for p in root.glob("configs/*.yaml")) == sorted([*HYDRA_DIR_CONFIGS, "train_sac"])
+    hydra = yaml.safe_load((root / f"configs/{recipe}.yaml").read_text())["hydra"]
+    run_dir = hydra["run"]["dir"]
+    assert run_dir.startswith(f"runs/hydra/{recipe}/") and run_dir.endswith("${now:%Y-%m-%d_%H-%M-%S}")
+    assert hydra["sweep"]["dir"] == f"runs/hydra/{recipe}/multirun/${{now:%Y-%m-%d_%H-%M-%S}}"
+
+
+def test_a_recipe_run_leaves_no_outputs_tree(tmp_path):
+    """report.py with no row files stops at once; Hydra has made its folder by then."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    work = tmp_path / "checkout"
+    shutil.copytree(root / "configs", work / "configs")
+    shutil.copytree(root / "recipes", work / "recipes")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    res = subprocess.run([sys.executable, "recipes/report.py", f"report.eval_dir={tmp_path / 'none'}"], check=False,
+                         capture_output=True, text=True, cwd=work, env=env, timeout=120)
+    assert res.returncode != 0 and "holds no row files" in res.stderr
+    assert not (work / "outputs").exists()
+    (run_dir,) = (work / "runs/hydra/report").iterdir()
+    assert (run_dir / ".hydra/config.yaml").is_file()
