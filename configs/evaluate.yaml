@@ -70,6 +70,18 @@ row_specs:
     checkpoint: null
     config_from: ${evaluate.full_system_dir}/config.yaml
     overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=maskrcnn]
+  pp_defaults:
+    doc: >-
+      Pure Pursuit alone with the recipes' defaults (the 3-beam LiDAR, obstacle avoidance, the fork rule, the
+      trail memory) on the committed Mask R-CNN: no SAC, nothing learned but the segmenter
+    checkpoint: null
+    config_from: null
+    overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=maskrcnn]
+  pp_defaults_gt:
+    doc: "The pp_defaults row on ground-truth segmentation: what perfect trail masks give the same controller"
+    checkpoint: null
+    config_from: null
+    overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=gt]
   sac_alone:
     doc: >-
       SAC alone (lambda = 1): the full system's own trained policy, reused (not retrained), with a static

@@ -1,4 +1,4 @@
-# python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt [env.map=B ...]
+# python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/<time>/actor.pt [env.map=B ...]
 # Everything of train_sac.yaml applies (env, perception, controller, blend, policy); this file adds what to run.
 #   Pure Pursuit alone: python recipes/rollout.py blend.mode=static blend.lambda_static=0.0 (no checkpoint needed)
 defaults:

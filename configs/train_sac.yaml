@@ -298,5 +298,7 @@ hydra:
         python recipes/train_sac.py checkpoint.resume=true checkpoint.dir=runs/sac/<exp_name>/<time>   # continue that run
         python recipes/train_sac.py +preset=smoke checkpoint.dir=runs/smoke   # ~2-minute end-to-end check
       Hydra's own options: --hydra-help
-  run:
-    dir: outputs/train_sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}  # Hydra's own output folder (the run's config and log)
+  run:       # Hydra's own output folder (the composed config and the log), in the runs/ tree
+    dir: runs/hydra/train_sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:     # the same for --multirun
+    dir: runs/hydra/train_sac/multirun/${now:%Y-%m-%d_%H-%M-%S}

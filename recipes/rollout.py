@@ -1,6 +1,6 @@
 """Run a trained policy (or Pure Pursuit alone, or the rule-based stand-in) for N episodes on held-out worlds.
 
-    python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/actor.pt
+    python recipes/rollout.py rollout.checkpoint=runs/sac/<exp>/<time>/actor.pt
     python recipes/rollout.py blend.mode=static blend.lambda_static=0.0 env.map=C          # Pure Pursuit alone
     python recipes/rollout.py policy.name=rule_based                      # the "without SAC" stand-in
 
@@ -24,8 +24,9 @@ from tr_forest import validation as V
 from tr_forest.contact_figures import contact_figure
 from tr_forest.evaluation import evaluate, records_to_json
 from tr_forest.io import check_run_dir, dumps_json, prepare_run_dir, save_json
-from tr_forest.media import episode_video, log_image, log_video
+from tr_forest.media import episode_video, log_image, log_video, require_video_support
 from tr_forest.trained_policy import POLICY_BLOCKS, build_policy, with_training_config
+from tr_forest.validation import exit_on_config_error
 from tr_forest.viz import trajectory_figure
 
 
@@ -55,8 +56,10 @@ def validate_rollout_config(cfg) -> None:
 
 
 @hydra.main(config_path="../configs", config_name="rollout", version_base=None)
+@exit_on_config_error
 def main(cfg: DictConfig) -> None:
     validate_rollout_config(cfg)
+    require_video_support(cfg.rollout.video_episodes > 0, "rollout.video_episodes", wandb=cfg.logger.backend == "wandb")
     out = check_run_dir(hydra.utils.to_absolute_path(cfg.rollout.out_dir), overwrite=cfg.rollout.get("overwrite", False),
                         what="rollout.out_dir")
     torch.set_num_threads(cfg.threads)

@@ -40,11 +40,13 @@ from tr_forest.curves import frames_to_success_rate, plot_training_curve
 from tr_forest.envs import base_env
 from tr_forest.evaluation import evaluate
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
-from tr_forest.media import episode_video, log_image, log_video
+from tr_forest.media import episode_video, log_image, log_video, require_video_support
 from tr_forest.modules.sac import load_replay_buffer_state, replay_buffer_state
+from tr_forest.validation import exit_on_config_error
 
 
 @hydra.main(config_path="../configs", config_name="train_sac", version_base=None)
+@exit_on_config_error
 def main(cfg: DictConfig) -> None:
     # ---- checks: nothing is built or written before the config and the run directory pass
     resume = V.check_bool("checkpoint.resume", cfg.checkpoint.resume)
@@ -53,6 +55,7 @@ def main(cfg: DictConfig) -> None:
         cfg, resume_notes = C.resume_config(
             OmegaConf.merge(cfg, {"checkpoint": {"dir": str(ckpt_dir)}}), HydraConfig.get().overrides.task)
     F.validate_run_config(cfg)
+    require_video_support(cfg.logger.video, "logger.video", wandb=cfg.logger.backend == "wandb")
     overwrite = cfg.checkpoint.overwrite
     ckpt_dir = check_run_dir(hydra.utils.to_absolute_path(cfg.checkpoint.dir), resume, overwrite)
     notes = []  # recorded in history.json

@@ -111,9 +111,8 @@ def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_
     assert face(colour["route"]) == "#7a5a32" and colour["route"].get_linestyle() == "--"
 
 
-# configs/train_sac.yaml gets the same hydra.run.dir / hydra.sweep.dir lines in its own change
 HYDRA_DIR_CONFIGS = ["rollout", "make_dataset", "train_segmenter", "eval_segmenter", "evaluate", "report",
-                     "export_policy", "train_image_steering"]
+                     "export_policy", "train_image_steering", "train_sac"]
 
 
 @pytest.mark.parametrize("recipe", HYDRA_DIR_CONFIGS)
@@ -123,7 +122,7 @@ def test_hydra_writes_under_runs_not_outputs(recipe):
     import yaml
 
     root = Path(__file__).resolve().parents[1]
-    assert sorted(p.stem for p in root.glob("configs/*.yaml")) == sorted([*HYDRA_DIR_CONFIGS, "train_sac"])
+    assert sorted(p.stem for p in root.glob("configs/*.yaml")) == sorted(HYDRA_DIR_CONFIGS)
     hydra = yaml.safe_load((root / f"configs/{recipe}.yaml").read_text())["hydra"]
     run_dir = hydra["run"]["dir"]
     assert run_dir.startswith(f"runs/hydra/{recipe}/") and run_dir.endswith("${now:%Y-%m-%d_%H-%M-%S}")
