@@ -90,15 +90,15 @@ def _pp_numbers(pp_kw: dict, batch: int, repeats: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=150)
-    parser.add_argument("--map", default="B")
+    parser.add_argument("--steps", type=int, default=150, help="env steps per LiDAR configuration")
+    parser.add_argument("--map", default="B", help="map family of the env steps")
     args = parser.parse_args()
     torch.set_num_threads(1)
     cfg = OmegaConf.load(CONFIG)
     recipe_env = {k: OmegaConf.to_container(cfg.env)[k] for k in ("lidar_beams_deg", "lidar_ground_clearance_m")}
     recipe_pp = {k: v for k, v in OmegaConf.to_container(cfg.controller.pure_pursuit).items()
-                 if k.startswith("avoid") or k == "use_obstacle_avoidance"}
-    class_pp = {"use_obstacle_avoidance": True}
+                 if k.startswith("avoid") or k == "use_obstacle_avoidance"} | {"invalid_behavior": "creep"}
+    class_pp = {"use_obstacle_avoidance": True, "invalid_behavior": "creep"}
     result = {
         "benchmark": "obstacle_stack_speed", "map": args.map, "steps": args.steps,
         "recipe_env": recipe_env, "recipe_avoidance": recipe_pp,

@@ -238,4 +238,6 @@ def test_the_wandb_run_id_is_kept_across_a_resume(tmp_path, monkeypatch):
         ids.append(logger.experiment.id)
         logger.experiment.finish()
     assert ids == [run_id, run_id]
-    assert np.all([p.name.endswith(run_id) for p in (tmp_path / "logs/wandb").glob("offline-run-*")])
+    runs = sorted(p.name for p in (tmp_path / "logs/wandb").glob("offline-run-*"))
+    # both offline folders carry the id (under load wandb may also leave a folder of a run that failed to start)
+    assert sum(name.endswith(run_id) for name in runs) == 2, runs
