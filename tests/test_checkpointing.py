@@ -204,6 +204,9 @@ def test_episodes_are_recorded_at_the_frame_they_end():
 
 # ------------------------------------------------------------------------------------------------ Ctrl-C, wandb
 def test_the_first_ctrl_c_asks_for_a_stop_the_second_quits(capsys):
+    # a process started in the background (nohup, CI runners) may begin with SIGINT ignored: the test installs
+    # Python's own handler first and checks that the context restores whatever was there
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
     with C.StopOnInterrupt(" in runs/x/last.pt") as stop:
         os.kill(os.getpid(), signal.SIGINT)
         assert stop.requested
@@ -211,6 +214,7 @@ def test_the_first_ctrl_c_asks_for_a_stop_the_second_quits(capsys):
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    signal.signal(signal.SIGINT, before)
 
 
 def test_the_resume_command_names_the_run_relative_to_the_working_directory(tmp_path):

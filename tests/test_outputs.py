@@ -40,6 +40,22 @@ def test_overlay_frame_draws_mask_centerline_lookahead_and_text(episode):
     assert framed.shape[1] == full.shape[1] + 200
 
 
+def test_overlay_dot_is_the_point_pure_pursuit_steered_at(episode):
+    """With avoidance the steered point is off the centerline: the dot follows ``pp_goal_point``."""
+    from tr_forest.viz import overlay_frame
+
+    env, _, td = episode
+    frame = td[5].clone()
+    columns = []
+    for y in (0.4, -0.4):  # 1.5 m ahead, 0.4 m left / right of the robot
+        frame["pp_goal_point"] = torch.tensor([1.5, y])
+        img = overlay_frame(frame, env.base_env.camera, scale=2).astype(int)
+        dot = (img[..., 0] > 240) & (img[..., 1] > 40) & (img[..., 1] < 80) & (img[..., 2] < 20)  # (255, 60, 0)
+        assert dot.sum() > 10
+        columns.append(np.nonzero(dot)[1].mean())
+    assert columns[0] < columns[1] - 20  # left of the robot is left in the image
+
+
 @pytest.mark.parametrize("map_name", ["A", "B", "C"])
 def test_top_down_keeps_the_map_aspect_ratio(map_name):
     from tr_forest.envs import generate_world, get_map_spec

@@ -283,13 +283,17 @@ def overlay_frame(td, camera, top_down: TopDownRenderer | None = None, path=None
         if uv is not None:
             cv2.polylines(cam, [uv], False, (0, 255, 255), 2, cv2.LINE_AA)
         look = _get(td, "pp_lookahead_m")
-        if look is not None:
-            import torch
+        steered = _get(td, "pp_goal_point")  # the point Pure Pursuit steered at (on the avoidance-shifted path)
+        if steered is not None or look is not None:
+            if steered is not None:
+                g = np.asarray(steered, dtype=np.float64).reshape(1, 2)
+            else:  # rollouts from before PurePursuit wrote pp_goal_point: the point on the unshifted centerline
+                import torch
 
-            from tr_forest.modules.pure_pursuit import lookahead_point
+                from tr_forest.modules.pure_pursuit import lookahead_point
 
-            g = lookahead_point(torch.as_tensor(cl, dtype=torch.float32),
-                                torch.as_tensor(look, dtype=torch.float32).reshape(1)).numpy()
+                g = lookahead_point(torch.as_tensor(cl, dtype=torch.float32),
+                                    torch.as_tensor(look, dtype=torch.float32).reshape(1)).numpy()
             uv = _project_polyline(camera, g, scale)
             if uv is not None:
                 cv2.circle(cam, tuple(uv[0]), 5, (255, 60, 0), -1, cv2.LINE_AA)
