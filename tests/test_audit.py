@@ -78,3 +78,22 @@ def test_env_records_the_contact_with_a_test_obstacle_on_the_trail():
 ])
 def test_failure_class(status, success, contacts, expected):
     assert failure_class(status, success, contacts, steps=200, control_dt_s=0.1) == expected
+
+
+def test_path_gap_measures_the_shifted_path_one_step_before_the_contact():
+    from tensordict import TensorDict
+
+    from tr_forest.evaluation import contact_path_gap
+
+    xs = torch.linspace(0.0, 3.0, 13)
+    td = TensorDict({
+        "centerline": torch.stack([xs, torch.zeros(13)], -1).expand(3, 13, 2).clone(),
+        "centerline_valid": torch.ones(3, 1, dtype=torch.bool),
+        "privileged": {"pose": torch.zeros(3, 3)},
+    }, batch_size=[3])
+    rock = Obstacle("trail_rock", (1.0, 0.5), (1.0, 0.5), 0.1, 0.2)
+    assert contact_path_gap(td, 2, rock) == pytest.approx(0.4, abs=1e-6)
+    td["pp_avoid_shift"] = torch.tensor([[0.0], [0.3], [0.0]])  # row 1: the step before the onset at step 2
+    assert contact_path_gap(td, 2, rock) == pytest.approx(0.1, abs=1e-6)
+    td["centerline_valid"][1] = False
+    assert contact_path_gap(td, 2, rock) is None

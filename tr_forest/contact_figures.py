@@ -11,28 +11,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tr_forest.evaluation import EpisodeRecord
+from tr_forest.evaluation import EpisodeRecord, planned_path_world
 from tr_forest.io import save_figure
 from tr_forest.viz import draw_map, mask_overlay
 
 CROP_HALF_M = 3.0  # half the side of the top-down crop around the contact
-
-
-def _planned_path_world(td, k: int) -> np.ndarray | None:
-    """The centerline (shifted by ``pp_avoid_shift`` where present) of rollout row ``k``, in the world frame."""
-    if "centerline" not in td.keys():
-        return None
-    path = td["centerline"][k].double().numpy()
-    path = path[np.isfinite(path).all(-1)]
-    if len(path) < 2:
-        return None
-    if "pp_avoid_shift" in td.keys():
-        d = np.diff(path, axis=0)
-        n = np.stack([-d[:, 1], d[:, 0]], -1) / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
-        path = path + float(td["pp_avoid_shift"][k].reshape(-1)[0]) * np.concatenate([n, n[-1:]])
-    x, y, yaw = td["privileged", "pose"][k].double().tolist()
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.stack([x + c * path[:, 0] - s * path[:, 1], y + s * path[:, 0] + c * path[:, 1]], -1)
 
 
 def contact_figure(world, record: EpisodeRecord, td, path: str, frames_before: int = 3) -> bool:
@@ -47,7 +30,7 @@ def contact_figure(world, record: EpisodeRecord, td, path: str, frames_before: i
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.2))
     ax = axes[0]
     draw_map(ax, world, [record.trajectory])
-    planned = _planned_path_world(td, k_plan)
+    planned = planned_path_world(td, k_plan)
     if planned is not None:
         ax.plot(planned[:, 0], planned[:, 1], "-", color="#1f77ff", lw=1.5, zorder=6, label="path followed")
     ox, oy = contact["obstacle_xy"]

@@ -80,13 +80,9 @@ ROBOT_HALF_WIDTH_M = 0.28  # over the wheels (tr_forest.envs.robot: wheel offset
 PATH_CHECK_RANGE_M = 2.0  # how much of the planned path the check looks at
 
 
-def contact_path_gap(td: TensorDictBase, step: int, obstacle) -> float | None:
-    """Distance (m) between ``obstacle``'s footprint and the path the controller followed one step before the
-    contact onset ``step``: the centerline, moved sideways by Pure Pursuit's ``pp_avoid_shift`` where the
-    rollout has it, over its first ``PATH_CHECK_RANGE_M`` of arc. Below ``ROBOT_HALF_WIDTH_M`` the plan itself
-    went through the obstacle; above it the robot touched it while off its plan (cutting a corner, sliding).
-    None when that step had no valid centerline."""
-    k = step - 1  # the rollout's row k holds the observation the action of step k + 1 was chosen from
+def planned_path_world(td: TensorDictBase, k: int) -> np.ndarray | None:
+    """The path the controller followed at rollout row ``k``, in the world frame [P, 2]: the centerline, moved
+    sideways by Pure Pursuit's ``pp_avoid_shift`` where the rollout has it. None without a valid centerline."""
     if k < 0 or k >= td.shape[-1] or "centerline" not in td.keys():
         return None
     if "centerline_valid" in td.keys() and not bool(td["centerline_valid"][k].all()):
@@ -98,13 +94,24 @@ def contact_path_gap(td: TensorDictBase, step: int, obstacle) -> float | None:
     if "pp_avoid_shift" in td.keys():
         d = np.diff(path, axis=0)
         normals = np.stack([-d[:, 1], d[:, 0]], -1) / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
-        normals = np.concatenate([normals, normals[-1:]])
-        path = path + float(td["pp_avoid_shift"][k].reshape(-1)[0]) * normals
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=-1))])
-    path = path[arc <= PATH_CHECK_RANGE_M]
+        path = path + float(td["pp_avoid_shift"][k].reshape(-1)[0]) * np.concatenate([normals, normals[-1:]])
     x, y, yaw = td["privileged", "pose"][k].double().tolist()
     c, s_ = np.cos(yaw), np.sin(yaw)
-    world = np.stack([x + c * path[:, 0] - s_ * path[:, 1], y + s_ * path[:, 0] + c * path[:, 1]], -1)
+    return np.stack([x + c * path[:, 0] - s_ * path[:, 1], y + s_ * path[:, 0] + c * path[:, 1]], -1)
+
+
+def contact_path_gap(td: TensorDictBase, step: int, obstacle) -> float | None:
+    """Distance (m) between ``obstacle``'s footprint and the path the controller followed one step before the
+    contact onset ``step`` (``planned_path_world``) over its first ``PATH_CHECK_RANGE_M`` of arc. Below
+    ``ROBOT_HALF_WIDTH_M`` the plan itself went through the obstacle; above it the robot touched it while off
+    its plan (cutting a corner, the rear swinging round in a turn). None when that step had no valid centerline."""
+    world = planned_path_world(td, step - 1)  # row k holds the observation the action of step k + 1 came from
+    if world is None:
+        return None
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(world, axis=0), axis=-1))])
+    world = world[arc <= PATH_CHECK_RANGE_M]
+    if len(world) < 2:
+        return None
     dense = np.concatenate([np.linspace(a, b, 8, endpoint=False) for a, b in zip(world[:-1], world[1:])] + [world[-1:]])
     return float(max(0.0, obstacle.distance(dense).min()))
 
