@@ -243,5 +243,5 @@ def test_the_wandb_run_id_is_kept_across_a_resume(tmp_path, monkeypatch):
         logger.experiment.finish()
     assert ids == [run_id, run_id]
     runs = sorted(p.name for p in (tmp_path / "logs/wandb").glob("offline-run-*"))
-    # both offline folders carry the id (under load wandb may also leave a folder of a run that failed to start)
-    assert sum(name.endswith(run_id) for name in runs) == 2, runs
+    # both offline folders carry the id (a second one within the same second gets a "-1" suffix)
+    assert sum(run_id in name for name in runs) == 2, runs

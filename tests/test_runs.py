@@ -77,9 +77,8 @@ def test_train_refuses_bad_config_before_building_or_writing_anything(tmp_path):
     (ckpt / "history.json").write_text("{}")
     proc = recipe("train_sac.py", f"checkpoint.dir={ckpt}", "collector.total_frames=abc",
                   f"hydra.run.dir={tmp_path / 'h'}", "logger.backend=")
-    assert proc.returncode != 0
-    assert "collector.total_frames must be an int >= 1, got 'abc'" in proc.stderr, proc.stderr[-2000:]
-    assert "validate_run_config" in proc.stderr  # the first thing main() does: no env built
+    assert proc.returncode == 2  # validation.CONFIG_ERROR_EXIT_CODE: refused before anything was built
+    assert proc.stderr.strip() == "error: collector.total_frames must be an int >= 1, got 'abc'", proc.stderr[-2000:]
     assert [p.name for p in ckpt.iterdir()] == ["history.json"] and (ckpt / "history.json").read_text() == "{}"
 
 
