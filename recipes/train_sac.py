@@ -53,7 +53,8 @@ def main(cfg: DictConfig) -> None:
     if resume:  # the run's own config.yaml, with the command line's changes to what may change mid-run
         ckpt_dir = check_run_dir(hydra.utils.to_absolute_path(cfg.checkpoint.dir), resume)
         cfg, resume_notes = C.resume_config(
-            OmegaConf.merge(cfg, {"checkpoint": {"dir": str(ckpt_dir)}}), HydraConfig.get().overrides.task)
+            OmegaConf.merge(cfg, {"checkpoint": {"dir": str(ckpt_dir)}}), HydraConfig.get().overrides.task,
+            F.compose_config("train_sac", []))
     F.validate_run_config(cfg)
     require_video_support(cfg.logger.video, "logger.video", wandb=cfg.logger.backend == "wandb")
     overwrite = cfg.checkpoint.overwrite

@@ -144,20 +144,20 @@ def test_resume_config_reads_the_runs_config_yaml_and_never_writes_it(tmp_path):
     before = (run / "config.yaml").read_text()
     # the command line of a resume: only the run directory, total frames and the logger
     overrides = ["checkpoint.resume=true", f"checkpoint.dir={run}", "collector.total_frames=4000", "logger.backend=csv"]
-    cfg, notes = C.resume_config(compose_config("train_sac", overrides), overrides)
+    cfg, notes = C.resume_config(compose_config("train_sac", overrides), overrides, compose_config("train_sac", []))
     assert cfg.replay_buffer.size == 5000 and cfg.collector.total_frames == 4000 and cfg.logger.backend == "csv"
     assert cfg.checkpoint.resume is True
     assert notes == [("resumed with command-line changes: collector.total_frames 2000 -> 4000, "
                       "logger.backend 'wandb' -> 'csv'")]
     bad = [*overrides, "replay_buffer.size=1000000", "optim.lr=0.001"]
     with pytest.raises(ValueError, match=r"replay_buffer.size: 5000 \(config.yaml\) -> 1000000 \(command line\)"):
-        C.resume_config(compose_config("train_sac", bad), bad)
+        C.resume_config(compose_config("train_sac", bad), bad, compose_config("train_sac", []))
     smoke = [*overrides, "+preset=smoke"]  # a config group: every key it sets counts as set on the command line
     with pytest.raises(ValueError, match=r"  optim.batch_size: 128 \(config.yaml\) -> 32 \(command line\)"):
-        C.resume_config(compose_config("train_sac", smoke), smoke)
+        C.resume_config(compose_config("train_sac", smoke), smoke, compose_config("train_sac", []))
     assert (run / "config.yaml").read_text() == before
     with pytest.raises(FileNotFoundError, match=r"has no config.yaml: a resumed run continues with the config"):
-        C.resume_config(compose_config("train_sac", [f"checkpoint.dir={tmp_path}"]), [])
+        C.resume_config(compose_config("train_sac", [f"checkpoint.dir={tmp_path}"]), [], compose_config("train_sac", []))
 
 
 # ------------------------------------------------------------------------------------------------ frame counts

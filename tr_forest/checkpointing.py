@@ -105,15 +105,14 @@ def _override_keys(overrides: Iterable[str]) -> list[str]:
     return keys
 
 
-def resume_config(cfg: DictConfig, overrides: Iterable[str], config_name: str = "train_sac") -> tuple[DictConfig, list]:
+def resume_config(cfg: DictConfig, overrides: Iterable[str], defaults: DictConfig) -> tuple[DictConfig, list]:
     """The config of a resumed run (``cfg.checkpoint.resume`` true): ``<cfg.checkpoint.dir>/config.yaml``, with
     what the command line ``overrides`` (Hydra's ``overrides.task``) change of the resumable keys; ``notes`` say
     what changed, for history.json. The keys the command line touched are those it names and those where ``cfg``
-    differs from the recipe's defaults (a config group such as ``+preset=smoke`` sets many). A touched key that
+    differs from the recipe's ``defaults`` (its config composed with no override; a config group such as
+    ``+preset=smoke`` sets many). A touched key that
     differs from the run's config and may not change raises ValueError (:func:`resumed_config`). ``config.yaml``
     itself is never written."""
-    from tr_forest.factories import compose_config
-
     run_dir = Path(os.path.abspath(cfg.checkpoint.dir))
     config_file = run_dir / "config.yaml"
     if not config_file.is_file():
@@ -121,7 +120,7 @@ def resume_config(cfg: DictConfig, overrides: Iterable[str], config_name: str = 
                                 "continues with the config its run saved there")
     saved = OmegaConf.to_container(OmegaConf.load(config_file), resolve=True)
     requested = OmegaConf.to_container(cfg, resolve=True)
-    defaults = OmegaConf.to_container(compose_config(config_name, []), resolve=True)
+    defaults = OmegaConf.to_container(defaults, resolve=True)
     req_flat, def_flat = _flatten(requested), _flatten(defaults)
     touched = set(_override_keys(overrides)) | {k for k in req_flat if req_flat[k] != def_flat.get(k, _MISSING)}
     config, changes, added = resumed_config(saved, requested, touched)

@@ -4,6 +4,9 @@
 exact trail mask), trees, bushes, rocks, logs, roots, low branches and dirt patches. `Scene.set_lighting` draws
 the episode's sun and the lighting layer. Shapes are cached per client and bodies pooled across worlds, so a new
 world costs re-posing, not creating (see the note above `Scene._acquire`).
+
+One module because the builders, the body pool and the obstacle table share one client's bodies and their ids:
+each builder poses pooled bodies and records what each obstacle body is (`Scene.obstacles`).
 """
 
 from __future__ import annotations

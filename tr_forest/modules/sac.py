@@ -1,5 +1,8 @@
 """Soft Actor-Critic for tr-forest: actor, critics, loss, optimiser, replay buffer and one update step.
 
+One module because the whole algorithm should read in one sitting (CleanRL's rule): the networks, the loss keys,
+the replay buffer and its checkpoint state are one contract.
+
 The paper's SAC (Section "Network architectures and parameters"): one stochastic actor and two Q-networks,
 each three fully connected layers of 256 ReLU units; automatic entropy tuning; gamma 0.99; a replay buffer of
 1M transitions; mini-batches of 128; Adam with lr 3e-4. Every default below is one of those numbers, or
