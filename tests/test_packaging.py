@@ -54,7 +54,10 @@ def test_package_list_holds_every_subpackage_and_the_configs():
 
     setuptools_cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     found = sorted(find_packages(str(ROOT), include=["tr_forest*"]))
-    assert sorted(setuptools_cfg["packages"]) == sorted([*found, "tr_forest.configs", "tr_forest.configs.segmenter"])
+    config_groups = sorted(p.name for p in (ROOT / "configs").iterdir() if p.is_dir())
+    configs = ["tr_forest.configs", *(f"tr_forest.configs.{g}" for g in config_groups)]
+    assert sorted(setuptools_cfg["packages"]) == sorted([*found, *configs])
+    assert all(setuptools_cfg["package-data"].get(c) == ["*.yaml"] for c in configs)
     assert setuptools_cfg["package-dir"] == {"tr_forest.configs": "configs"}
 
 
