@@ -159,7 +159,7 @@ logger:
   eval_episodes: 6
   video: true
 checkpoint:
-  dir: /work/main/runs/full_system/run
+  dir: runs/full_system/run
   every_frames: 5000
   resume: true
   overwrite: false

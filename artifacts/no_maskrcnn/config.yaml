@@ -184,7 +184,7 @@ logger:
   eval_episodes: 6
   video: true
 checkpoint:
-  dir: /work/main/runs/no_maskrcnn/run
+  dir: runs/no_maskrcnn/run
   every_frames: 5000
   resume: false
   overwrite: false
