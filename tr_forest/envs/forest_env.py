@@ -344,8 +344,7 @@ class ForestTrailEnv(EnvBase):
                 except RuntimeError:
                     tensordict.set("action", clipped.to(action.device))
         v_cmd, w_cmd = a
-        _, rot, lin, _ = self.sim.base_state()
-        speed_before = float(lin @ rot[:, 0])
+        speed_before = self._speed_mps  # the last observation's: nothing moved since
         self.sim.step(v_cmd, w_cmd)
         self._step_count += 1
         measured = self._update_odometry()
@@ -413,6 +412,7 @@ class ForestTrailEnv(EnvBase):
         roll = float(np.arctan2(rot[2, 1], rot[2, 2]))
         pitch = float(-np.arcsin(np.clip(rot[2, 0], -1, 1)))
         status = STATUS_RUNNING if episode_start else self._status(goal_dist, float(rot[2, 2]), edge)
+        speed = self._speed_mps = float(lin @ rot[:, 0])
         lidar = self.sim.lidar(self._rng)
         camera_seen = None
         if fresh:
@@ -438,7 +438,7 @@ class ForestTrailEnv(EnvBase):
                     "heading_error": f(_wrap(yaw - psi)),
                     "on_trail": b(edge <= 0.0),
                     "trail_half_width": f(world.route.widths[i] / 2),
-                    "speed": f(float(lin @ rot[:, 0])),
+                    "speed": f(speed),
                     "collision": b(new_contacts > 0),
                     "collision_count": torch.tensor([self._collision_count], dtype=torch.int64),
                     "goal_distance": f(goal_dist),
