@@ -166,6 +166,7 @@ controller:
     avoid_behind_m: 0.5   # m behind the robot's centre a return still counts: the shift holds until the chassis is past
     avoid_best_effort: true  # no clear shift: the widest squeeze, not straight on into a log
     avoid_speed_mps: 0.5  # v cap while the path is blocked: tracks the shifted path closely
+    use_arc_check: true   # the command's own arc swept with the robot's footprint against the LiDAR returns
     invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
     creep_speed_mps: 0.2  # v of the creep behaviours
     goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s

@@ -414,3 +414,53 @@ def test_the_wrong_way_turn_around_takes_the_arm_seen_but_not_driven(angle_deg):
     assert len(at_goal), "the goal was not reached"
     assert len([t for t in flagged if t < at_goal[0]]) == 1  # one turn-around, not a back and forth
     assert off_trail_m(poses[: at_goal[0]], (stem, straight_on, arm)) < 0.8
+
+
+def test_no_dead_end_vote_while_the_robot_is_tilted():
+    """Climbing to a crest the trail in view ends at the crest, with no trail where the flat-ground probe looks:
+    a frame with roll or pitch over ``dead_end_max_tilt_rad`` (0.05 rad) casts no vote. The same trail end seen
+    level is a dead end on the fourth frame; tilted 0.08 rad (4.6°, a Map B climb) never; 0.04 rad still is."""
+    from tr_forest.fork_decider import ForkDecider
+
+    def first_flag(tilt, frames=12, **kw):
+        dec = ForkDecider(None, **kw)
+        for t in range(frames):
+            o = dec.step(straight(2.0)[None], np.array([True]), True, True, np.array([8.0, 0.0]), np.zeros(3),
+                         tilt_rad=tilt(t))
+            if o["dead_end"]:
+                return t
+        return None
+
+    assert first_flag(lambda t: 0.0) == 3
+    assert first_flag(lambda t: 0.04) == 3
+    assert first_flag(lambda t: 0.08) is None
+    assert first_flag(lambda t: 0.08, dead_end_max_tilt_rad=0.1) == 3
+    assert first_flag(lambda t: 0.08 if t < 5 else 0.0) == 8  # level again: four level frames make the vote
+    with pytest.raises(ValueError, match="dead_end_max_tilt_rad"):
+        ForkDecider(None, dead_end_max_tilt_rad=0.0)
+
+
+def test_fork_choice_reads_the_imu_tilt():
+    """Through the transform: the IMU's roll (index 0) or pitch (index 1) gates the vote; its yaw rate does not."""
+    import torch
+    from tensordict import TensorDict
+
+    from tr_forest.transforms import ForkChoice
+
+    def flagged(imu):
+        t = ForkChoice(None)
+        line = torch.as_tensor(straight(2.0), dtype=torch.float32)
+        branches = torch.zeros(3, 20, 2)
+        branches[0] = line
+        hit = False
+        for _ in range(8):
+            td = TensorDict({"centerline_branches": branches, "centerline_branches_valid": torch.tensor([True, False, False]),
+                             "centerline_valid": torch.tensor([True]), "centerline": line.clone(),
+                             "odom": torch.zeros(3), "goal_rel": torch.tensor([8.0, 0.0]),
+                             "imu": torch.tensor(imu, dtype=torch.float32)}, [])
+            hit = hit or bool(t._call(td)["fork_dead_end"].item())
+        return hit
+
+    assert flagged([0.0, 0.0, 0.5])
+    assert not flagged([0.0, -0.1, 0.0])
+    assert not flagged([0.1, 0.0, 0.0])

@@ -37,9 +37,10 @@ def test_runs_from_before_avoidance_and_the_smoothing_default_keep_what_they_ran
 def test_runs_from_before_the_map_b_avoidance_keys_drive_with_the_class_defaults(tmp_path):
     cfg = F.compose_config("rollout", [])
     pp = cfg.controller.pure_pursuit
-    assert (pp.avoid_behind_m, pp.avoid_best_effort, pp.avoid_speed_mps) == (0.5, True, 0.5)  # today's
+    assert (pp.avoid_behind_m, pp.avoid_best_effort, pp.avoid_speed_mps, pp.use_arc_check) == (0.5, True, 0.5, True)
     old = _write(tmp_path, {"segmenter": "gt", "carry_over": {"smoothing_gain": 0.1}, "fork": {}},
                  {"use_obstacle_avoidance": True, "avoid_range_m": 1.5})
     merged = with_training_config(cfg, old).controller.pure_pursuit
     assert (merged.avoid_behind_m, merged.avoid_best_effort, merged.avoid_speed_mps) == (0.3, False, None)
+    assert merged.use_arc_check is False
     assert merged.avoid_range_m == 1.5

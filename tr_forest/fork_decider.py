@@ -31,7 +31,11 @@ Per env, each step:
    to a side), and the end lies well inside the camera image (not at its border, where a trail merely leaves the
    view in a bend), and the ground ``dead_end_probe_m`` to that + 0.6 m beyond the end is in view and not trail
    in ``trail_mask`` (at a junction seen poorly the region goes on): on ``dead_end_frames`` of the last
-   ``dead_end_window`` fresh frames. A vote, not a run of consecutive frames: approaching a real trail end the check
+   ``dead_end_window`` fresh frames, each taken with the robot level (IMU roll and pitch within
+   ``dead_end_max_tilt_rad``). The probe projects the image onto the robot's own ground plane; tilted on a slope,
+   that plane is not the ground ahead, and a climb towards a crest hides the trail beyond it: the trail in view ends
+   at the crest with no trail where the probe looks. On Map B (no forks, no dead ends) every false turn-back of the
+   held-out worlds 500000-500099 came so, at 4-13° nose up. A vote, not a run of consecutive frames: approaching a real trail end the check
    passes and fails from frame to frame (a Map C episode with Mask R-CNN masks, world 200024: on 12 of the 21
    fresh frames before the end, never more than 3 in a row until the robot was 0.8 m from it), and the robot
    drove off the end of the side trail into the trees before four in a row came.
@@ -187,6 +191,7 @@ class ForkDecider:
         dead_end_window: int = 6,
         dead_end_border_px: float = 12.0,
         dead_end_probe_m: float = 0.8,
+        dead_end_max_tilt_rad: float = 0.05,
         fork_reached_m: float = 0.6,
         stitch_m: float = 0.4,
         max_turn_back_steps: int = 300,
@@ -215,6 +220,8 @@ class ForkDecider:
         self.max_align_steps = int(V.check_int("max_align_steps", max_align_steps, low=0))
         self.extension_m = float(V.check_float("extension_m", extension_m, 0))
         self.dead_end_probe_m = float(V.check_float("dead_end_probe_m", dead_end_probe_m, 0))
+        self.dead_end_max_tilt_rad = float(V.check_float("dead_end_max_tilt_rad", dead_end_max_tilt_rad, 0,
+                                                         np.pi / 2, low_open=True))
         dead_end_window = V.check_int("dead_end_window", dead_end_window, low=1)
         if dead_end_window < dead_end_frames:
             raise ValueError(f"dead_end_window must be >= dead_end_frames ({dead_end_frames}), got {dead_end_window}")
@@ -501,8 +508,9 @@ class ForkDecider:
 
     # -------------------------------------------------------------- step
     def step(self, branches: np.ndarray, valid: np.ndarray, centerline_valid: bool, fresh: bool,
-             goal_rel: np.ndarray, odom: np.ndarray, mask: np.ndarray | None = None) -> dict:
-        """One control step. ``branches`` (N, K, 2) robot frame, ``valid`` (N,). Returns the outputs as a dict."""
+             goal_rel: np.ndarray, odom: np.ndarray, mask: np.ndarray | None = None, tilt_rad: float = 0.0) -> dict:
+        """One control step. ``branches`` (N, K, 2) robot frame, ``valid`` (N,); ``tilt_rad`` the larger of the
+        IMU's absolute roll and pitch (0: level, or no IMU). Returns the outputs as a dict."""
         st = self.state
         k = branches.shape[1]
         self._record_track(odom)
@@ -645,8 +653,8 @@ class ForkDecider:
         goal_far_from_end = float(_polyline_distance(goal_rel[None].astype(np.float64), line)[0]) > \
             self.dead_end_goal_margin_m
         ends_short = (end_range < min(self.dead_end_range_m, self.max_range_m - 0.5)
-                      and goal_far_from_end and self._end_inside_image(end)
-                      and self._nothing_beyond(line, mask))
+                      and goal_far_from_end and tilt_rad <= self.dead_end_max_tilt_rad
+                      and self._end_inside_image(end) and self._nothing_beyond(line, mask))
         if fresh:
             st.dead_votes = [*st.dead_votes, ends_short][-self.dead_end_window :]
         if not ends_short or sum(st.dead_votes) < self.dead_end_frames:

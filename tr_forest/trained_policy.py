@@ -54,7 +54,8 @@ def _upgrade_old_keys(trained: DictConfig) -> None:
         pure_pursuit.use_obstacle_avoidance = False  # runs from before the key existed: no avoidance
     if pure_pursuit is not None:
         # runs from before these avoidance keys existed drove with the class defaults (today's config sets others)
-        for key, ran_with in (("avoid_behind_m", 0.3), ("avoid_best_effort", False), ("avoid_speed_mps", None)):
+        for key, ran_with in (("avoid_behind_m", 0.3), ("avoid_best_effort", False), ("avoid_speed_mps", None),
+                              ("use_arc_check", False)):
             if key not in pure_pursuit:
                 pure_pursuit[key] = ran_with
 

@@ -19,6 +19,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from tr_forest.modules.arc_check import FOOTPRINT_HALF_LENGTH_M, FOOTPRINT_HALF_WIDTH_M, safe_command
+
 INVALID_BEHAVIORS = ("stop", "creep", "creep_to_goal", "rotate_to_goal")
 _EPS = 1e-6
 
@@ -206,6 +208,11 @@ class PurePursuit(TensorDictModuleBase):
     | ``avoid_behind_m`` | 0.3 | m | returns count from this far behind the robot's centre (x > -avoid_behind_m): the shift holds until the obstacle is past the chassis' rear (0.25 m) by the difference, so the robot does not turn back into it. |
     | ``avoid_best_effort`` | False | - | when no tried shift clears every return, take the one whose nearest return is farthest from the path (the widest squeeze) instead of the unshifted path. |
     | ``avoid_speed_mps`` | None | m/s | while the unshifted path is blocked, v is capped at this (closer tracking of the shifted path, a softer touch when it fails); None: no cap. |
+    | ``use_arc_check`` | False | - | DWA-style check of the final command against the LiDAR returns (``tr_forest.modules.arc_check``): the robot's footprint (0.27 m half length, 0.28 m half width, plus ``arc_margin_m``) is swept along the arc (v, omega) drives for ``arc_check_m``; if a return lies inside, the curvature nearest the commanded one whose arc is clear (of ``arc_curvature_samples`` in +-``arc_max_curvature``) is driven at ``arc_evade_speed_mps``, or, with none clear, the commanded arc at that speed. It checks where the robot will be, where obstacle avoidance checks the path: on rugged ground the robot slides off its path and cuts inside bends, and its rear corner swings out as it steers back. Rotations in place are not checked. Reads ``lidar``. |
+    | ``arc_check_m`` | 0.6 | m | arc length checked: about 0.75 s at cruise speed, the time a 2 rad/s turn needs to change the heading enough to pass a rock; longer arcs flag the trees beside a bend. |
+    | ``arc_margin_m`` | 0.05 | m | added to the footprint on every side (LiDAR noise, the time to the next command). |
+    | ``arc_evade_speed_mps`` | 0.3 | m/s | speed while the commanded arc is blocked: a tight evasive arc the robot can follow, a soft touch when none is clear. |
+    | ``arc_max_curvature`` / ``arc_curvature_samples`` | 2.5 / 11 | 1/m / - | curvatures tried when the commanded arc is blocked: evenly spaced in +-max (2.5 1/m at 0.3 m/s is 0.75 rad/s). |
     | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count for proximity regulation; obstacle avoidance needs them. |
     | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
     | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
@@ -251,6 +258,12 @@ class PurePursuit(TensorDictModuleBase):
         avoid_behind_m: float = 0.3,
         avoid_best_effort: bool = False,
         avoid_speed_mps: float | None = None,
+        use_arc_check: bool = False,
+        arc_check_m: float = 0.6,
+        arc_margin_m: float = 0.05,
+        arc_evade_speed_mps: float = 0.3,
+        arc_max_curvature: float = 2.5,
+        arc_curvature_samples: int = 11,
         lidar_angles_rad: Sequence[float] | torch.Tensor | None = None,
         invalid_behavior: str = "creep_to_goal",
         creep_speed_mps: float = 0.2,
@@ -275,6 +288,9 @@ class PurePursuit(TensorDictModuleBase):
             avoid_max_shift_m=avoid_max_shift_m,
             avoid_shift_step_m=avoid_shift_step_m,
             avoid_behind_m=avoid_behind_m,
+            arc_check_m=arc_check_m,
+            arc_evade_speed_mps=arc_evade_speed_mps,
+            arc_max_curvature=arc_max_curvature,
             goal_heading_gain=goal_heading_gain,
             turn_back_rotate_rad=turn_back_rotate_rad,
             rotate_gain=rotate_gain,
@@ -305,6 +321,18 @@ class PurePursuit(TensorDictModuleBase):
                              f"got {avoid_speed_mps}")
         if use_obstacle_avoidance and lidar_angles_rad is None:
             raise ValueError("use_obstacle_avoidance=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
+        if use_arc_check and lidar_angles_rad is None:
+            raise ValueError("use_arc_check=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
+        if not isinstance(use_arc_check, bool):
+            raise ValueError(f"use_arc_check must be a bool, got {use_arc_check!r}")  # noqa: TRY004
+        if not (isinstance(arc_margin_m, (int, float)) and 0.0 <= arc_margin_m <= 0.5):
+            raise ValueError(f"arc_margin_m must be in [0, 0.5] m, got {arc_margin_m!r}")
+        if arc_evade_speed_mps > max_linear_speed_mps:
+            raise ValueError(f"arc_evade_speed_mps must be in (0, max_linear_speed_mps={max_linear_speed_mps}], "
+                             f"got {arc_evade_speed_mps}")
+        if isinstance(arc_curvature_samples, bool) or not isinstance(arc_curvature_samples, int) \
+                or arc_curvature_samples < 2:
+            raise ValueError(f"arc_curvature_samples must be an int >= 2, got {arc_curvature_samples!r}")
         check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
 
         self.lookahead_m = float(lookahead_m)
@@ -332,6 +360,12 @@ class PurePursuit(TensorDictModuleBase):
         # 0 first, then +-step, +-2 step, ...: the first clear one is the smallest detour
         shifts = [0.0] + [sign * i * avoid_shift_step_m for i in range(1, steps + 1) for sign in (1.0, -1.0)]
         self.register_buffer("avoid_shifts_m", torch.tensor(shifts, dtype=torch.float32), persistent=False)
+        self.use_arc_check = use_arc_check
+        self.arc_check_m, self.arc_margin_m = float(arc_check_m), float(arc_margin_m)
+        self.arc_evade_speed_mps = float(arc_evade_speed_mps)
+        self.arc_max_curvature, self.arc_curvature_samples = float(arc_max_curvature), int(arc_curvature_samples)
+        self.register_buffer("arc_curvatures", torch.linspace(-arc_max_curvature, arc_max_curvature,
+                                                              arc_curvature_samples), persistent=False)
         self.invalid_behavior = invalid_behavior
         self.creep_speed_mps = float(creep_speed_mps)
         self.goal_heading_gain = float(goal_heading_gain)
@@ -349,7 +383,7 @@ class PurePursuit(TensorDictModuleBase):
         self.in_keys = ["centerline", "centerline_valid"]
         if self.use_velocity_scaled_lookahead:
             self.in_keys.append("velocity")
-        if self.use_proximity_regulation or self.use_obstacle_avoidance:
+        if self.use_proximity_regulation or self.use_obstacle_avoidance or self.use_arc_check:
             self.in_keys.append("lidar")
         if self.invalid_behavior.endswith("_to_goal"):
             self.in_keys.append("goal_rel")
@@ -388,6 +422,23 @@ class PurePursuit(TensorDictModuleBase):
         nearest = ranges.amin(dim=-1, keepdim=True)
         scale = (nearest - self.proximity_stop_m) / (self.proximity_slow_m - self.proximity_stop_m)
         return scale.clamp(0.0, 1.0)
+
+    def _arc_checked(self, v: torch.Tensor, omega: torch.Tensor, lidar: torch.Tensor | None,
+                     like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(v, omega) after the arc check (``use_arc_check``; ``tr_forest.modules.arc_check.safe_command``)."""
+        if lidar is None:
+            raise ValueError("use_arc_check=True needs lidar")
+        ranges = self._ranges(lidar.to(like))
+        angles = self.lidar_angles_rad.to(like)
+        reach = self.arc_check_m + 1.0  # farther returns cannot touch a footprint swept over arc_check_m
+        counted = ranges <= reach
+        ranges = ranges.clamp(max=reach)
+        points = torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)
+        v, omega, _ = safe_command(
+            v, omega, points, counted, half_length_m=FOOTPRINT_HALF_LENGTH_M + self.arc_margin_m,
+            half_width_m=FOOTPRINT_HALF_WIDTH_M + self.arc_margin_m, check_m=self.arc_check_m,
+            curvatures=self.arc_curvatures, evade_speed_mps=self.arc_evade_speed_mps)
+        return v, omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
 
     def avoidance_shift(self, points: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:
         """The sideways shift [..., 1] (m, left positive) of the path ``points`` [..., K, 2] that clears the LiDAR
@@ -503,6 +554,8 @@ class PurePursuit(TensorDictModuleBase):
             v = torch.where(rotate, torch.zeros_like(v), v)
             omega = torch.where(rotate, self.rotate_gain * bearing, omega)
         omega = omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
+        if self.use_arc_check:
+            v, omega = self._arc_checked(v, omega, lidar, like)
         kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
         goal = torch.where(valid, goal, torch.zeros_like(goal))
         return torch.cat([v, omega], dim=-1), kappa, lookahead, goal, torch.where(valid, shift, torch.zeros_like(shift))

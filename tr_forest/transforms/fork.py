@@ -74,6 +74,7 @@ class ForkChoice(PerceptionTransform):
     | ``dead_end_probe_m`` | 0.8 | m | ... and the ground this far (and 0.3, 0.6 m farther) beyond the end, along the chord of the centerline's last metre, is in view and not trail (more than Map C's largest half width, 0.75 m: the skeleton of a blunt end stops about a half width short of it) ... |
     | ``dead_end_frames`` | 4 | fresh frames | ... on this many ... |
     | ``dead_end_window`` | 6 | fresh frames | ... of the last this many (a vote: approaching a real trail end the check passes and fails from frame to frame, and four in a row came too late; >= ``dead_end_frames``; equal to it asks for consecutive frames). |
+    | ``dead_end_max_tilt_rad`` | 0.05 | rad | a frame votes for a dead end only while the IMU's roll and pitch are both within this (about 3°): the probe beyond the end assumes the robot's ground plane, which on a slope is not the ground ahead, and climbing to a crest the trail in view ends at the crest (Map B, where every false turn-back came at 4-13° nose up). Without ``imu`` in the tensordict the robot counts as level. |
     | ``fork_reached_m`` | 0.6 | m | the turn-back ends when the robot is this near the fork point or the branch it turns back to, or this far past the fork point along the path. |
     | ``align_rad`` / ``align_ahead_m`` / ``max_align_steps`` | 0.5 / 1.5 / 40 | rad / m / control steps | after a turn-back the other branch usually leaves the way back at a sharp angle: ``fork_turn_back`` stays True (Pure Pursuit rotates in place) while the bearing of the point ``align_ahead_m`` along the held branch exceeds ``align_rad``, for at most ``max_align_steps``. Measured along the branch, not at a fixed share of its points: an arm that bends away just past the junction is turned onto until it is in view, or the stem (then the only trail in view) is taken back instead. |
     | ``stitch_m`` | 0.4 | m | a candidate starting farther than this from the robot (at a fork, the stem before the junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held branch's near part where it meets it. |
@@ -85,13 +86,13 @@ class ForkChoice(PerceptionTransform):
     | ``missed_branch_area_m2`` | 0.3 | m² | the least area of such cells, seen on two frames or more, that counts as an arm not taken. |
     | ``max_range_m`` | 5.0 | m | ``TrailCenterline``'s ``max_range_m`` (an end there is the grid's cut, not a dead end). |
     | ``enabled`` | True | - | False passes everything through (the extractor's per-frame goal choice, no memory). |
-    | ``odom_key``, ``goal_key``, ``mask_key`` | "odom", "goal_rel", "trail_mask" | - | key names read. |
+    | ``odom_key``, ``goal_key``, ``mask_key``, ``imu_key`` | "odom", "goal_rel", "trail_mask", "imu" | - | key names read (the mask and the IMU's roll, pitch when present). |
     """
 
     OUT_KEYS = ("centerline", "centerline_valid", *FORK_KEYS)
 
     def __init__(self, camera: CameraModel | None = None, *, enabled: bool = True, odom_key: str = "odom",
-                 goal_key: str = "goal_rel", mask_key: str = "trail_mask", **decider_kwargs):
+                 goal_key: str = "goal_rel", mask_key: str = "trail_mask", imu_key: str = "imu", **decider_kwargs):
         if not isinstance(enabled, bool):
             raise ValueError(f"enabled must be a bool, got {enabled!r}")  # noqa: TRY004
         super().__init__(in_keys=["centerline_branches", "centerline_branches_valid", "centerline_valid",
@@ -99,6 +100,7 @@ class ForkChoice(PerceptionTransform):
         ForkDecider(camera, **decider_kwargs)  # validate now
         self._camera, self._kwargs = camera, dict(decider_kwargs)
         self.enabled, self.odom_key, self.goal_key, self.mask_key = enabled, odom_key, goal_key, mask_key
+        self.imu_key = imu_key
         self._deciders: list[ForkDecider] = []
 
     def _new_decider(self) -> ForkDecider:
@@ -124,6 +126,9 @@ class ForkChoice(PerceptionTransform):
         odom = td.get(self.odom_key).reshape(n, 3).cpu().numpy().astype(np.float64)
         mask_t = td.get(self.mask_key, None)
         masks = mask_t.reshape(n, *mask_t.shape[-2:]).cpu().numpy() if mask_t is not None else [None] * n
+        imu_t = td.get(self.imu_key, None)
+        tilt = (imu_t.reshape(n, -1)[:, :2].abs().amax(-1).cpu().numpy().astype(np.float64) if imu_t is not None
+                else np.zeros(n))
         choice = np.full(n, -1, np.int64)
         scores = np.full((n, nb), -2.0, np.float32)
         num = np.zeros(n, np.int64)
@@ -140,7 +145,8 @@ class ForkChoice(PerceptionTransform):
                 scores[e] = dec.scores(branches[e], bvalid[e] & cvalid[e], goal[e])
                 num[e] = int((bvalid[e] & cvalid[e]).sum())
                 continue
-            o = dec.step(branches[e], bvalid[e], bool(cvalid[e]), bool(fresh[e]), goal[e], odom[e], masks[e])
+            o = dec.step(branches[e], bvalid[e], bool(cvalid[e]), bool(fresh[e]), goal[e], odom[e], masks[e],
+                         float(tilt[e]))
             choice[e], scores[e], num[e] = o["choice"], o["scores"], o["num"]
             dead[e], back[e] = o["dead_end"], o["turn_back"]
             known[e] = dec.state.fork_point is not None and bool(dec.state.others)
