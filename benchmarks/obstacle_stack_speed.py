@@ -10,7 +10,7 @@ Map B defaults; ONE JSON line.
 * ``audit``: the camera half of the contact audit (`trail_obstacles_in_view`) on one frame;
 * ``pure_pursuit_b1`` / ``pure_pursuit_b128``: `PurePursuit` on one observation (the control loop) and on a batch
   of 128 (what the residual actor's SAC update runs twice per step), with the avoidance of the class defaults and
-  with the recipes' avoidance block.
+  with the recipes' avoidance block (obstacle avoidance and the arc check, `tr_forest.modules.arc_check`).
 
 CPU time of this process (``time.process_time``), median over the steps; the two cores are shared, so the load
 average is printed too.
@@ -97,7 +97,8 @@ def main() -> None:
     cfg = OmegaConf.load(CONFIG)
     recipe_env = {k: OmegaConf.to_container(cfg.env)[k] for k in ("lidar_beams_deg", "lidar_ground_clearance_m")}
     recipe_pp = {k: v for k, v in OmegaConf.to_container(cfg.controller.pure_pursuit).items()
-                 if k.startswith("avoid") or k == "use_obstacle_avoidance"} | {"invalid_behavior": "creep"}
+                 if k.startswith(("avoid", "arc")) or k in ("use_obstacle_avoidance", "use_arc_check")} | {
+        "invalid_behavior": "creep"}
     class_pp = {"use_obstacle_avoidance": True, "invalid_behavior": "creep"}
     result = {
         "benchmark": "obstacle_stack_speed", "map": args.map, "steps": args.steps,

@@ -41,6 +41,7 @@ from tr_forest.envs import base_env
 from tr_forest.evaluation import evaluate
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
 from tr_forest.media import episode_video, log_image, log_video, require_video_support
+from tr_forest.modules import store_next_commands
 from tr_forest.modules.sac import load_replay_buffer_state, replay_buffer_state
 from tr_forest.validation import exit_on_config_error
 
@@ -195,7 +196,9 @@ def main(cfg: DictConfig) -> None:
                             for k, v in data["next", "reward_terms"].items()})
         if trainable:
             with timeit("rb_extend"):
-                rb.extend(data.select(*loss.in_keys))
+                # the controller's command on next states, once per transition: updates reuse it (stored keys)
+                stored = store_next_commands(actor, data)
+                rb.extend(data.select(*loss.in_keys, *stored))
             n_updates = int(data.numel() * cfg.optim.utd_ratio)
             train_actor = frames > cfg.optim.actor_delay_frames
             losses = []

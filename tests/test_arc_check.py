@@ -5,8 +5,13 @@ import math
 import pytest
 import torch
 
-from tr_forest.modules.arc_check import (FOOTPRINT_HALF_LENGTH_M, FOOTPRINT_HALF_WIDTH_M, arc_poses, footprint_hits,
-                                         safe_command)
+from tr_forest.modules.arc_check import (
+    FOOTPRINT_HALF_LENGTH_M,
+    FOOTPRINT_HALF_WIDTH_M,
+    arc_poses,
+    footprint_hits,
+    safe_command,
+)
 from tr_forest.modules.pure_pursuit import PurePursuit
 
 ANGLES = torch.linspace(-math.pi, math.pi, 73)[:-1]

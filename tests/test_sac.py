@@ -300,3 +300,45 @@ def test_bfloat16_on_a_cpu_without_it_warns(monkeypatch, native):
     messages = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
     assert len(messages) == (0 if native else 1)
     assert native or "amp_dtype=bfloat16" in messages[0]
+
+
+def test_updates_reuse_the_stored_controller_command_and_give_the_same_losses():
+    """With ``pp_action`` stored at the root and on ``next`` (``store_next_commands``), an update runs Pure Pursuit
+    0 times instead of on every sampled state, and its losses are the ones recomputing it gives. Acting, the actor
+    still runs it, even when a stale ``pp_action`` sits in the tensordict."""
+    from tr_forest.modules import PurePursuit, store_next_commands
+
+    class CountingPurePursuit(PurePursuit):
+        calls = 0
+
+        def forward(self, tensordict):
+            CountingPurePursuit.calls += 1
+            return super().forward(tensordict)
+
+    def losses(store: bool):
+        torch.manual_seed(0)
+        actor = make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(64, 64), controller=CountingPurePursuit())
+        qnet = make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(64, 64), observe_controller=True)
+        loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+        optimizer = make_sac_optimizer(loss)
+        batch = arc_batch(128)
+        with torch.no_grad():
+            batch["pp_action"] = actor(batch.clone())["pp_action"]
+        if store:
+            assert store_next_commands(actor, batch) == ["pp_action", ("next", "pp_action")]
+        CountingPurePursuit.calls = 0
+        out = [sac_update(loss, optimizer, updater, batch.clone()) for _ in range(3)]
+        return out, CountingPurePursuit.calls, actor, batch
+
+    recomputed, calls_recomputed, _, _ = losses(store=False)
+    reused, calls_reused, actor, batch = losses(store=True)
+    assert calls_recomputed >= 3 and calls_reused == 0
+    for a, b in zip(recomputed, reused):
+        for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+            assert torch.allclose(a[key], b[key], atol=1e-6), key
+    stale = batch.clone()
+    stale["pp_action"] = torch.zeros_like(stale["pp_action"])
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        acted = actor(stale)["pp_action"]
+    assert (acted[:, 1].abs() > 0.01).any()  # recomputed, not the zeros left in the tensordict
+    assert store_next_commands(make_sac_actor(OBS_DIM, ACTION_SPEC), batch) == []  # the paper's actor: nothing

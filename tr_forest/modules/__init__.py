@@ -18,13 +18,16 @@ from tr_forest.modules.oracle import OraclePlanner
 from tr_forest.modules.pure_pursuit import INVALID_BEHAVIORS, PurePursuit, fallback_command, lookahead_point
 from tr_forest.modules.sac import (
     ControllerPriorNet,
+    StoredCommandController,
     make_qvalue,
     make_replay_buffer,
     make_sac_actor,
     make_sac_loss,
     make_sac_optimizer,
     make_sac_update,
+    reuse_stored_commands,
     sac_update,
+    store_next_commands,
 )
 
 
@@ -74,6 +77,7 @@ __all__ = [
     "OraclePlanner",
     "PurePursuit",
     "RuleBasedPolicy",
+    "StoredCommandController",
     "actor_runs_controller",
     "fallback_command",
     "lookahead_point",
@@ -84,5 +88,7 @@ __all__ = [
     "make_sac_loss",
     "make_sac_optimizer",
     "make_sac_update",
+    "reuse_stored_commands",
     "sac_update",
+    "store_next_commands",
 ]

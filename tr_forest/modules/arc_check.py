@@ -68,12 +68,13 @@ def safe_command(v: torch.Tensor, omega: torch.Tensor, points: torch.Tensor, cou
     samples = max(2, math.ceil(check_m / spacing_m) + 1)
     driving = v > _EPS
     kappa = torch.where(driving, omega / v.clamp_min(_EPS), torch.zeros_like(v))  # [..., 1]
-    # the commanded arc first (a stable sort keeps it ahead of equal tried ones), then by distance from it
     cands = torch.cat([kappa, curvatures.to(kappa).expand(*kappa.shape[:-1], -1)], dim=-1)  # [..., 1 + M]
-    cands = cands.gather(-1, (cands - kappa).abs().argsort(dim=-1, stable=True))
     clear = ~footprint_hits(points, counted, arc_poses(cands, check_m, samples), half_length_m, half_width_m)
     blocked = driving & ~clear[..., :1]
-    first = clear.to(torch.int64).argmax(-1, keepdim=True)  # 0 (the commanded arc) when none is clear
+    # the clear arc nearest the commanded one (the commanded arc itself first); an argmin, not a sort, so the
+    # exported ONNX policy has it: 0 (the commanded arc) when none is clear
+    nearness = torch.cat([torch.full_like(kappa, -1.0), (cands[..., 1:] - kappa).abs()], dim=-1)
+    first = torch.where(clear, nearness, torch.full_like(nearness, math.inf)).argmin(-1, keepdim=True)
     slow = v.clamp(max=evade_speed_mps)
     v_out = torch.where(blocked, slow, v)
     omega_out = torch.where(blocked, slow * cands.gather(-1, first), omega)

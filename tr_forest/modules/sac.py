@@ -27,6 +27,7 @@ Typical use (one factory call per part, as in the recipe)::
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import warnings
 from collections.abc import Callable, Sequence
@@ -144,6 +145,62 @@ class ControllerPriorNet(nn.Module):
         return torch.atanh(unit) + residual_loc, scale
 
 
+class StoredCommandController(TensorDictModuleBase):
+    """The controller inside a controller-prior actor (``make_sac_actor(controller=...)``). Acting, it runs the
+    controller. Inside an update (:func:`reuse_stored_commands`), it reuses a ``pp_action`` already in the
+    tensordict: the command stored with the transition (the collector's, at the root; the training loop's,
+    :func:`store_next_commands`, on ``next``).
+
+    Why: Pure Pursuit has no parameters, so its command on a stored state never changes. Recomputing it in every
+    update meant 256 runs of its obstacle avoidance and arc check per gradient step, for batch 128, root and
+    ``next``. That was most of a training step's time (``benchmarks/sac_speed.py``). A transition without a
+    stored command (a replay buffer saved before this) is computed as before."""
+
+    def __init__(self, controller: TensorDictModuleBase):
+        super().__init__()
+        self.controller = controller
+        self.in_keys, self.out_keys = list(controller.in_keys), list(controller.out_keys)
+        self.reuse_stored = False
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.reuse_stored and CONTROLLER_ACTION_KEY in tensordict:
+            return tensordict
+        return self.controller(tensordict)
+
+
+def _stored_command_controllers(module: nn.Module) -> list[StoredCommandController]:
+    # SACLoss keeps its actor_network outside its registered submodules (its parameters are functional copies)
+    actor = getattr(module, "actor_network", None)
+    modules = [*module.modules(), *(actor.modules() if isinstance(actor, nn.Module) else ())]
+    return list({id(m): m for m in modules if isinstance(m, StoredCommandController)}.values())
+
+
+@contextlib.contextmanager
+def reuse_stored_commands(module: nn.Module):
+    """Inside the block, the controllers of ``module`` (an actor, or a loss holding one) reuse stored commands."""
+    controllers = _stored_command_controllers(module)
+    for c in controllers:
+        c.reuse_stored = True
+    try:
+        yield
+    finally:
+        for c in controllers:
+            c.reuse_stored = False
+
+
+@torch.no_grad()
+def store_next_commands(actor: nn.Module, data: TensorDictBase) -> list:
+    """Write the controller's command on the ``next`` states of ``data`` (flat batch of transitions) as
+    ``("next", "pp_action")``, once per transition before ``rb.extend``, so updates reuse it. Returns the keys to
+    store beside ``loss.in_keys`` (none when ``actor`` runs no controller)."""
+    controllers = _stored_command_controllers(actor)
+    if not controllers:
+        return []
+    nxt = data.get("next")
+    data.set(("next", CONTROLLER_ACTION_KEY), controllers[0].controller(nxt.clone(False))[CONTROLLER_ACTION_KEY])
+    return [CONTROLLER_ACTION_KEY, ("next", CONTROLLER_ACTION_KEY)]
+
+
 def make_sac_actor(
     observation: int | TensorSpec,
     action_spec: TensorSpec,
@@ -186,7 +243,7 @@ def make_sac_actor(
             )
         prior_net = ControllerPriorNet(obs_dim, action_spec, hidden, scale_lb)
         module = TensorDictSequential(
-            controller,
+            StoredCommandController(controller),
             TensorDictModule(prior_net, in_keys=[OBSERVATION_KEY, CONTROLLER_ACTION_KEY], out_keys=["loc", "scale"]),
         )
     return ProbabilisticActor(
@@ -404,11 +461,12 @@ def sac_update(
     Returns:
         The detached loss TensorDict: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``, ``entropy``.
     """
-    if amp_dtype is None:
-        loss_td = loss(batch)
-    else:
-        with torch.autocast(loss.log_alpha.device.type, dtype=amp_dtype):
+    with reuse_stored_commands(loss):
+        if amp_dtype is None:
             loss_td = loss(batch)
+        else:
+            with torch.autocast(loss.log_alpha.device.type, dtype=amp_dtype):
+                loss_td = loss(batch)
     if train_actor:
         total = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
     else:
