@@ -42,6 +42,7 @@ from tr_forest.modules import (
     make_sac_loss,
     make_sac_optimizer,
     make_sac_update,
+    store_next_commands,
 )
 
 # name -> how it differs from the recipe's default update (eager, for-loop Adam, the config's networks).
@@ -60,22 +61,40 @@ VARIANTS = {
     "plain_sacloss": {"obs_dim": 48, "controller_prior": False},
     "plain_sacloss_compiled_fused": {"obs_dim": 48, "controller_prior": False, "compile": True,
                                      "adam_impl": "fused"},
+    # the recipes' Pure Pursuit (obstacle avoidance and the arc check on a 72-ray LiDAR) inside the actor:
+    # recomputed on the batch and its next states in every update, or reused from the stored transitions
+    # (tr_forest.modules.store_next_commands, what train_sac.py does)
+    "eager_recipe_pp": {"recipe_pp": True},
+    "eager_recipe_pp_stored": {"recipe_pp": True, "stored_commands": True},
 }
+
+
+def recipe_pure_pursuit() -> PurePursuit:
+    from omegaconf import OmegaConf
+
+    from tr_forest.factories import config_dir
+
+    block = OmegaConf.to_container(OmegaConf.load(config_dir() / "train_sac.yaml").controller.pure_pursuit)
+    return PurePursuit(**block, lidar_angles_rad=torch.linspace(-torch.pi, torch.pi, 73)[:-1])
 
 
 def trail_state(n: int, obs_dim: int) -> dict:
     """Observation plus a 20-point centerline (straight, random lateral offset and slope) for Pure Pursuit."""
     x = torch.linspace(0.2, 5.0, 20).expand(n, 20)
     y = 0.5 * torch.randn(n, 1) + 0.2 * torch.randn(n, 1) * x
+    lidar = torch.full((n, 72), 12.0)
+    lidar[:, 30:42] = 0.5 + 2.5 * torch.rand(n, 12)  # something ahead on every state: avoidance has work to do
     return {"observation": torch.randn(n, obs_dim), "centerline": torch.stack([x, y], -1),
-            "centerline_valid": torch.ones(n, 1, dtype=torch.bool), "goal_rel": 10 * torch.randn(n, 2)}
+            "centerline_valid": torch.ones(n, 1, dtype=torch.bool), "goal_rel": 10 * torch.randn(n, 2),
+            "lidar": lidar}
 
 
 def build(obs_dim: int, batch_size: int, seed: int, controller_prior: bool = True, adam_impl: str = "for_loop",
-          vmap_critics: bool = True):
+          vmap_critics: bool = True, recipe_pp: bool = False, stored_commands: bool = False):
     torch.manual_seed(seed)
     spec = Bounded(low=torch.tensor([-0.3, -2.0]), high=torch.tensor([1.2, 2.0]), shape=(2,))
-    actor = make_sac_actor(obs_dim, spec, controller=PurePursuit() if controller_prior else None)
+    controller = (recipe_pure_pursuit() if recipe_pp else PurePursuit()) if controller_prior else None
+    actor = make_sac_actor(obs_dim, spec, controller=controller)
     loss, updater = make_sac_loss(actor, make_qvalue(obs_dim, spec, observe_controller=controller_prior), spec,
                                    vmap_critics=vmap_critics)
     optimizer = make_sac_optimizer(loss, adam_impl=adam_impl)
@@ -95,7 +114,8 @@ def build(obs_dim: int, batch_size: int, seed: int, controller_prior: bool = Tru
         },
         [n],
     )
-    rb.extend(data.select(*loss.in_keys))
+    stored = store_next_commands(actor, data) if stored_commands else []
+    rb.extend(data.select(*loss.in_keys, *stored))
     return loss, optimizer, updater, rb
 
 
@@ -164,7 +184,8 @@ def main() -> None:
         loss, optimizer, updater, rb = build(
             v.get("obs_dim", args.obs_dim), args.batch_size, seed=0,
             controller_prior=v.get("controller_prior", not args.no_controller_prior),
-            adam_impl=v.get("adam_impl", "for_loop"), vmap_critics=v.get("vmap_critics", True))
+            adam_impl=v.get("adam_impl", "for_loop"), vmap_critics=v.get("vmap_critics", True),
+            recipe_pp=v.get("recipe_pp", False), stored_commands=v.get("stored_commands", False))
         update = make_sac_update(loss, optimizer, updater, compile=v.get("compile", False),
                                  amp_dtype=torch.bfloat16 if v.get("bf16") else None)
         entry = {"setup": v}
