@@ -210,6 +210,10 @@ replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: opti
   size: 1000000         # paper
   scratch_dir: null     # a path: memory-mapped storage on disk (sparse files); null: in RAM
 
+demonstrations:         # tr_forest.demonstrations: Pure Pursuit's transitions beside the online data (RLPD)
+  frames: 0             # env steps of Pure Pursuit alone collected before training; 0: off
+  fraction: 0.5         # share of every SAC batch drawn from them (RLPD's symmetric sampling)
+
 collector:
   total_frames: 50000   # env steps of the whole run, a multiple of frames_per_batch (a resumed run continues up to this)
   frames_per_batch: 1000  # env steps per collector batch (between update phases); fixed for the whole run

@@ -36,6 +36,7 @@ from tr_forest import checkpointing as C
 from tr_forest import factories as F
 from tr_forest import validation as V
 from tr_forest.collection import finished_episodes
+from tr_forest.demonstrations import mixed_batch
 from tr_forest.curves import frames_to_success_rate, plot_training_curve
 from tr_forest.envs import base_env
 from tr_forest.evaluation import evaluate
@@ -89,6 +90,9 @@ def main(cfg: DictConfig) -> None:
     if trainable:
         sac = F.make_sac_parts(cfg, eval_env, actor)
         loss, optimizer, rb, update = sac.loss, sac.optimizer, sac.replay_buffer, sac.update
+        demos = F.make_demonstrations(cfg, actor, loss)  # None with demonstrations.frames 0
+        sample = (rb.sample if demos is None else
+                  lambda: mixed_batch(rb, demos, cfg.optim.batch_size, cfg.demonstrations.fraction))
 
     # ---- resume
     frames, episodes, actor_updates = 0, 0, 0
@@ -204,7 +208,7 @@ def main(cfg: DictConfig) -> None:
             losses = []
             for _ in range(n_updates):
                 with timeit("rb_sample"):
-                    batch = rb.sample()
+                    batch = sample()
                 with timeit("update"):
                     losses.append(update(batch, train_actor))
             actor_updates += n_updates if train_actor else 0

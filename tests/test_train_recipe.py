@@ -118,8 +118,9 @@ def test_controller_prior_run_rolls_out_with_its_training_config(tmp_path):
     """A prior-actor checkpoint loads in rollout.py without repeating network.controller_prior=true: rollout
     takes the policy blocks from the run's config.yaml; the command line still wins (blend.lambda_static)."""
     train(tmp_path, "collector.total_frames=200", "network.controller_prior=true", "checkpoint.actor_snapshots=true",
-          "logger.eval_every_frames=200", "env.max_episode_s=3.0")
+          "logger.eval_every_frames=200", "env.max_episode_s=3.0", "demonstrations.frames=60")
     assert (tmp_path / "ckpt/actor_200.pt").is_file()
+    assert "frames: 60" in (tmp_path / "ckpt/config.yaml").read_text()  # trained with Pure Pursuit's demonstrations
     cmd = [sys.executable, str(ROOT / "recipes/rollout.py"), f"rollout.checkpoint={tmp_path / 'ckpt/actor.pt'}",
            "rollout.episodes=1", "rollout.video_episodes=0", "rollout.trajectory_plots=0", "env.max_episode_s=3.0",
            "blend.lambda_static=0.25", f"rollout.out_dir={tmp_path / 'rollout'}", f"hydra.run.dir={tmp_path / 'h2'}"]

@@ -331,6 +331,28 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
     return SACParts(qnet, loss, updater, optimizer, rb, update)
 
 
+def make_demonstrations(cfg, actor, loss):
+    """The ``demonstrations`` block: a replay buffer of ``frames`` transitions of Pure Pursuit alone on the
+    training env's maps (``tr_forest.demonstrations``, stored with the keys ``loss`` reads and the controller's
+    command on next states), or None with ``frames`` 0 or no block (runs from before it existed)."""
+    from tr_forest.demonstrations import DEMO_SEED_OFFSET, check_demonstrations, collect_demonstrations
+    from tr_forest.modules import make_replay_buffer, store_next_commands
+
+    block = _plain(cfg.get("demonstrations") or {})
+    frames, _ = check_demonstrations(block.get("frames", 0), block.get("fraction", 0.5))
+    if frames == 0:
+        return None
+    env = make_env(cfg.env, cfg.perception, cfg.reward)
+    try:
+        data = collect_demonstrations(env, make_controller(cfg.controller, env), frames, cfg.seed + DEMO_SEED_OFFSET)
+    finally:
+        env.close()
+    stored = store_next_commands(actor, data)
+    rb = make_replay_buffer(frames, cfg.optim.batch_size)
+    rb.extend(data.select(*loss.in_keys, *stored))
+    return rb
+
+
 # ------------------------------------------------------------------------------------------------- logging
 def make_logger(logger_cfg, exp_name: str, config: dict, run_id: str | None = None):
     """wandb (offline by default), CSV, or None (backend ""). ``run_id``: the wandb run's id, kept in the run
@@ -385,6 +407,10 @@ def validate_run_config(cfg) -> None:
     V.check_float("optim.utd_ratio", o.utd_ratio, 0.0, low_open=True)
     V.check_float("optim.lr", o.lr, 0.0, low_open=True)
     V.check_int("replay_buffer.size", cfg.replay_buffer.size, low=1)
+    if cfg.get("demonstrations") is not None:
+        from tr_forest.demonstrations import check_demonstrations
+
+        check_demonstrations(cfg.demonstrations.frames, cfg.demonstrations.fraction)
     k = cfg.checkpoint
     V.check_int("checkpoint.every_frames", k.every_frames, low=1)
     for key in ("resume", "overwrite", "save_replay_buffer", "actor_snapshots"):
