@@ -36,8 +36,8 @@ from tr_forest import checkpointing as C
 from tr_forest import factories as F
 from tr_forest import validation as V
 from tr_forest.collection import finished_episodes
-from tr_forest.demonstrations import mixed_batch
 from tr_forest.curves import frames_to_success_rate, plot_training_curve
+from tr_forest.demonstrations import mixed_batch
 from tr_forest.envs import base_env
 from tr_forest.evaluation import evaluate
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml

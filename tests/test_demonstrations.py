@@ -4,7 +4,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from tr_forest.demonstrations import check_demonstrations, collect_demonstrations, demonstration_policy, mixed_batch
+from tr_forest.demonstrations import (
+    check_demonstrations,
+    collect_demonstrations,
+    demonstration_policy,
+    mixed_batch,
+)
 from tr_forest.modules import PurePursuit, make_replay_buffer
 
 

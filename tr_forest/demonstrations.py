@@ -63,7 +63,7 @@ def collect_demonstrations(env, controller: TensorDictModuleBase, frames: int, s
 def mixed_batch(online, demos, batch_size: int, fraction: float) -> TensorDictBase:
     """One batch of ``batch_size``: ``round(fraction * batch_size)`` transitions sampled from the replay buffer
     ``demos``, the rest from ``online`` (RLPD's symmetric sampling at ``fraction`` 0.5)."""
-    n_demo = int(round(fraction * batch_size))
+    n_demo = round(fraction * batch_size)
     with warnings.catch_warnings():
         # both buffers were built with their own batch_size; the sizes asked for here are the ones that count
         warnings.filterwarnings("ignore", message="Got conflicting batch_sizes", category=UserWarning)
