@@ -1,0 +1,52 @@
+"""Score a training run's actor snapshots on validation worlds and keep the best one.
+
+    python recipes/select_snapshot.py select.run_dir=runs/sac/<exp>/<time> select.episodes=10
+
+Writes ``<run_dir>/snapshot_selection.json`` (per snapshot: success and collisions per map and pooled; the
+choice, the command and the settings) and, with ``select.copy_best``, ``<run_dir>/actor_best.pt``. How the best
+is chosen and which worlds validate: ``tr_forest/snapshots.py``.
+"""
+
+import shutil
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from tr_forest import validation as V
+from tr_forest.io import save_json
+from tr_forest.snapshots import best_snapshot, check_validation_worlds, score_snapshots
+from tr_forest.validation import exit_on_config_error
+
+
+@hydra.main(config_path="../configs", config_name="select_snapshot", version_base=None)
+@exit_on_config_error
+def main(cfg: DictConfig) -> None:
+    s = cfg.select
+    torch.set_num_threads(1)
+    V.check_int("select.episodes", s.episodes, low=1)
+    V.check_int("select.workers", s.workers, low=1)
+    V.check_int("select.seed", s.seed, low=0)
+    V.check_bool("select.copy_best", s.copy_best)
+    check_validation_worlds(s.world_seed_first, s.episodes)
+    run_dir = Path(hydra.utils.to_absolute_path(s.run_dir))
+    table = score_snapshots(run_dir, list(s.maps), s.episodes, s.world_seed_first, s.seed, s.workers,
+                            list(s.overrides))
+    best = best_snapshot(table)
+    for row in table:
+        mark = "  <- best" if row is best else ""
+        per_map = ", ".join(f"{m} {row[f'success_{m}']:.2f}" for m in s.maps)
+        print(f"{row['frames']:>8} frames: success {row['success']:.3f} ({per_map}), collisions "
+              f"{row['collisions_per_episode']:.2f}/ep{mark}")
+    save_json({"best": best, "snapshots": table, "settings": OmegaConf.to_container(s, resolve=True),
+               "command": " ".join(["python", "recipes/select_snapshot.py", *sys.argv[1:]])},
+              run_dir / "snapshot_selection.json")
+    if s.copy_best:
+        shutil.copyfile(run_dir / best["checkpoint"], run_dir / "actor_best.pt")
+        print(f"best: {best['checkpoint']} -> {run_dir / 'actor_best.pt'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""Snapshot selection (tr_forest.snapshots, recipes/select_snapshot.py) on validation worlds."""
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from tr_forest import factories as F
+from tr_forest.snapshots import best_snapshot, check_validation_worlds, score_snapshots, snapshot_paths
+from tr_forest.validation import ConfigError
+
+
+def make_run(tmp_path):
+    """A run directory with two snapshots of the residual actor: at 1000 frames the actor as built (Pure Pursuit
+    through a zero residual: it drives), at 2000 one whose speed residual is pushed far negative (it backs
+    away). Scored with SAC alone in charge (lambda 1)."""
+    cfg = F.compose_config("train_sac", ["perception.segmenter=gt"])
+    OmegaConf.save(cfg, tmp_path / "config.yaml")
+    env = F.make_env({**OmegaConf.to_container(cfg.env), "map_seeds": [100000]}, cfg.perception, cfg.reward)
+    try:
+        actor, policy = F.make_policy_parts(cfg, env)
+        policy(env.fake_tensordict())
+    finally:
+        env.close()
+    torch.save(actor.state_dict(), tmp_path / "actor_1000.pt")
+    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.bias[0] = -20.0  # the loc of v: tanh saturates at the lowest speed command
+    torch.save(actor.state_dict(), tmp_path / "actor_2000.pt")
+    (tmp_path / "actor.pt").write_bytes((tmp_path / "actor_2000.pt").read_bytes())  # not a snapshot: ignored
+
+
+def test_the_snapshot_that_drives_is_selected(tmp_path):
+    make_run(tmp_path)
+    assert [f for f, _ in snapshot_paths(tmp_path)] == [1000, 2000]
+    table = score_snapshots(tmp_path, ["A"], episodes=1, world_seed_first=100000,
+                            overrides=["+env.map_overrides={goal_distance_m: 6.0}", "env.max_episode_s=15.0",
+                                       "blend.mode=static", "blend.lambda_static=1.0"])
+    by_frames = {r["frames"]: r for r in table}
+    assert by_frames[1000]["success"] == 1.0 and by_frames[2000]["success"] == 0.0
+    assert best_snapshot(table)["checkpoint"] == "actor_1000.pt"
+
+
+def test_ties_go_to_fewer_collisions_then_fewer_frames():
+    rows = [{"frames": 3000, "success": 0.9, "collisions_per_episode": 0.1},
+            {"frames": 2000, "success": 0.9, "collisions_per_episode": 0.1},
+            {"frames": 1000, "success": 0.9, "collisions_per_episode": 0.2},
+            {"frames": 4000, "success": 0.8, "collisions_per_episode": 0.0}]
+    assert best_snapshot(rows)["frames"] == 2000
+    with pytest.raises(ValueError, match="at least one"):
+        best_snapshot([])
+
+
+def test_selection_refuses_worlds_outside_the_validation_range_and_runs_without_snapshots(tmp_path):
+    with pytest.raises(ConfigError, match=r"validation worlds are \[100000, 200000\)"):
+        check_validation_worlds(500000, 10)
+    with pytest.raises(ConfigError, match="199995..200004"):
+        check_validation_worlds(199995, 10)
+    with pytest.raises(FileNotFoundError, match="config.yaml"):
+        snapshot_paths(tmp_path)
+    (tmp_path / "config.yaml").write_text("seed: 0\n")
+    with pytest.raises(FileNotFoundError, match="checkpoint.actor_snapshots=true"):
+        snapshot_paths(tmp_path)
