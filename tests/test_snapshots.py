@@ -29,6 +29,7 @@ def make_run(tmp_path):
     (tmp_path / "actor.pt").write_bytes((tmp_path / "actor_2000.pt").read_bytes())  # not a snapshot: ignored
 
 
+@pytest.mark.slow  # four short episodes, ~40 s
 def test_the_snapshot_that_drives_is_selected(tmp_path):
     make_run(tmp_path)
     assert [f for f, _ in snapshot_paths(tmp_path)] == [1000, 2000]
