@@ -34,8 +34,9 @@ Per env, each step:
    ``dead_end_window`` fresh frames, each taken with the robot level (IMU roll and pitch within
    ``dead_end_max_tilt_rad``). The probe projects the image onto the robot's own ground plane; tilted on a slope,
    that plane is not the ground ahead, and a climb towards a crest hides the trail beyond it: the trail in view ends
-   at the crest with no trail where the probe looks. On Map B (no forks, no dead ends) every false turn-back of the
-   held-out worlds 500000-500099 came so, at 4-13° nose up. A vote, not a run of consecutive frames: approaching a real trail end the check
+   at the crest with no trail where the probe looks. On Map B (no forks, no dead ends), of the six false
+   turn-backs of held-out worlds 500000-500099 that were replayed, five voted so at 4-13° nose up (the sixth at
+   2.6°, as a climb eased before its crest). A vote, not a run of consecutive frames: approaching a real trail end the check
    passes and fails from frame to frame (a Map C episode with Mask R-CNN masks, world 200024: on 12 of the 21
    fresh frames before the end, never more than 3 in a row until the robot was 0.8 m from it), and the robot
    drove off the end of the side trail into the trees before four in a row came.

@@ -3,15 +3,16 @@
 Pure Pursuit steers at a point on its path, but the robot is seldom on that path: on rugged ground it slides, and
 entering a bend it cuts inside. Of the 12 contacts of Pure Pursuit with ground-truth masks on Map B's held-out
 worlds 500000-500099 (code ae618f0), 11 came with the path it followed 0.26-0.69 m clear of the body touched (the
-robot is 0.28 m half wide): the path was right, the robot's own arc was not. So the command is checked where the robot will be, not where the path is.
+robot is 0.28 m half wide): the path was right, the robot's own arc was not. So the command is checked where the
+robot will be, not where the path is.
 
 :func:`safe_command` sweeps the robot's footprint (a rectangle, chassis plus wheels, plus a margin) along the
-arc the command (v, omega) drives for ``check_m`` of travel and tests every LiDAR return against it. A return inside means that arc touches something. Then it tries other
-curvatures, nearest the commanded one first, at the speed ``evade_speed_mps``, and takes the first clear one. If
-none is clear, it drives the commanded arc at that speed: the robot touches softly and does not stall in front of
-a bush it merely brushes. A rotation in place (a turn-back) is not checked. The rear swings out in a turn:
-checking the whole rectangle, not a point or a circle, catches the rear corner cutting into a rock beside the
-robot as it steers back to the trail.
+arc the command (v, omega) drives for ``check_m`` of travel and tests every LiDAR return against it. A return
+inside means that arc touches something. Then it tries other curvatures, nearest the commanded one first, at the
+speed ``evade_speed_mps``, and takes the first clear one. If none is clear, it drives the commanded arc at that
+speed: the robot touches softly and does not stall in front of a bush it merely brushes. A rotation in place (a
+turn-back) is not checked. The rear swings out in a turn: checking the whole rectangle, not a point or a circle,
+catches the rear corner cutting into a rock beside the robot as it steers back to the trail.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from tr_forest import validation as V
 from tr_forest.modules.arc_check import FOOTPRINT_HALF_LENGTH_M, FOOTPRINT_HALF_WIDTH_M, safe_command
 
 INVALID_BEHAVIORS = ("stop", "creep", "creep_to_goal", "rotate_to_goal")
@@ -323,16 +324,12 @@ class PurePursuit(TensorDictModuleBase):
             raise ValueError("use_obstacle_avoidance=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
         if use_arc_check and lidar_angles_rad is None:
             raise ValueError("use_arc_check=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
-        if not isinstance(use_arc_check, bool):
-            raise ValueError(f"use_arc_check must be a bool, got {use_arc_check!r}")  # noqa: TRY004
-        if not (isinstance(arc_margin_m, (int, float)) and 0.0 <= arc_margin_m <= 0.5):
-            raise ValueError(f"arc_margin_m must be in [0, 0.5] m, got {arc_margin_m!r}")
+        V.check_bool("use_arc_check", use_arc_check)
+        V.check_float("arc_margin_m", arc_margin_m, 0.0, 0.5)
         if arc_evade_speed_mps > max_linear_speed_mps:
             raise ValueError(f"arc_evade_speed_mps must be in (0, max_linear_speed_mps={max_linear_speed_mps}], "
                              f"got {arc_evade_speed_mps}")
-        if isinstance(arc_curvature_samples, bool) or not isinstance(arc_curvature_samples, int) \
-                or arc_curvature_samples < 2:
-            raise ValueError(f"arc_curvature_samples must be an int >= 2, got {arc_curvature_samples!r}")
+        V.check_int("arc_curvature_samples", arc_curvature_samples, low=2)
         check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
 
         self.lookahead_m = float(lookahead_m)
@@ -410,6 +407,13 @@ class PurePursuit(TensorDictModuleBase):
             )
         return ranges
 
+    def _return_points(self, ranges: torch.Tensor, reach_m: float) -> torch.Tensor:
+        """The returns ``ranges`` [..., N] (cleaned by ``_ranges``) as robot-frame points [..., N, 2], each range
+        clamped to ``reach_m`` (no return: a finite point out of reach, so no inf - inf downstream)."""
+        ranges = ranges.clamp(max=reach_m)
+        angles = self.lidar_angles_rad.to(ranges)
+        return torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)
+
     def _proximity_scale(self, lidar: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
         if not self.use_proximity_regulation:
             return torch.ones_like(like)
@@ -429,13 +433,9 @@ class PurePursuit(TensorDictModuleBase):
         if lidar is None:
             raise ValueError("use_arc_check=True needs lidar")
         ranges = self._ranges(lidar.to(like))
-        angles = self.lidar_angles_rad.to(like)
         reach = self.arc_check_m + 1.0  # farther returns cannot touch a footprint swept over arc_check_m
-        counted = ranges <= reach
-        ranges = ranges.clamp(max=reach)
-        points = torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)
         v, omega, _ = safe_command(
-            v, omega, points, counted, half_length_m=FOOTPRINT_HALF_LENGTH_M + self.arc_margin_m,
+            v, omega, self._return_points(ranges, reach), ranges <= reach, half_length_m=FOOTPRINT_HALF_LENGTH_M + self.arc_margin_m,
             half_width_m=FOOTPRINT_HALF_WIDTH_M + self.arc_margin_m, check_m=self.arc_check_m,
             curvatures=self.arc_curvatures, evade_speed_mps=self.arc_evade_speed_mps)
         return v, omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
@@ -459,10 +459,8 @@ class PurePursuit(TensorDictModuleBase):
             zero = torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
             return zero, zero.to(torch.bool)
         ranges = self._ranges(lidar)
-        angles = self.lidar_angles_rad.to(points)
         far = self.avoid_range_m + self.avoid_clearance_m
-        ranges = ranges.clamp(max=far + 1.0)  # no return -> a point out of reach (finite: no inf - inf below)
-        returns = torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)  # [..., N, 2]
+        returns = self._return_points(ranges, far + 1.0)  # [..., N, 2]
         counted = (returns[..., 0] > -self.avoid_behind_m) & (ranges <= far)  # [..., N]
         # segments of the near path (arc length of their start below avoid_range_m)
         seg = points[..., 1:, :] - points[..., :-1, :]
