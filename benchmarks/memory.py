@@ -1,14 +1,14 @@
-"""Memory of one env worker: RSS over many worlds with and without a bound on the body pool, and per create/close
-cycle. One JSON line.
+"""Memory of one env worker: RSS over many worlds (each built in a pybullet client of its own) and per
+create/close cycle. One JSON line.
 
-    python benchmarks/memory.py                                   # Map B, 100 worlds, pool unbounded and 400
-    python benchmarks/memory.py --map A --worlds 200 --pool-max-bodies none,300,600 --cycles 20
+    python benchmarks/memory.py                                   # Map B, 100 worlds
+    python benchmarks/memory.py --map A --worlds 200 --cycles 20
 
-Each configuration runs in a fresh process (spawned), so none inherits another's heap. RSS is read after
+Each measurement runs in a fresh process (spawned), so none inherits another's heap. RSS is read after
 ``gc.collect()`` and glibc's ``malloc_trim(0)`` (memory freed but kept by the allocator is returned first), so
 the numbers are what the process holds, not allocator slack. Per configuration: RSS after the first world and
-after the last, the growth per world over the second half (the steady rate), pybullet's body count, the bodies
-the bound removed and the seconds per reset. ``--cycles N``: RSS growth per create/reset/close cycle of a
+after the last, the growth per world over the second half (the steady rate), pybullet's body count in the last
+world's client and the seconds per reset. ``--cycles N``: RSS growth per create/reset/close cycle of a
 ``ForestTrailEnv`` of the same map, over N cycles after 2 warm-up cycles. Needs psutil
 (``pip install -e '.[bench]'``).
 """
@@ -38,7 +38,7 @@ def rss_mib() -> float:
     return psutil.Process().memory_info().rss / 2**20
 
 
-def run_worlds(map_name: str, worlds: int, pool_max_bodies: int | None) -> dict:
+def run_worlds(map_name: str, worlds: int) -> dict:
     import torch
 
     torch.set_num_threads(1)
@@ -47,8 +47,6 @@ def run_worlds(map_name: str, worlds: int, pool_max_bodies: int | None) -> dict:
 
     p = import_pybullet()
     env = ForestTrailEnv(map=map_name, map_seeds=list(range(worlds)), seed_mode="cycle")
-    scene = env.sim.scene
-    scene.pool_max_bodies = pool_max_bodies  # ForestSim builds its Scene unbounded; set the bound before any world
     env.set_seed(0)
     env.reset()
     first = rss_mib()
@@ -61,11 +59,10 @@ def run_worlds(map_name: str, worlds: int, pool_max_bodies: int | None) -> dict:
         if (i + 1) % 10 == 0:
             curve.append(round(rss_mib(), 1))
     last = rss_mib()
-    out = {"pool_max_bodies": pool_max_bodies, "rss_first_world_mib": round(first, 1),
+    out = {"rss_first_world_mib": round(first, 1),
            "rss_last_world_mib": round(last, 1), "growth_mib": round(last - first, 1),
            "steady_mib_per_world": round((last - mid) / (worlds - 1 - worlds // 2), 3),
-           "bodies": p.getNumBodies(physicsClientId=env.sim.client), "pooled_bodies": scene.pooled_bodies,
-           "evicted_bodies": scene.evicted_bodies, "s_per_reset": round((time.perf_counter() - t0) / (worlds - 1), 3),
+           "bodies": p.getNumBodies(physicsClientId=env.sim.client), "s_per_reset": round((time.perf_counter() - t0) / (worlds - 1), 3),
            "rss_every_10_worlds_mib": curve}
     env.close()
     return out
@@ -99,15 +96,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--map", default="B", help="map family (A, B or C)")
     ap.add_argument("--worlds", type=int, default=100, help="worlds built one after the other (>= 4)")
-    ap.add_argument("--pool-max-bodies", default="none,400",
-                    help="comma-separated bounds of the body pool to compare ('none': unbounded)")
     ap.add_argument("--cycles", type=int, default=0, help="create/reset/close cycles to measure (0: skip)")
     args = ap.parse_args()
     if args.worlds < 4:
         ap.error("--worlds must be >= 4")
-    bounds = [None if b.strip().lower() == "none" else int(b) for b in args.pool_max_bodies.split(",")]
-    out = {"map": args.map.upper(), "worlds": args.worlds,
-           "runs": [_in_fresh_process(run_worlds, args.map, args.worlds, b) for b in bounds]}
+    out = {"map": args.map.upper(), "worlds": args.worlds, **_in_fresh_process(run_worlds, args.map, args.worlds)}
     if args.cycles:
         out["create_close"] = _in_fresh_process(run_cycles, args.map, args.cycles)
     print(json.dumps(out))

@@ -51,15 +51,19 @@ def test_episode_does_not_depend_on_the_episodes_before_it():
 
 
 def test_a_world_renders_and_drives_the_same_whoever_built_the_worlds_before():
-    """Body ids depend on the worlds built before (pooled bodies); nothing the robot senses may depend on them."""
-    env = ForestTrailEnv(map="A", map_seeds=[1], max_episode_s=2.0)
-    episode(env, 7, steps=2)
-    env.set_map_seeds([2])
-    after_world_1 = episode(env, 7, steps=15)
+    """Nothing the robot senses may depend on the worlds built before in the process. With bodies pooled across
+    worlds in one client, the same Map B world driven for 6 s ended 8 mm apart (world 500005 after 500001 against
+    a fresh env); every world now gets a client of its own (ForestSim.build)."""
+    env = ForestTrailEnv(map="B", map_seeds=[500001], max_episode_s=6.0, start_noise=False)
+    episode(env, 7, steps=60)
+    env.set_map_seeds([500005])
+    after_world_1 = episode(env, 7, steps=60)
     env.close()
-    fresh = ForestTrailEnv(map="A", map_seeds=[2], max_episode_s=2.0)
-    assert_identical(after_world_1, episode(fresh, 7, steps=15))
+    fresh = ForestTrailEnv(map="B", map_seeds=[500005], max_episode_s=6.0, start_noise=False)
+    from_fresh = episode(fresh, 7, steps=60)
     fresh.close()
+    assert len(after_world_1) > 3 * 40  # the robot drove at least 4 s, long enough for contacts to reorder
+    assert_identical(after_world_1, from_fresh)
 
 
 def test_gymnasium_reset_with_a_seed_repeats_the_episode():

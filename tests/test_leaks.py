@@ -1,5 +1,5 @@
 """No leaks: create/close cycles and resets over many worlds keep RSS flat, a garbage-collected env releases its
-pybullet client, and the body pool stops growing."""
+pybullet client, and a world's client is freed when the next world is built."""
 
 import gc
 
@@ -57,8 +57,7 @@ def test_50_create_close_cycles_grow_rss_by_under_20_mib():
 
 @pytest.mark.slow
 def test_1000_resets_across_worlds_grow_rss_by_under_30_mib():
-    # 1,200 different worlds: the first 200 fill the body pool to about its size, the next 1,000 are all new
-    # (measured: +21 MiB and +335 bodies over 800 new worlds, about 0.3 s per reset).
+    # 1,200 different worlds, each built in a client of its own: the client of the world before is freed.
     env = ForestTrailEnv(map="A", map_seeds=list(range(1200)), seed_mode="cycle")
     for _ in range(200):
         env.reset()
@@ -97,48 +96,22 @@ def test_meshes_go_through_shared_files_and_a_rebuilt_sim_frees_them():
     assert (rss_mib() - before) / 4 < 1.5  # 5.4 MiB per cycle while meshes were passed in memory
 
 
-def test_bounded_pool_evicts_least_recently_used_shapes_and_keeps_worlds_identical():
-    """pool_max_bodies only caches: a world built after evictions senses exactly what a fresh env senses."""
-    from test_determinism import assert_identical, episode
-
-    env = ForestTrailEnv(map="B", map_seeds=[11], max_episode_s=1.5)
-    scene = env.sim.scene
-    scene.pool_max_bodies = 60  # far below one world's bodies: every build evicts everything stale
-    episode(env, 7, steps=1)
-    for seed in (12, 13):
-        env.set_map_seeds([seed])
-        episode(env, 7, steps=1)
-        in_use = sum(scene._in_use.values())
-        assert scene.pooled_bodies == max(60, in_use)  # the current world's bodies always stay
-        assert p.getNumBodies(physicsClientId=env.sim.client) == scene.pooled_bodies + 1  # + the robot
-    assert scene.evicted_bodies > 0
-    env.set_map_seeds([11])
-    after_evictions = episode(env, 7, steps=12)
-    env.close()
-    fresh = ForestTrailEnv(map="B", map_seeds=[11], max_episode_s=1.5)
-    fresh.sim.scene.pool_max_bodies = None
-    assert_identical(after_evictions, episode(fresh, 7, steps=12))
-    fresh.close()
-
-
-def test_pool_eviction_order_is_least_recently_used():
-    from tr_forest.envs.scene import Scene
-
-    with pytest.raises(ValueError, match=r"^pool_max_bodies must be an int >= 1, got 0$"):
-        Scene(0, pool_max_bodies=0)
-    env = ForestTrailEnv(map="A", map_seeds=[1], max_episode_s=1.0)
-    scene = env.sim.scene
-    scene.pool_max_bodies = None
-    for seed in (1, 2, 3):
-        env.set_map_seeds([seed])
+def test_each_world_gets_a_client_of_its_own_and_memory_stays_flat():
+    """ForestSim.build replaces the client with the world: the bodies of earlier worlds are gone, and ten Map A
+    worlds after two warm-up worlds add under 10 MiB. (Map B's 16 terrain meshes stay loaded once seen: a B worker
+    grows about 14 MiB over its first 40 worlds, then is flat; benchmarks/memory.py.)"""
+    env = ForestTrailEnv(map="A", map_seeds=list(range(12)), seed_mode="cycle")
+    for _ in range(2):
         env.reset()
-    used_now = {k for k, n in scene._in_use.items() if n}
-    last = dict(scene._last_used)
-    stale = sorted((k for k in scene._pool if k not in used_now), key=lambda k: last[k])
-    oldest, newest = [k for k in stale if last[k] == 1], [k for k in stale if last[k] == 2]
-    assert oldest and newest
-    n_oldest = sum(len(scene._pool[k]) for k in oldest)
-    scene._evict(scene.pooled_bodies - n_oldest)  # exactly the shapes last used by world 1
-    assert not set(oldest) & set(scene._pool) and set(newest) <= set(scene._pool)
-    assert used_now <= set(scene._pool)
+    before = rss_mib()
+    for _ in range(10):
+        env.reset()
+    growth = rss_mib() - before
+    bodies = p.getNumBodies(physicsClientId=env.sim.client)
+    last_world = env.world.seed
     env.close()
+    fresh = ForestTrailEnv(map="A", map_seeds=[last_world])
+    fresh.reset()
+    assert bodies == p.getNumBodies(physicsClientId=fresh.sim.client)  # only the current world's bodies
+    fresh.close()
+    assert growth < 10.0, growth

@@ -1,12 +1,13 @@
-"""The forest laid out in one pybullet client: a body pool and the builders that pose and tint it for a `World`.
+"""The forest laid out in one pybullet client: the builders that create, pose and tint the bodies of a `World`.
 
-`Scene.build(world)` replaces the previous world's bodies: ground mesh, trail surface pieces (the source of the
-exact trail mask), trees, bushes, rocks, logs, roots, low branches and dirt patches. `Scene.set_lighting` draws
-the episode's sun and the lighting layer. Shapes are cached per client and bodies pooled across worlds, so a new
-world costs re-posing, not creating (see the note above `Scene._acquire`).
+`Scene.build(world)` lays out the world's bodies: ground mesh, trail surface pieces (the source of the exact
+trail mask), trees, bushes, rocks, logs, roots, low branches and dirt patches. `Scene.set_lighting` draws the
+episode's sun and the lighting layer. A scene holds one world: `ForestSim.build` gives every world a new client
+and scene, so what a world senses never depends on the worlds built before it. Shapes are cached within the
+client (many bodies of a world share one).
 
-One module because the builders, the body pool and the obstacle table share one client's bodies and their ids:
-each builder poses pooled bodies and records what each obstacle body is (`Scene.obstacles`).
+One module because the builders and the obstacle table share one client's bodies and their ids: each builder
+creates bodies and records what each obstacle body is (`Scene.obstacles`).
 """
 
 from __future__ import annotations
@@ -22,14 +23,11 @@ from tr_forest.envs.lighting import LightingLayer
 from tr_forest.envs.world import TRAIL_STEP_M, Trail, TrailIndex, World, terrain_half_extent_m
 
 PIECE_LENGTH_M = 0.3  # chord length of one trail-surface piece
-# Default bound of the body pool (Scene.pool_max_bodies): a Map B world uses 300-450 bodies, so 1000 keeps the
-# shapes of the last few worlds; benchmarks/memory.py measures RSS with and without it.
-POOL_MAX_BODIES = 1000
 TRAIL_LAYER_M = 0.0005  # height step between overlapping flat pieces (trail, dirt patches), so none tie in depth
 
 
 def _q(x: float, step: float) -> float:
-    """Quantise a size so that pooled shapes are reused across worlds."""
+    """Quantise a size so that bodies of similar size share one cached shape."""
     return round(max(step, round(float(x) / step) * step), 4)
 
 
@@ -69,24 +67,13 @@ class Scene:
     |---|---|---|---|
     | ``client`` | - | - | the pybullet client id. |
     | ``lighting_effects`` | True | - | the frame-space lighting layer (`LightingLayer(enabled=...)`). |
-    | ``pool_max_bodies`` | 1000 (``POOL_MAX_BODIES``) | bodies | most pooled bodies (in use and parked) kept after a build; beyond it the shapes used least recently go first (``p.removeBody``), never one the current world uses. None: no bound. The pool only caches: a world is bit-identical whatever was evicted. What it saves: the note above ``_acquire``. |
     """
 
-    def __init__(self, client: int, lighting_effects: bool = True, pool_max_bodies: int | None = POOL_MAX_BODIES):
-        from tr_forest import validation as V
-
-        self.pool_max_bodies = None if pool_max_bodies is None else V.check_int("pool_max_bodies",
-                                                                                 pool_max_bodies, low=1)
-        self._builds = 0  # worlds built so far: the clock of the least-recently-used eviction
-        self._last_used: dict[tuple, int] = {}
-        self.evicted_bodies = 0  # bodies removed by the bound so far
+    def __init__(self, client: int, lighting_effects: bool = True):
         self._p = {"physicsClientId": client}
         self.textures = TextureLibrary(client)
         self.lighting = LightingLayer(enabled=lighting_effects)
         self._shape_cache: dict[tuple, int] = {}
-        self._pool: dict[tuple, list[int]] = {}
-        self._in_use: dict[tuple, int] = {}
-        self._active: list[int] = []
         self.obstacle_ids: set[int] = set()
         self.obstacles: dict[int, Obstacle] = {}
         self.trail_ids: np.ndarray = np.zeros(0, dtype=np.int64)
@@ -120,36 +107,13 @@ class Scene:
         return self._cached(("col_sph", r), lambda: p.createCollisionShape(p.GEOM_SPHERE, radius=r, **self._p))
 
     # ----------------------------------------------------------------------------------------------- world
-    # pybullet frees neither the mesh data nor the renderer's copy of a removed body (≈1.8 MB per Map-A world
-    # when bodies were created and removed per world). So bodies are pooled by shape: a new world re-poses and
-    # re-tints the bodies it needs, and parks the rest far below the ground (out of the camera's far plane), each
-    # on its own spot so the broadphase sees no overlapping pairs. Sizes are quantised (`_q`) so a bounded set of
-    # shapes serves every world. Unbounded, the pool holds per shape the most bodies any one world needed, so it
-    # grows with the worlds seen: a Map B worker +171 MiB over its first 100 worlds and still +0.2 MiB per world
-    # after. `pool_max_bodies` bounds it: after each build the shapes used least recently are removed
-    # (p.removeBody frees the body and the renderer's instance, not the shape, which stays cached here for the
-    # next world that needs it). With the default 1000 the same worker grows +121 MiB and is flat after about 30
-    # worlds (the 16 ground meshes of Map B's terrain variants are most of what stays). benchmarks/memory.py
-    # measures it; benchmarks/soak.py and tests/test_leaks.py watch it.
-    @staticmethod
-    def _park_position(k: int) -> tuple[float, float, float]:
-        return (5000.0 + 25.0 * (k % 200), 5000.0 + 25.0 * (k // 200), -500.0)
-
-    def _acquire(self, key: tuple, create, position, orientation=(0, 0, 0, 1), obstacle: bool = False) -> int:
-        pool = self._pool.setdefault(key, [])
-        n = self._in_use.get(key, 0)
-        if n < len(pool):
-            body = pool[n]
-        else:
-            # Created unrotated, then posed like a reused body: pybullet's pose after createMultiBody differs in
-            # the last bits from the one after resetBasePositionAndOrientation, and a grazing LiDAR ray turns that
-            # into a range difference, so a world would not be bit-identical after a rebuild.
-            body = create(position, (0, 0, 0, 1))
-            pool.append(body)
+    def _add_body(self, create, position, orientation=(0, 0, 0, 1), obstacle: bool = False) -> int:
+        """Create a body (``create(position, orientation)``) and pose it at ``position``, ``orientation``."""
+        # Created unrotated, then posed: pybullet's pose after createMultiBody differs in the last bits from the
+        # one after resetBasePositionAndOrientation, and a grazing LiDAR ray turns that into a range difference.
+        # Posing every body the same way keeps worlds bit-identical to those of earlier releases.
+        body = create(position, (0, 0, 0, 1))
         p.resetBasePositionAndOrientation(body, position, orientation, **self._p)
-        self._in_use[key] = n + 1
-        self._last_used[key] = self._builds
-        self._active.append(body)
         if obstacle:
             self.obstacle_ids.add(body)
         return body
@@ -159,11 +123,11 @@ class Scene:
                                                   **self._p)
 
     def build(self, world: World) -> None:
-        """Lay out ``world``, replacing the previous one (bodies, shapes and textures come from client pools)."""
-        for k, body in enumerate(self._active):
-            p.resetBasePositionAndOrientation(body, self._park_position(k), (0, 0, 0, 1), **self._p)
-        self._active, self._in_use, self.obstacle_ids, self.obstacles = [], {}, set(), {}
-        self._builds += 1
+        """Lay out ``world``. A scene holds one world: build the next one in a new client (`ForestSim.build`)."""
+        if self.world is not None:
+            raise RuntimeError(f"this scene already holds world {self.world.seed}; build the next world in a new "
+                               "client (ForestSim.build does)")
+        self.obstacle_ids, self.obstacles = set(), {}
         self.world = world
         rng = np.random.default_rng([world.seed, 7])
         pal = world.palette
@@ -182,39 +146,6 @@ class Scene:
         self._build_low_branches(world, pal["bark"], rng)
         self._build_dirt_patches(world, rng)
         self.lighting.build_world(world)
-        if self.pool_max_bodies is not None:
-            self._evict(self.pool_max_bodies)
-
-    @property
-    def pooled_bodies(self) -> int:
-        """Bodies in the pool: the current world's and the parked ones."""
-        return sum(len(bodies) for bodies in self._pool.values())
-
-    def _evict(self, max_bodies: int) -> None:
-        """Remove parked bodies until at most ``max_bodies`` are pooled: first every body of the shapes used
-        least recently (oldest build first; ties in the order the shapes were first made), then the spare
-        bodies of shapes the current world uses fewer of than the pool holds. The current world's bodies stay,
-        so the bound can be exceeded by one world's own bodies."""
-        total = self.pooled_bodies
-        if total <= max_bodies:
-            return
-        stale = sorted((k for k in self._pool if self._in_use.get(k, 0) == 0), key=lambda k: self._last_used[k])
-        for key in stale:
-            if total <= max_bodies:
-                break
-            for body in self._pool.pop(key):
-                p.removeBody(body, **self._p)
-                total -= 1
-                self.evicted_bodies += 1
-            del self._last_used[key]
-        for key in sorted(self._pool, key=lambda k: self._last_used[k]):
-            if total <= max_bodies:
-                break
-            pool, used = self._pool[key], self._in_use.get(key, 0)
-            while len(pool) > used and total > max_bodies:
-                p.removeBody(pool.pop(), **self._p)
-                total -= 1
-                self.evicted_bodies += 1
 
     def _tint(self, body: int, rgb, texture: int | None, rng, jitter: float = 0.08) -> None:
         h, s, v = colorsys.rgb_to_hsv(*np.clip(rgb, 0, 1))
@@ -241,8 +172,6 @@ class Scene:
             idx = np.stack([a, a + 1, a + nx, a + 1, a + nx + 1, a + nx], 1).ravel()
             uvs = verts[:, :2] / 3.0  # texture tile every 3 m
             mesh = MeshFiles.path(verts, idx, uvs, self._grid_normals(world, verts))
-            # shapes cached like every other: a ground body evicted from the pool (pool_max_bodies) and built
-            # again reuses them instead of loading the mesh a second time
             vis = self._cached(("ground_vis", *key), lambda: p.createVisualShape(p.GEOM_MESH, fileName=mesh,
                                                                                  **self._p))
             if world.terrain.amplitude > 0:
@@ -254,7 +183,7 @@ class Scene:
             p.changeDynamics(body, -1, lateralFriction=1.0, **self._p)
             return body
 
-        self.ground_id = self._acquire(key, create, (0, 0, 0))
+        self.ground_id = self._add_body(create, (0, 0, 0))
         self._tint(self.ground_id, world.palette["ground"], self.textures.pick("ground", rng), rng)
 
     @staticmethod
@@ -308,9 +237,8 @@ class Scene:
             roll, pitch = self._terrain_tilt(world, centre, yaw)
             orn = p.getQuaternionFromEuler([roll, pitch, yaw])
             variant = int(rng.integers(self.TRAIL_UV_VARIANTS))
-            body = self._acquire(("trail", width, length, variant),
-                                 self._body(-1, self._trail_piece_visual(width, length, variant)),
-                                 (centre[0], centre[1], z), orn)
+            body = self._add_body(self._body(-1, self._trail_piece_visual(width, length, variant)),
+                                  (centre[0], centre[1], z), orn)
             self._tint(body, colour, tex, rng, jitter=0.0)
             bodies.append(body)
         return bodies
@@ -351,7 +279,7 @@ class Scene:
             roll, pitch = self._terrain_tilt(world, np.array([cx, cy]), yaw)
             # Overlapping patches at one height would tie in depth (see _build_trail): 8 heights, < 4 mm in all.
             z = world.terrain.height(np.array([cx, cy])) + lift + TRAIL_LAYER_M * (k % 8)
-            body = self._acquire(("dirt", rx, ry), self._body(-1, self._disc_visual(rx, ry)), (cx, cy, z),
+            body = self._add_body(self._body(-1, self._disc_visual(rx, ry)), (cx, cy, z),
                                  p.getQuaternionFromEuler([roll, pitch, yaw]))
             self._tint(body, world.palette["trail"], tex, rng, jitter=0.1)
 
@@ -365,14 +293,14 @@ class Scene:
         for x, y, r, h in world.trees:
             z0 = self.ground_z((x, y))
             r, h = _q(r, 0.03), _q(h, 1.0)
-            trunk = self._acquire(("trunk", r, h), self._body(self._cylinder_collision(r, h),
+            trunk = self._add_body(self._body(self._cylinder_collision(r, h),
                                                               self._mesh_visual("prism", (r, r, h))),
                                   (x, y, z0 + h / 2 - 0.05), obstacle=True)
             self.obstacles[trunk] = Obstacle("trunk", (x, y), (x, y), r, h - 0.05)
             self._tint(trunk, pal["bark"], bark_tex, rng)
             crown = _q(rng.uniform(1.2, 2.6) * (0.6 + r * 2), 0.25)
             crown_h = _q(crown * rng.uniform(0.7, 1.3), 0.25)
-            canopy = self._acquire(("canopy", crown, crown_h), self._body(-1, self._mesh_visual(
+            canopy = self._add_body(self._body(-1, self._mesh_visual(
                 "ico", (crown, crown, crown_h))), (x, y, z0 + h - 0.3 * crown_h))
             self._tint(canopy, pal["canopy"], leaf_tex, rng, jitter=0.12)
 
@@ -389,7 +317,7 @@ class Scene:
             z0 = self.ground_z((x, y))
             r = _q(r, 0.05)
             hz = _q(r * height_factor, 0.05)
-            body = self._acquire((kind, r, hz), self._body(self._sphere_collision(r),
+            body = self._add_body(self._body(self._sphere_collision(r),
                                                            self._mesh_visual("ico", (r, r, hz))),
                                  (x, y, z0 + hz * 0.6), obstacle=True)
             self.obstacles[body] = Obstacle("trail_rock" if trail_rock else kind, (x, y), (x, y), r, hz * 0.6 + r)
@@ -407,11 +335,10 @@ class Scene:
             z_a = self.ground_z((cx - axis[0], cy - axis[1]))
             z_b = self.ground_z((cx + axis[0], cy + axis[1]))
             tilt = float(np.arctan2(z_b - z_a, length))
-            key = ("log" if obstacle else "root", r, length)
-            body = self._acquire(key, self._body(self._cylinder_collision(r, length),
-                                                 self._mesh_visual("prism", (r, r, length))),
-                                 (cx, cy, self.ground_z((cx, cy)) + r * lift),
-                                 p.getQuaternionFromEuler([0, np.pi / 2 - tilt, yaw]), obstacle=obstacle)
+            body = self._add_body(self._body(self._cylinder_collision(r, length),
+                                             self._mesh_visual("prism", (r, r, length))),
+                                  (cx, cy, self.ground_z((cx, cy)) + r * lift),
+                                  p.getQuaternionFromEuler([0, np.pi / 2 - tilt, yaw]), obstacle=obstacle)
             if obstacle:
                 self.obstacles[body] = Obstacle("log", (cx - axis[0], cy - axis[1]), (cx + axis[0], cy + axis[1]), r,
                                                 r * (lift + 1.0))
@@ -425,7 +352,7 @@ class Scene:
             z0 = self.ground_z((cx, cy))
             r, length = _q(r, 0.01), _q(length, 0.25)
             orn = p.getQuaternionFromEuler([rng.uniform(-0.2, 0.2), np.pi / 2, yaw])
-            body = self._acquire(("branch", r, length), self._body(-1, self._mesh_visual("prism", (r, r, length))),
+            body = self._add_body(self._body(-1, self._mesh_visual("prism", (r, r, length))),
                                  (cx, cy, z0 + height), orn)
             self._tint(body, rgb, tex, rng)
 
@@ -448,7 +375,7 @@ class Scene:
         until the next ``build``."""
         r, h = round(float(radius), 2), round(float(height), 2)
         z0 = self.ground_z(xy)
-        body = self._acquire(("test_obstacle", r, h), self._body(self._cylinder_collision(r, h),
+        body = self._add_body(self._body(self._cylinder_collision(r, h),
                                                                  self._mesh_visual("prism", (r, r, h))),
                              (float(xy[0]), float(xy[1]), z0 + h / 2), obstacle=True)
         self.obstacles[body] = Obstacle("test", (float(xy[0]), float(xy[1])), (float(xy[0]), float(xy[1])), r, h)

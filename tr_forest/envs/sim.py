@@ -95,6 +95,18 @@ class ForestSim:
         self.physics_hz, self.control_hz = physics_hz, control_hz
         self.substeps = int(round(physics_hz / control_hz))
 
+        self._sensor_args = {"camera": camera or CameraModel(),
+                             "wheel": (wheel_force_n, track_scale, wheel_axle_friction),
+                             "lidar": (lidar_rays, lidar_max_range_m, lidar_height_m, lidar_noise_std_m,
+                                       lidar_beams_deg, lidar_ground_clearance_m),
+                             "lighting_effects": lighting_effects}
+        self._connect()
+        self.camera = self.camera_sensor.camera
+        self.lidar_angles_rad, self.lidar_max_range_m = self.lidar_sensor.angles_rad, self.lidar_sensor.max_range_m
+
+    def _connect(self) -> None:
+        """A new pybullet client with the scene, the robot and its sensors in it."""
+        args = self._sensor_args
         self.client = p.connect(p.DIRECT)
         # An env dropped without close() still frees its client once garbage-collected. (Clients are not reused
         # across sims: body ids would then depend on the process's history, and with them the order of contact
@@ -105,13 +117,10 @@ class ForestSim:
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz, numSolverIterations=10,
                                     deterministicOverlappingPairs=1, **self._p)
         # Order matters for bit-identical worlds: textures (in the scene) are loaded before the robot is created.
-        self.scene = Scene(self.client, lighting_effects=lighting_effects)
-        self.robot = Robot(self.client, wheel_force_n, track_scale, wheel_axle_friction)
-        self.camera_sensor = CameraSensor(self.client, camera or CameraModel())
-        self.lidar_sensor = Lidar(self.client, lidar_rays, lidar_max_range_m, lidar_height_m, lidar_noise_std_m,
-                                  lidar_beams_deg, lidar_ground_clearance_m)
-        self.camera = self.camera_sensor.camera
-        self.lidar_angles_rad, self.lidar_max_range_m = self.lidar_sensor.angles_rad, self.lidar_sensor.max_range_m
+        self.scene = Scene(self.client, lighting_effects=args["lighting_effects"])
+        self.robot = Robot(self.client, *args["wheel"])
+        self.camera_sensor = CameraSensor(self.client, args["camera"])
+        self.lidar_sensor = Lidar(self.client, *args["lidar"])
 
     @property
     def world(self) -> World | None:
@@ -119,7 +128,17 @@ class ForestSim:
 
     # ----------------------------------------------------------------------------------------------- world
     def build(self, world: World) -> None:
-        """Lay out ``world``, replacing the previous one (bodies, shapes and textures come from client pools)."""
+        """Lay out ``world`` in a client of its own, replacing the previous world and its client.
+
+        Why a new client: bodies reused from an earlier world keep that world's ids, and the ids set the order of
+        the contact constraints, so the same world driven with the same commands ended up to 8 mm apart after 6 s
+        depending on the worlds built before it in the process. A fresh client per world makes every episode a
+        function of its world and seed alone (an evaluation worker's earlier episodes no longer matter). It costs
+        about 0.05 s per build over re-posing pooled bodies (0.24 against 0.19 s for a Map B world) and memory
+        stays flat, since a disconnect frees everything the client held."""
+        if self.scene.world is not None:
+            self._finalizer()
+            self._connect()
         self.scene.build(world)
 
     def set_lighting(self, rng, shadow_probability: float = 0.0) -> None:
