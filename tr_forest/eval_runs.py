@@ -60,10 +60,13 @@ def make_tasks(rows, maps, episodes: int, world_seed_first: int, seed: int) -> l
 
 class EpisodeRunner:
     """Runs tasks for ``row_configs``: row name → ``{"config": plain dict of the row's full train_sac config,
-    "checkpoint": actor weights file or None}``."""
+    "checkpoint": actor weights file or None}``. With ``keep_rollout`` the last episode's rollout (every
+    observation, action and reward) stays in ``last_rollout``; otherwise it is dropped after its record."""
 
-    def __init__(self, row_configs: dict, deterministic: bool = True):
+    def __init__(self, row_configs: dict, deterministic: bool = True, keep_rollout: bool = False):
         self.row_configs = row_configs
+        self.keep_rollout = bool(keep_rollout)
+        self.last_rollout = None
         self.mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         self._key = None
         self._env = self._policy = None
@@ -95,7 +98,7 @@ class EpisodeRunner:
         random.seed(task.seed)
         with set_exploration_type(self.mode):
             record, td = run_episode(env, self._policy)
-        del td
+        self.last_rollout = td if self.keep_rollout else None
         wall_s, cpu_s = time.perf_counter() - start, time.process_time() - start_cpu
         return EpisodeResult(task, record, wall_s, cpu_s, self._notes)
 
