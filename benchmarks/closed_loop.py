@@ -30,9 +30,9 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tr_forest import factories as F
 from tr_forest.export import OnnxPolicy, export_maskrcnn, export_policy
 from tr_forest.segmenters.maskrcnn import load_maskrcnn_checkpoint
+from tr_forest.training import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = ((120, 160), (240, 320))

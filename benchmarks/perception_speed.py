@@ -23,9 +23,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import Compose
 
-from tr_forest.camera import CameraModel
 from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter
 from tr_forest.testing import render_trail_mask
+from tr_forest.trail.camera import CameraModel
 from tr_forest.transforms import (
     CenterlineCarryOver,
     TrailCenterline,

@@ -22,7 +22,7 @@ import time
 
 import torch
 
-from tr_forest import factories as F
+from tr_forest.training import factories as F
 
 
 def run(workers: int, args) -> dict:

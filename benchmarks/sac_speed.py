@@ -72,7 +72,7 @@ VARIANTS = {
 def recipe_pure_pursuit() -> PurePursuit:
     from omegaconf import OmegaConf
 
-    from tr_forest.factories import config_dir
+    from tr_forest.training.factories import config_dir
 
     block = OmegaConf.to_container(OmegaConf.load(config_dir() / "train_sac.yaml").controller.pure_pursuit)
     return PurePursuit(**block, lidar_angles_rad=torch.linspace(-torch.pi, torch.pi, 73)[:-1])

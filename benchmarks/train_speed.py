@@ -64,7 +64,7 @@ def train(mode: str, args, out_dir: Path) -> dict:
 
 def perception_ms(args, steps: int = 100) -> float:
     """Transformed env step minus bare env step, same worlds and actions (the chain train_sac builds)."""
-    from tr_forest import factories as F
+    from tr_forest.training import factories as F
 
     cfg = F.compose_config("train_sac", [f"perception.segmenter={args.segmenter}", f"env.map={args.map}",
                                          "env.map_seeds=[21]", *[s for s in args.set if s.lstrip("+~").startswith("perception.")]])

@@ -1,6 +1,6 @@
 # python recipes/select_snapshot.py select.run_dir=runs/sac/<exp>/<time> [select.episodes=10] [select.maps=[A,B,C]]
 # Scores every actor_<frames>.pt of a train_sac.py run (checkpoint.actor_snapshots=true writes them) on the same
-# validation worlds of every map, and keeps the best (tr_forest/snapshots.py): highest success pooled over the
+# validation worlds of every map, and keeps the best (tr_forest/evaluation/snapshots.py): highest success pooled over the
 # maps, then fewest collisions per episode, then fewest frames.
 select:
   run_dir: ???              # the train_sac.py run directory (config.yaml, actor_<frames>.pt)

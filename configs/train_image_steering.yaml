@@ -18,7 +18,7 @@ label:
   lookahead_m: 1.5      # bearing of the route point this far ahead (along the route) sets the label
   straight_deg: 15.0    # |bearing| <= this: straight; beyond: left (positive) or right (negative)
 shadow_probability: 0.3 # chance a world renders with shadows (make_dataset's value: robustness to them)
-camera:                 # tr_forest.camera.CameraModel fields: must be the env's camera (default 160x120)
+camera:                 # tr_forest.trail.camera.CameraModel fields: must be the env's camera (default 160x120)
   width_px: 160
   height_px: 120
 model:                  # tr_forest.modules.ImageSteeringNet

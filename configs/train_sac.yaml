@@ -1,5 +1,5 @@
 # python recipes/train_sac.py [group.key=value ...]
-# One group per factory (tr_forest.factories). A block marked "keyword arguments" (env, controller.pure_pursuit,
+# One group per factory (tr_forest.training.factories). A block marked "keyword arguments" (env, controller.pure_pursuit,
 # blend, reward, ...) goes to the class named beside it as **kwargs, unchanged; what a part needs from the env
 # (LiDAR angles, the map, the action bounds) the factory adds, and the block's comment says so. Every default
 # of the recipe sits in this file. Paper numbers are marked.
@@ -210,7 +210,7 @@ replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: opti
   size: 1000000         # paper
   scratch_dir: null     # a path: memory-mapped storage on disk (sparse files); null: in RAM
 
-demonstrations:         # tr_forest.demonstrations: Pure Pursuit's transitions beside the online data (RLPD)
+demonstrations:         # tr_forest.training.demonstrations: Pure Pursuit's transitions beside the online data (RLPD)
   frames: 0             # env steps of Pure Pursuit alone collected before training; 0: off
   fraction: 0.5         # share of every SAC batch drawn from them (RLPD's symmetric sampling)
 
@@ -224,7 +224,7 @@ collector:
   # sync: collect a batch, then update on it (one core busy at a time). async: a MultiAsyncCollector worker process
   # collects the next batch while this process updates (both cores busy); the worker takes the learner's weights at
   # each batch boundary, so every batch is collected with the weights of one update phase earlier. Bit-repeatable
-  # with num_workers 1; resume is exact in both modes (tr_forest.collection)
+  # with num_workers 1; resume is exact in both modes (tr_forest.training.collection)
   mode: sync
   num_workers: 1        # env worker processes, one env each (sync: >1 is a MultiSyncCollector; async: its workers)
   device: cpu           # device the collector writes batches to
@@ -232,7 +232,7 @@ collector:
   # Ray workers, each building its own env and perception chain (pip install -e '.[distributed]'; README,
   # "Scaling out with Ray"); the learner stays here and extends its local replay buffer from their batches
   backend: local
-  ray:                  # tr_forest.distributed.make_ray_collector (used with backend: ray only)
+  ray:                  # tr_forest.training.distributed.make_ray_collector (used with backend: ray only)
     # null: start a private local cluster for this run (127.0.0.1 only, no dashboard), shut down at the end;
     # a mapping: ray.init keyword arguments, e.g. {address: "ray://head:10001"} to join an existing cluster
     ray_init_config: null
@@ -285,7 +285,7 @@ compile:
   compile: false
   mode: null            # torch.compile mode (null: its default; the cudagraph modes do nothing on a CPU)
 
-curve:                  # tr_forest.curves.plot_training_curve keyword arguments: training_curve.png and t_c
+curve:                  # tr_forest.training.curves.plot_training_curve keyword arguments: training_curve.png and t_c
   ma_window: 20         # episodes in the moving average of the episode reward
   k: 20                 # t_c: first episode whose last k + 1 moving averages have a mean step below epsilon
   epsilon: 0.05         # ... (reward per episode)

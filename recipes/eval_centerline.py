@@ -30,8 +30,8 @@ import torch
 from omegaconf import OmegaConf
 from scipy.spatial import cKDTree
 
-from tr_forest import factories as F
-from tr_forest.geometry import arc_length
+from tr_forest.trail.geometry import arc_length
+from tr_forest.training import factories as F
 
 
 def true_lateral(xy: np.ndarray, yaw: float, trails, trees) -> float:

@@ -6,9 +6,9 @@ worlds of every map, episodes in parallel over spawned workers.
     python recipes/evaluate.py evaluate.rows=[full_system] evaluate.full_system_dir=runs/sac/<exp>/<time>
 
 A row is a name in ``row_specs`` of ``configs/evaluate.yaml``: train_sac.yaml overrides, and optionally a
-checkpoint whose run's ``config.yaml`` gives the policy blocks (``tr_forest.trained_policy``, as rollout.py).
+checkpoint whose run's ``config.yaml`` gives the policy blocks (``tr_forest.training.trained_policy``, as rollout.py).
 Episode i of every map drives world ``evaluate.world_seed_first + i`` with a start and noise seeded from (map, i,
-seed) alone (``tr_forest.eval_runs``), so every row meets the same worlds and ``evaluate.workers`` changes only
+seed) alone (``tr_forest.evaluation.runs``), so every row meets the same worlds and ``evaluate.workers`` changes only
 the wall time. Writes ``<row>_<map>.json`` (summary, per-episode records with trajectories, resolved config,
 command, versions, hardware) and ``summary.csv`` under ``evaluate.out_dir``; ``recipes/report.py`` reads them.
 With ``evaluate.resume=true`` a row file with fewer episodes is extended to ``evaluate.episodes`` by running only
@@ -33,11 +33,11 @@ from tqdm import tqdm
 from tr_forest import validation as V
 from tr_forest.envs.forest_env import TRAIN_SEED_POOL
 from tr_forest.envs.maps import MAPS
-from tr_forest.eval_files import FORMAT, load_results, result_path, run_environment, write_summary_csv
-from tr_forest.eval_runs import EpisodeResult, check_rows, iter_results, make_tasks
-from tr_forest.evaluation import EpisodeRecord, records_to_json, summarize
+from tr_forest.evaluation.episodes import EpisodeRecord, records_to_json, summarize
+from tr_forest.evaluation.files import FORMAT, load_results, result_path, run_environment, write_summary_csv
+from tr_forest.evaluation.runs import EpisodeResult, check_rows, iter_results, make_tasks
 from tr_forest.io import save_json
-from tr_forest.trained_policy import with_training_config
+from tr_forest.training.trained_policy import with_training_config
 from tr_forest.validation import ConfigError, exit_on_config_error
 
 EVAL_BLOCKS = ("evaluate", "row_specs")  # this recipe's own blocks: not part of a row's train_sac config
@@ -175,7 +175,7 @@ def row_config(cfg: DictConfig, row: str, cli: list[str]) -> dict:
 
 
 def write_row_file(cell: list, spec: dict, path: Path, e, common: dict, earlier: dict | None = None) -> None:
-    """The JSON of one row on one map (``tr_forest.eval_files``), and its summary line on stdout. ``earlier``: the
+    """The JSON of one row on one map (``tr_forest.evaluation.files``), and its summary line on stdout. ``earlier``: the
     provenance of the file this one extends (``evaluate.resume``), kept under ``extends``."""
     records = [r.record for r in cell]
     episodes = records_to_json(records, e.v_ref_mps, trajectories=True)

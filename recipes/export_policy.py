@@ -7,10 +7,10 @@
 Writes to ``export.out_dir``: ``policy.onnx`` (actor + Pure Pursuit + blend; inputs: the observation keys the
 chain reads), ``segmenter_<H>x<W>.onnx`` per ``export.image_sizes`` (Mask R-CNN up to its 28 x 28 instance
 masks; pasting and morphology run in numpy), ``export.json`` (settings, input and output names, parity) and
-``drive_onnx.py`` (``tr_forest/drive_onnx.py``). Before finishing it compares the exported models with eager:
+``drive_onnx.py`` (``tr_forest/export/drive_onnx.py``). Before finishing it compares the exported models with eager:
 policy outputs on states of an eager rollout (``export.policy_tolerance``), masks on frames rendered on one
 held-out world per map (``export.mask_iou_min``); a failed check raises and leaves the files for inspection.
-How the export works: ``tr_forest/export.py``. Needs onnxruntime (``pip install 'tr-forest[export]'``).
+How the export works: ``tr_forest/export/``. Needs onnxruntime (``pip install 'tr-forest[export]'``).
 """
 
 import shutil
@@ -22,12 +22,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tr_forest import drive_onnx
-from tr_forest import factories as F
 from tr_forest import validation as V
 from tr_forest.export import (
     OnnxMaskRCNNSegmenter,
     OnnxPolicy,
+    drive_onnx,
     export_maskrcnn,
     export_policy,
     policy_parity,
@@ -36,6 +35,7 @@ from tr_forest.export import (
 )
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json
 from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint
+from tr_forest.training import factories as F
 from tr_forest.validation import ConfigError, exit_on_config_error
 
 

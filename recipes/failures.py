@@ -4,7 +4,7 @@
     python recipes/failures.py results/eval/*.json --markdown
 
 Reads `recipes/rollout.py`'s ``metrics.json`` and `recipes/evaluate.py`'s row files (both hold per-episode records
-with ``failure`` and ``contacts``, see `tr_forest.evaluation`). Prints one line per file: episodes, successes,
+with ``failure`` and ``contacts``, see `tr_forest.evaluation.episodes`). Prints one line per file: episodes, successes,
 collisions per episode, the count of each failure class ("stuck after log", "off_trail", ...), the contacts by
 kind and the share of contacts a sensor showed 1.5 m before the robot reached them. ``--markdown`` prints a table.
 """
@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from tr_forest.evaluation import EpisodeRecord, contact_summary
+from tr_forest.evaluation.episodes import EpisodeRecord, contact_summary
 
 
 def failure_table(path: str | Path) -> dict:

@@ -14,9 +14,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from tr_forest.camera import CameraModel
 from tr_forest.envs import ForestTrailEnv
 from tr_forest.segmenters.dataset import DatasetWriter
+from tr_forest.trail.camera import CameraModel
 from tr_forest.validation import exit_on_config_error
 
 

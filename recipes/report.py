@@ -5,7 +5,7 @@
 
 The claims of the paper with a verdict each (agree / disagree / cannot tell, on Wilson intervals), Tables 1-4,
 the trajectory, training-curve and segmentation figures, and the commands, seeds, versions and hardware of the
-row files (``tr_forest.report``, ``tr_forest.report_figures``). Rows or maps not evaluated are reported missing.
+row files (``tr_forest.reporting.report``, ``tr_forest.reporting.figures``). Rows or maps not evaluated are reported missing.
 """
 
 import shlex
@@ -15,10 +15,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from tr_forest.eval_files import load_results
+from tr_forest.evaluation.files import load_results
 from tr_forest.io import save_text
-from tr_forest.report import build_report
-from tr_forest.report_figures import segmentation_examples, training_curves, trajectory_figures
+from tr_forest.reporting.figures import segmentation_examples, training_curves, trajectory_figures
+from tr_forest.reporting.report import build_report
 from tr_forest.validation import ConfigError, exit_on_config_error
 
 TABLES = ("table1", "table2", "table3", "table4", "claims")

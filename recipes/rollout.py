@@ -5,7 +5,7 @@
     python recipes/rollout.py policy.name=rule_based                      # the "without SAC" stand-in
 
 Prints success rate, time to goal, lateral deviation, collisions and reward per episode (the paper's Table 1
-metrics, see ``tr_forest.evaluation``), each episode's contacts and failure class; writes ``metrics.json``,
+metrics, see ``tr_forest.evaluation.episodes``), each episode's contacts and failure class; writes ``metrics.json``,
 a picture of the first contact of every failed episode (``contact_*.png``), trajectory plots and episode videos (camera with
 the predicted mask, centerline, fork branches and Pure Pursuit lookahead; lambda and (v, omega) of SAC, PP and the
 blend; a top-down inset with the robot's path). With ``logger.backend=wandb`` the summary, per-episode metrics,
@@ -19,20 +19,20 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from tr_forest import factories as F
 from tr_forest import validation as V
-from tr_forest.contact_figures import contact_figure
-from tr_forest.evaluation import evaluate, records_to_json
+from tr_forest.evaluation.episodes import evaluate, records_to_json
 from tr_forest.io import check_run_dir, dumps_json, prepare_run_dir, save_json
-from tr_forest.media import episode_video, log_image, log_video, require_video_support
-from tr_forest.trained_policy import POLICY_BLOCKS, build_policy, with_training_config
+from tr_forest.reporting.contact_figures import contact_figure
+from tr_forest.reporting.media import episode_video, log_image, log_video, require_video_support
+from tr_forest.reporting.viz import trajectory_figure
+from tr_forest.training import factories as F
+from tr_forest.training.trained_policy import POLICY_BLOCKS, build_policy, with_training_config
 from tr_forest.validation import exit_on_config_error
-from tr_forest.viz import trajectory_figure
 
 
 def with_run_config(cfg: DictConfig, checkpoint: str) -> DictConfig:
     """``cfg`` with the policy blocks of the training run beside ``checkpoint`` (its ``config.yaml``), then this
-    command line's overrides on top (``tr_forest.trained_policy.with_training_config``); unchanged when the
+    command line's overrides on top (``tr_forest.training.trained_policy.with_training_config``); unchanged when the
     checkpoint has no ``config.yaml`` beside it."""
     trained_file = Path(checkpoint).parent / "config.yaml"
     if not trained_file.is_file():

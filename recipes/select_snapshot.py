@@ -4,7 +4,7 @@
 
 Writes ``<run_dir>/snapshot_selection.json`` (per snapshot: success and collisions per map and pooled; the
 choice, the command and the settings) and, with ``select.copy_best``, ``<run_dir>/actor_best.pt``. How the best
-is chosen and which worlds validate: ``tr_forest/snapshots.py``.
+is chosen and which worlds validate: ``tr_forest/evaluation/snapshots.py``.
 """
 
 import shutil
@@ -16,8 +16,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from tr_forest import validation as V
+from tr_forest.evaluation.snapshots import best_snapshot, check_validation_worlds, score_snapshots
 from tr_forest.io import save_json
-from tr_forest.snapshots import best_snapshot, check_validation_worlds, score_snapshots
 from tr_forest.validation import exit_on_config_error
 
 

@@ -8,14 +8,14 @@ Each run writes to its own ``checkpoint.dir`` (timestamped by default) and refus
 ``checkpoint.overwrite=true`` (or ``checkpoint.resume=true``). Every file is written atomically
 (``tr_forest.io``); ``config.yaml`` only once the config passed its checks and the run has started. A resumed
 run continues exactly: it runs with the run's own ``config.yaml`` (the command line may change only
-``tr_forest.checkpointing.RESUMABLE_KEYS``: total frames, logging, checkpoint cadence, threads; anything else
+``tr_forest.training.checkpointing.RESUMABLE_KEYS``: total frames, logging, checkpoint cadence, threads; anything else
 that differs is refused, and ``config.yaml`` is never rewritten); models, optimisers, replay buffer (its filled
 part), RNG states, frame and episode counters come from ``last.pt``; the training envs are reseeded and reset at
 every checkpoint in both the uninterrupted and the resumed run; wandb logs to the same run. Ctrl-C stops at the
 end of the batch with a checkpoint and prints the command that continues the run (exit status 130).
 
 Reads top to bottom: setup, one factory call per part, the update step, then the loop (collect → extend →
-update → log → evaluate → checkpoint). Factories live in ``tr_forest.factories``; the config is
+update → log → evaluate → checkpoint). Factories live in ``tr_forest.training.factories``; the config is
 ``configs/train_sac.yaml``.
 """
 
@@ -32,18 +32,18 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl._utils import timeit
 from tqdm import tqdm
 
-from tr_forest import checkpointing as C
-from tr_forest import factories as F
 from tr_forest import validation as V
-from tr_forest.collection import finished_episodes
-from tr_forest.curves import frames_to_success_rate, plot_training_curve
-from tr_forest.demonstrations import mixed_batch
 from tr_forest.envs import base_env
-from tr_forest.evaluation import evaluate
+from tr_forest.evaluation.episodes import evaluate
 from tr_forest.io import check_run_dir, prepare_run_dir, save_json, save_torch, save_yaml
-from tr_forest.media import episode_video, log_image, log_video, require_video_support
 from tr_forest.modules import store_next_commands
 from tr_forest.modules.sac import load_replay_buffer_state, replay_buffer_state
+from tr_forest.reporting.media import episode_video, log_image, log_video, require_video_support
+from tr_forest.training import checkpointing as C
+from tr_forest.training import factories as F
+from tr_forest.training.collection import finished_episodes
+from tr_forest.training.curves import frames_to_success_rate, plot_training_curve
+from tr_forest.training.demonstrations import mixed_batch
 from tr_forest.validation import exit_on_config_error
 
 
@@ -145,7 +145,7 @@ def main(cfg: DictConfig) -> None:
         print(f"nothing to do: {frames} frames already >= collector.total_frames")
         return
     # collector.mode=sync: collect, then update; async: a worker process collects the next batch meanwhile
-    # (tr_forest.collection: weights reach it at batch boundaries, one batch behind)
+    # (tr_forest.training.collection: weights reach it at batch boundaries, one batch behind)
     batches = F.TrainingBatches(
         OmegaConf.merge(cfg, {"collector": {"init_random_frames": max(0, cfg.collector.init_random_frames - frames)}}),
         policy, make_train_env, frames, pending_batch=state.get("pending_batch") if state else None)

@@ -1,4 +1,4 @@
-"""The contact record (`tr_forest.envs.audit`, `tr_forest.evaluation`): what was touched, whether a sensor showed
+"""The contact record (`tr_forest.envs.audit`, `tr_forest.evaluation.episodes`): what was touched, whether a sensor showed
 it before, and the failure class."""
 
 import numpy as np
@@ -8,7 +8,7 @@ import torch
 from tr_forest.envs import ForestTrailEnv
 from tr_forest.envs.audit import ObstacleAudit, trail_obstacles_in_view
 from tr_forest.envs.scene import Obstacle
-from tr_forest.evaluation import failure_class
+from tr_forest.evaluation.episodes import failure_class
 
 torch.set_num_threads(1)
 
@@ -83,7 +83,7 @@ def test_failure_class(status, success, contacts, expected):
 def test_path_gap_measures_the_shifted_path_one_step_before_the_contact():
     from tensordict import TensorDict
 
-    from tr_forest.evaluation import contact_path_gap
+    from tr_forest.evaluation.episodes import contact_path_gap
 
     xs = torch.linspace(0.0, 3.0, 13)
     td = TensorDict({

@@ -12,10 +12,10 @@ import torch
 from scipy.spatial import cKDTree
 from tensordict import TensorDict
 
-from tr_forest.camera import CameraModel, GroundGrid
-from tr_forest.centerline_extractor import CenterlineExtractor
-from tr_forest.geometry import move_points, resample_polyline
 from tr_forest.testing import render_trail_mask
+from tr_forest.trail.camera import CameraModel, GroundGrid
+from tr_forest.trail.centerline_extractor import CenterlineExtractor
+from tr_forest.trail.geometry import move_points, resample_polyline
 from tr_forest.transforms import CenterlineCarryOver, TrailCenterline
 from tr_forest.transforms.features import trail_geometry
 

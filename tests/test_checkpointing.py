@@ -1,20 +1,19 @@
-"""tr_forest.checkpointing and the replay buffer's part of a checkpoint: what a resumed run may change, the
+"""tr_forest.training.checkpointing and the replay buffer's part of a checkpoint: what a resumed run may change, the
 frame-count and cadence checks, the Ctrl-C stop, the wandb run id, and a small last.pt for a large buffer."""
 
 import os
 import signal
 
-import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from tr_forest import checkpointing as C
-from tr_forest.collection import finished_episodes
-from tr_forest.factories import compose_config, validate_run_config
 from tr_forest.io import load_torch, save_torch, save_yaml
 from tr_forest.modules.sac import load_replay_buffer_state, make_replay_buffer, replay_buffer_state
+from tr_forest.training import checkpointing as C
+from tr_forest.training.collection import finished_episodes
+from tr_forest.training.factories import compose_config, validate_run_config
 
 torch.set_num_threads(1)
 
@@ -231,7 +230,7 @@ def test_the_wandb_run_id_is_kept_across_a_resume(tmp_path, monkeypatch):
     assert C.wandb_run_id(tmp_path, resume=True) == (run_id, False)
     assert C.wandb_run_id(tmp_path, resume=False)[0] != run_id
     pytest.importorskip("wandb")
-    from tr_forest.factories import make_logger
+    from tr_forest.training.factories import make_logger
 
     monkeypatch.setenv("WANDB_MODE", "offline")
     cfg = OmegaConf.create({"backend": "wandb", "mode": "offline", "project": "p", "group": "g",

@@ -89,8 +89,8 @@ def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_
     import matplotlib.colors as mcolors
     import torch
 
-    from tr_forest import viz
     from tr_forest.envs import ForestTrailEnv
+    from tr_forest.reporting import viz
 
     torch.set_num_threads(1)
     figures = []

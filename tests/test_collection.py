@@ -1,4 +1,4 @@
-"""tr_forest.collection: the async collector's worker takes the learner's weights only at batch boundaries (a
+"""tr_forest.training.collection: the async collector's worker takes the learner's weights only at batch boundaries (a
 fixed one-batch lag), never the learner's live parameters; bad modes are refused."""
 
 import copy
@@ -8,8 +8,8 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tr_forest import factories as F
-from tr_forest.collection import StagedWeightsAsyncCollector, TrainingBatches
+from tr_forest.training import factories as F
+from tr_forest.training.collection import StagedWeightsAsyncCollector, TrainingBatches
 
 
 def _policy_and_env_factory():

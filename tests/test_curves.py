@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tr_forest.curves import convergence_index, moving_average, plot_training_curve
+from tr_forest.training.curves import convergence_index, moving_average, plot_training_curve
 
 
 def test_moving_average_matches_hand_computed_values():
@@ -30,7 +30,7 @@ def test_plot_marks_convergence(tmp_path):
 
 
 def test_frames_to_success_rate_per_map_on_a_known_history():
-    from tr_forest.curves import frames_to_success_rate
+    from tr_forest.training.curves import frames_to_success_rate
 
     # map 0 (A): fails 5, then succeeds; map 1 (B): never better than 50 %; interleaved episodes
     success_a = [False] * 5 + [True] * 40

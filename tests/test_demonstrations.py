@@ -1,16 +1,16 @@
-"""RLPD-style demonstrations (tr_forest.demonstrations): Pure Pursuit's transitions and the mixed batch."""
+"""RLPD-style demonstrations (tr_forest.training.demonstrations): Pure Pursuit's transitions and the mixed batch."""
 
 import pytest
 import torch
 from tensordict import TensorDict
 
-from tr_forest.demonstrations import (
+from tr_forest.modules import PurePursuit, make_replay_buffer
+from tr_forest.training.demonstrations import (
     check_demonstrations,
     collect_demonstrations,
     demonstration_policy,
     mixed_batch,
 )
-from tr_forest.modules import PurePursuit, make_replay_buffer
 
 
 def buffer(marker: float, n: int = 500):
@@ -45,7 +45,7 @@ def test_the_demonstration_policy_labels_the_command_as_sacs():
 
 
 def test_demonstrations_are_pure_pursuit_driving_the_training_env():
-    from tr_forest import factories as F
+    from tr_forest.training import factories as F
 
     cfg = F.compose_config("train_sac", ["perception.segmenter=gt", "env.map_seeds=[1]", "env.max_episode_s=2.0"])
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)

@@ -13,9 +13,9 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-from tr_forest.eval_runs import episode_seed, make_tasks
-from tr_forest.evaluation import EpisodeRecord, records_to_json, run_episode, summarize
-from tr_forest.nav_metrics import wilson_interval
+from tr_forest.evaluation.episodes import EpisodeRecord, records_to_json, run_episode, summarize
+from tr_forest.evaluation.nav_metrics import wilson_interval
+from tr_forest.evaluation.runs import episode_seed, make_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
 STAND_IN = ROOT / "artifacts/sac_mapA_gt_prior_confidence"  # a committed run with actor.pt and config.yaml
@@ -64,7 +64,7 @@ def test_no_success_has_no_time_to_goal_and_records_round_trip_through_json():
 
 
 def test_run_episode_measures_the_route_and_the_path_from_the_start():
-    from tr_forest.factories import make_env
+    from tr_forest.training.factories import make_env
 
     env = make_env({"map": "A", "map_seeds": [400000], "max_episode_s": 1.0, "start_noise": False},
                    {"segmenter": "gt"})
@@ -150,8 +150,8 @@ def strip_timing(d: dict) -> dict:
 def test_one_and_two_workers_give_identical_episodes(one_worker):
     """In one process episode 1 runs in the env that ran episode 0; over two workers each may start fresh: the
     records are the same, and the same as the recipe's (its subprocess, its own builds)."""
-    from tr_forest.eval_runs import iter_results
-    from tr_forest.factories import compose_config
+    from tr_forest.evaluation.runs import iter_results
+    from tr_forest.training.factories import compose_config
 
     cli = ["perception.segmenter=gt", "env.max_episode_s=1.5", f"evaluate.full_system_dir={STAND_IN}"]
     spec = recipe().row_config(compose_config("evaluate", cli), "pure_pursuit", cli[:2])
@@ -176,7 +176,7 @@ def recipe():
 
 
 def test_existing_results_are_refused_and_a_missing_checkpoint_names_its_row(one_worker, tmp_path):
-    from tr_forest.factories import compose_config
+    from tr_forest.training.factories import compose_config
 
     ev = recipe()
     with pytest.raises(FileExistsError, match=r"oracle_B.json.*evaluate.overwrite=true"):
@@ -246,7 +246,7 @@ def test_cheap_rows_reach_the_goal_on_a_short_route(tmp_path):
 def test_every_row_with_weights_runs_one_episode_per_map(tmp_path):
     """The rows with their own segmenters (Mask R-CNN, HSV), the stand-in weights for the retrained ablations,
     and the baselines once their policies exist."""
-    from tr_forest.factories import compose_config
+    from tr_forest.training.factories import compose_config
 
     rows = ["full_system", "no_sac", "no_maskrcnn", "no_pure_pursuit", "oracle", "pure_pursuit", "sac_alone"]
     policy = compose_config("train_sac").policy

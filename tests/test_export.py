@@ -12,7 +12,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install -e '.[dev]' or '.[export]')")
 pytest.importorskip("onnxscript", reason="onnxscript is not installed (pip install -e '.[dev]' or '.[export]')")
 
-from tr_forest import factories as F
 from tr_forest.export import (
     OnnxMaskRCNNSegmenter,
     OnnxPolicy,
@@ -24,6 +23,7 @@ from tr_forest.export import (
     union_trail_mask,
 )
 from tr_forest.segmenters.maskrcnn import MaskRCNNSegmenter, load_maskrcnn_checkpoint
+from tr_forest.training import factories as F
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]

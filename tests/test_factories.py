@@ -7,7 +7,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.envs.utils import check_env_specs
 
-from tr_forest import factories as F
+from tr_forest.training import factories as F
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 

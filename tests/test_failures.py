@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tr_forest.evaluation import EpisodeRecord, records_to_json
+from tr_forest.evaluation.episodes import EpisodeRecord, records_to_json
 
 spec = importlib.util.spec_from_file_location("failures", Path(__file__).parents[1] / "recipes" / "failures.py")
 failures = importlib.util.module_from_spec(spec)

@@ -10,9 +10,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
 
-from tr_forest.camera import CameraModel
-from tr_forest.geometry import resample_polyline
 from tr_forest.testing import render_trail_mask
+from tr_forest.trail.camera import CameraModel
+from tr_forest.trail.geometry import resample_polyline
 from tr_forest.transforms import TrailCenterline, TrailFeatures, TrailReward
 from tr_forest.transforms.features import trail_geometry
 

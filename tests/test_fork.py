@@ -13,10 +13,10 @@ import torch
 from scipy.spatial import cKDTree
 from tensordict import TensorDict
 
-from tr_forest.camera import CameraModel
-from tr_forest.geometry import move_points, resample_polyline
 from tr_forest.modules import PurePursuit
 from tr_forest.testing import render_trail_mask
+from tr_forest.trail.camera import CameraModel
+from tr_forest.trail.geometry import move_points, resample_polyline
 from tr_forest.transforms import CenterlineCarryOver, ForkChoice, TrailCenterline
 
 torch.set_num_threads(1)
@@ -104,7 +104,7 @@ def test_fork_taken_toward_the_goal_and_held_while_the_other_arm_flickers(side):
 
 def test_fork_choice_holds_against_a_small_score_change():
     """Hysteresis on the rule itself: a better-scoring arm must win by the margin on several frames to switch."""
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     dec = ForkDecider(None, switch_margin=0.3, switch_frames=3)
     k = 20
@@ -149,7 +149,7 @@ def test_continuity_weight_prefers_the_arm_that_goes_straight_on():
     """A side trail leaving at 45 degrees points nearer the goal (the route bends that way later): by the goal alone
     it wins, with continuity_weight=1 the straight continuation does (on Map C's true geometry, goal alone picks
     the route at 228 of 234 forks, goal + straightness at all of them)."""
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     k = 20
     straight = np.linspace([0.0, 0.0], [5.0, 0.0], k)
@@ -171,7 +171,7 @@ def test_held_branch_is_matched_only_where_it_was_seen():
     """The held branch is compared with a candidate only alongside it: a stem seen up to the junction matches both
     arms (the score decides between them); an arm seen 1.5 m past the junction does not match the other arm,
     whose far end is 1.3 m away from it, even though their near halves coincide."""
-    from tr_forest.fork_decider import ForkDecider, _overlap_distance
+    from tr_forest.trail.fork_decider import ForkDecider, _overlap_distance
 
     k = 20
     stem = np.linspace([0.0, 0.0], [2.0, 0.0], k)
@@ -246,7 +246,7 @@ def test_without_the_trail_map_that_dead_end_is_only_flagged():
 
 
 def test_trail_map_puts_seen_trail_where_it_is_in_the_odometry_frame():
-    from tr_forest.trail_map import TrailMap
+    from tr_forest.trail.trail_map import TrailMap
 
     pose = np.array([2.0, 1.0, np.pi / 2])  # 2 m along x, 1 m along y, facing +y
     trail = arc((2.0, 0.0), np.pi / 2, 10.0)  # world (odometry) frame: the line x = 2 from y = 0 to 10
@@ -275,7 +275,7 @@ def test_a_side_trail_that_ends_beside_the_goal_is_a_dead_end():
     """The goal 2.5 m off to the right of a trail ending 2 m ahead: not on the trail in view, so a dead end (the
     robot would otherwise follow the trail off its end, towards the goal through the trees). A goal on the trail
     in view, or just beyond its end, is not."""
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     def flagged(goal, frames=6):
         dec = ForkDecider(None, dead_end_frames=4)
@@ -294,7 +294,7 @@ def test_a_dead_end_check_that_flickers_is_recognised_by_the_vote():
     ends 2 m ahead on two frames of every three and reaches past ``dead_end_range_m`` on the third: 4 of the last
     6 fresh frames flag it on the 5th frame, where 4 in a row (``dead_end_window=4``) never does; a check passing
     on one frame in three is never a dead end."""
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     def first_flag(dec, short, frames=18):
         for t in range(frames):
@@ -332,9 +332,9 @@ def test_following_the_trail_away_from_the_goal_turns_around():
 def test_driving_a_correct_route_never_looks_like_the_wrong_way(map_name):
     """The wrong-way check on the route itself, start to goal, exact odometry, held-out worlds 200000-200009:
     never triggered (the goal gets farther along a correct route by at most 0.3 of any 3 m, against 0.6)."""
+    from tr_forest.envs.generator import generate_world
     from tr_forest.envs.maps import get_map_spec
-    from tr_forest.envs.world import generate_world
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     for seed in range(200000, 200010):
         world = generate_world(get_map_spec(map_name), seed)
@@ -354,7 +354,7 @@ def test_back_at_the_fork_the_stem_is_not_taken_back():
     end: back at a fork whose arm leaves at a sharp angle the stem is often the only trail in view, and following
     it drives the robot back towards the start (two Map C failures). Here the stem even scores far better than the
     arm, and is still never chosen. Exact odometry; the decider alone."""
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     dec = ForkDecider(None, dead_end_frames=1, align_rad=1.0)  # the robot below stands 45 degrees off the arm
     k, yes, both = 20, np.array([True]), np.array([True, True])
@@ -420,7 +420,7 @@ def test_no_dead_end_vote_while_the_robot_is_tilted():
     """Climbing to a crest the trail in view ends at the crest, with no trail where the flat-ground probe looks:
     a frame with roll or pitch over ``dead_end_max_tilt_rad`` (0.05 rad) casts no vote. The same trail end seen
     level is a dead end on the fourth frame; tilted 0.08 rad (4.6°, a Map B climb) never; 0.04 rad still is."""
-    from tr_forest.fork_decider import ForkDecider
+    from tr_forest.trail.fork_decider import ForkDecider
 
     def first_flag(tilt, frames=12, **kw):
         dec = ForkDecider(None, **kw)

@@ -124,7 +124,7 @@ def test_bad_inputs_raise():
 
 
 def test_factory_wires_gap_follower_alone():
-    from tr_forest import factories as F
+    from tr_forest.training import factories as F
 
     cfg = F.compose_config("train_sac", ["policy.name=gap_follower", "env.map_seeds=3"])
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)

@@ -131,7 +131,7 @@ def test_bad_model_and_data_config_raise():
 
 
 def test_factory_wires_image_steering_and_refuses_a_missing_checkpoint(tmp_path):
-    from tr_forest import factories as F
+    from tr_forest.training import factories as F
 
     save_model(small_net(), tmp_path / "model.pt")
     cfg = F.compose_config("train_sac", ["policy.name=image_steering", "env.map_seeds=3",

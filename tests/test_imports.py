@@ -87,8 +87,37 @@ def test_the_world_layer_imports_no_perception_or_control():
     for name, deps in graph.items():
         if name.startswith("tr_forest.envs"):
             bad = {d for d in deps if d.startswith(("tr_forest.transforms", "tr_forest.segmenters",
-                                                    "tr_forest.modules", "tr_forest.factories"))}
+                                                    "tr_forest.modules", "tr_forest.training.factories"))}
             assert not bad, f"{name} imports {sorted(bad)}"
+
+
+# The layers, lowest first: a module imports only from its own layer or lower ones (docs/ARCHITECTURE.md).
+LAYERS = [
+    ("tr_forest.validation", "tr_forest.io"),
+    ("tr_forest.trail", "tr_forest.testing"),
+    ("tr_forest.envs",),
+    ("tr_forest.segmenters",),
+    ("tr_forest.transforms",),
+    ("tr_forest.modules",),
+    ("tr_forest.training",),
+    ("tr_forest.evaluation",),
+    ("tr_forest.reporting",),
+    ("tr_forest.export", "tr_forest.cli", "tr_forest.gym_envs", "tr_forest"),
+]
+
+
+def layer_of(module: str) -> int:
+    """Index in LAYERS of the longest prefix naming ``module`` (its package, or the module itself)."""
+    matches = [(len(p), i) for i, prefixes in enumerate(LAYERS) for p in prefixes
+               if module == p or module.startswith(p + ".")]
+    assert matches, f"{module} is in no layer of LAYERS"
+    return max(matches)[1]
+
+
+def test_no_module_imports_from_a_higher_layer():
+    upward = [f"{name} -> {dep}" for name, deps in import_graph().items() for dep in sorted(deps)
+              if layer_of(dep) > layer_of(name)]
+    assert not upward, "imports from a higher layer:\n" + "\n".join(upward)
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
@@ -96,10 +125,9 @@ def test_every_module_imports(name):
     importlib.import_module(name)
 
 
-def test_centerline_extractor_fork_decider_and_geometry_load_without_torchrl():
-    code = ("import sys, tr_forest.centerline_extractor, tr_forest.fork_decider, tr_forest.geometry, "
-            "tr_forest.testing; "
-            "print('torchrl' in sys.modules)")
+def test_the_trail_layer_loads_without_torchrl():
+    modules = [name for name in MODULES if name.startswith("tr_forest.trail")]
+    code = f"import sys, tr_forest.testing, {', '.join(modules)}; print('torchrl' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"
 

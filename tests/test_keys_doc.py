@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from tr_forest import factories as F
+from tr_forest.training import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)

@@ -73,9 +73,9 @@ def test_1000_resets_across_worlds_grow_rss_by_under_30_mib():
 
 def test_meshes_go_through_shared_files_and_a_rebuilt_sim_frees_them():
     from tr_forest.envs.assets import MeshFiles
+    from tr_forest.envs.generator import generate_world
     from tr_forest.envs.maps import get_map_spec
     from tr_forest.envs.sim import ForestSim
-    from tr_forest.envs.world import generate_world
 
     tri = {"vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "indices": [0, 1, 2], "uvs": [[0, 0], [1, 0], [0, 1]],
            "normals": [[0, 0, 1]] * 3}

@@ -5,8 +5,8 @@ import pytest
 
 from tr_forest.envs import limits
 from tr_forest.envs.difficulty import difficulty
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import MAPS
-from tr_forest.envs.world import generate_world
 
 
 @pytest.mark.parametrize("height_m, passes", [(0.09, True), (0.13, False)])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tr_forest import metrics
+from tr_forest.segmenters import metrics
 from tr_forest.segmenters.base import Segmenter
 from tr_forest.segmenters.dataset import (
     DatasetWriter,

@@ -1,5 +1,5 @@
-"""Videos: H.264 mp4s written atomically (tr_forest.viz.write_mp4) and the start-up check of the video packages
-(tr_forest.media.require_video_support)."""
+"""Videos: H.264 mp4s written atomically (tr_forest.reporting.viz.write_mp4) and the start-up check of the video packages
+(tr_forest.reporting.media.require_video_support)."""
 
 import sys
 
@@ -7,8 +7,8 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from tr_forest.media import require_video_support
-from tr_forest.viz import write_mp4
+from tr_forest.reporting.media import require_video_support
+from tr_forest.reporting.viz import write_mp4
 
 
 def frames(n=12, h=61, w=81):
@@ -92,7 +92,7 @@ def test_video_support_check_names_the_option_when_moviepy_is_missing(monkeypatc
 def test_video_support_check_without_imageio_ffmpeg(monkeypatch):
     _hide(monkeypatch, "imageio_ffmpeg", "moviepy")
     with pytest.raises(ImportError, match=r"^rollout.video_episodes turns videos on, and they need imageio-ffmpeg "
-                                          r"\(for the mp4 files \(tr_forest.viz.write_mp4\)\)"):
+                                          r"\(for the mp4 files \(tr_forest.reporting.viz.write_mp4\)\)"):
         require_video_support(True, option="rollout.video_episodes", wandb=False)
 
 

@@ -1,11 +1,11 @@
-"""tr_forest.metrics on masks with hand-counted TP / FP / FN / TN, batched, and the empty cases."""
+"""tr_forest.segmenters.metrics on masks with hand-counted TP / FP / FN / TN, batched, and the empty cases."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from tr_forest import metrics
+from tr_forest.segmenters import metrics
 
 torch.set_num_threads(1)
 

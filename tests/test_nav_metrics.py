@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tr_forest.nav_metrics import barn_time_score, path_length, spl, wilson_interval
+from tr_forest.evaluation.nav_metrics import barn_time_score, path_length, spl, wilson_interval
 
 
 @pytest.mark.parametrize(("k", "n", "low", "high"), [

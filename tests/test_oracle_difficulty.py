@@ -9,8 +9,9 @@ import torch
 
 from tr_forest.envs import ForestTrailEnv
 from tr_forest.envs.difficulty import difficulty, free_widths
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import MAPS
-from tr_forest.envs.world import Terrain, Trail, generate_world
+from tr_forest.envs.world import Terrain, Trail
 from tr_forest.modules.oracle import OraclePlanner
 
 STRAIGHT = MAPS["A"].with_overrides(

@@ -14,8 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def episode():
-    from tr_forest import factories as F
     from tr_forest.modules import ActionBlend, PurePursuit, make_policy, make_sac_actor
+    from tr_forest.training import factories as F
 
     env = F.make_env({"map": "C", "map_seeds": 3, "max_episode_s": 1.5}, {"segmenter": "gt"})
     actor = make_sac_actor(env.observation_spec, env.action_spec, hidden=[16], controller=PurePursuit())
@@ -27,7 +27,7 @@ def episode():
 
 
 def test_overlay_frame_draws_mask_centerline_lookahead_and_text(episode):
-    from tr_forest.viz import TopDownRenderer, overlay_frame
+    from tr_forest.reporting.viz import TopDownRenderer, overlay_frame
 
     env, _, td = episode
     base = env.base_env
@@ -42,7 +42,7 @@ def test_overlay_frame_draws_mask_centerline_lookahead_and_text(episode):
 
 def test_overlay_dot_is_the_point_pure_pursuit_steered_at(episode):
     """With avoidance the steered point is off the centerline: the dot follows ``pp_goal_point``."""
-    from tr_forest.viz import overlay_frame
+    from tr_forest.reporting.viz import overlay_frame
 
     env, _, td = episode
     frame = td[5].clone()
@@ -59,7 +59,7 @@ def test_overlay_dot_is_the_point_pure_pursuit_steered_at(episode):
 @pytest.mark.parametrize("map_name", ["A", "B", "C"])
 def test_top_down_keeps_the_map_aspect_ratio(map_name):
     from tr_forest.envs import generate_world, get_map_spec
-    from tr_forest.viz import TopDownRenderer
+    from tr_forest.reporting.viz import TopDownRenderer
 
     world = generate_world(get_map_spec(map_name), 0)
     lo, hi = world.bounds(3.0)
@@ -73,7 +73,7 @@ def test_top_down_keeps_the_map_aspect_ratio(map_name):
 def test_episode_video_file(episode, tmp_path):
     import cv2
 
-    from tr_forest.media import episode_video
+    from tr_forest.reporting.media import episode_video
 
     env, _, td = episode
     frames = episode_video(env, td, tmp_path / "ep.mp4")
@@ -83,7 +83,7 @@ def test_episode_video_file(episode, tmp_path):
 
 
 def test_evaluate_calls_on_episode_with_a_progress_bar(episode, capsys):
-    from tr_forest.evaluation import evaluate
+    from tr_forest.evaluation.episodes import evaluate
 
     env, policy, _ = episode
     seen = []
@@ -93,7 +93,7 @@ def test_evaluate_calls_on_episode_with_a_progress_bar(episode, capsys):
 
 
 def test_training_curve_shows_eval_success(tmp_path):
-    from tr_forest.curves import plot_training_curve
+    from tr_forest.training.curves import plot_training_curve
 
     plot_training_curve(np.arange(50) * 100, np.random.default_rng(0).normal(size=50), str(tmp_path / "c.png"),
                         eval_frames=[1000, 3000, 5000], eval_success=[0.0, 0.4, 0.8])

@@ -62,7 +62,7 @@ def test_package_list_holds_every_subpackage_and_the_configs():
 
 
 def test_compose_config_finds_the_checkout_configs():
-    from tr_forest import factories as F
+    from tr_forest.training import factories as F
 
     assert F.config_dir() == (ROOT / "configs").resolve()
     assert F.compose_config("train_sac", ["blend.mode=static"]).blend.mode == "static"
@@ -91,7 +91,7 @@ def test_wheel_ships_the_configs_and_composes_them_when_installed(tmp_path):
     site = tmp_path / "site"
     subprocess.run([*pip, "install", "--no-deps", "--no-index", "--target", str(site), str(wheel)], check=True,
                    timeout=300)
-    code = ("import tr_forest, tr_forest.factories as F; print(tr_forest.__file__); print(F.config_dir()); "
+    code = ("import tr_forest, tr_forest.training.factories as F; print(tr_forest.__file__); print(F.config_dir()); "
             "c = F.compose_config('train_sac', ['blend.mode=static']); print(c.blend.mode, c.perception.segmenter)")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = str(site)

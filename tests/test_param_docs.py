@@ -63,7 +63,7 @@ DOCUMENTED = [
     ("tr_forest.transforms.reward", "TrailReward"),
     ("tr_forest.segmenters.hsv", "HSVSegmenter"),
     ("tr_forest.envs.sim", "ForestSim"),
-    ("tr_forest.camera", "CameraModel"),
+    ("tr_forest.trail.camera", "CameraModel"),
 ]
 
 
@@ -79,7 +79,7 @@ def test_every_constructor_parameter_is_in_the_table(module, cls):
     params = [p.name for p in inspect.signature(klass).parameters.values()
               if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)]
     if cls == "ForkChoice":  # its keyword arguments go to ForkDecider: those are the table's rows
-        from tr_forest.fork_decider import ForkDecider
+        from tr_forest.trail.fork_decider import ForkDecider
         params += [p for p in inspect.signature(ForkDecider).parameters if p != "camera"]
     missing = [p for p in params if p not in names]
     assert params and not missing, f"{cls}: parameters without a row: {missing}"

@@ -1,4 +1,4 @@
-"""collector.backend=ray (tr_forest.distributed): the config checks (fast, no Ray needed), and, with Ray
+"""collector.backend=ray (tr_forest.training.distributed): the config checks (fast, no Ray needed), and, with Ray
 installed, a local loopback cluster whose workers collect exactly what in-process collectors collect and a
 2,000-frame recipes/train_sac.py run on two Ray workers (slow)."""
 
@@ -15,8 +15,8 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType
 
-from tr_forest import distributed as D
-from tr_forest import factories as F
+from tr_forest.training import distributed as D
+from tr_forest.training import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_ray = pytest.mark.skipif(not D.ray_available(), reason="ray is not installed: pip install -e '.[distributed]'")

@@ -1,6 +1,6 @@
-"""What the recipes drive stays bit-identical through refactors: a fixed episode per map of the evaluation rows,
-hashed (every observation, action and reward of the rollout, and the evaluation record) against
-``tests/data/recipe_hashes.json``.
+"""What the recipes drive stays bit-identical through refactors: a fixed episode per map of the evaluation
+rows, hashed key by key (every observation, action and reward of the rollout) with the evaluation record,
+against ``tests/data/recipe_hashes.json``.
 
 A failure names the row, map and part that changed. Refresh the file only for an intended change of behaviour,
 and say so in the CHANGELOG:
@@ -32,7 +32,7 @@ def _row_config(row: str) -> dict:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tr_forest.trained_policy import with_training_config
+    from tr_forest.training.trained_policy import with_training_config
 
     with initialize_config_dir(str(ROOT / "configs"), version_base=None):
         cfg = compose("evaluate", overrides=[f"env.max_episode_s={EPISODE_S}"])
@@ -60,8 +60,8 @@ def _digest(tensors) -> str:
 
 def episode_hashes(row: str, map_name: str) -> dict:
     """Hashes of one episode of ``row`` on ``map_name`` (world 500000, episode 0, evaluation seed 0)."""
-    from tr_forest.eval_runs import EpisodeRunner, make_tasks
-    from tr_forest.evaluation import records_to_json
+    from tr_forest.evaluation.episodes import records_to_json
+    from tr_forest.evaluation.runs import EpisodeRunner, make_tasks
 
     torch.set_num_threads(1)
     task = make_tasks([row], [map_name], 1, WORLD_SEED_FIRST, seed=0)[0]
@@ -75,20 +75,25 @@ def episode_hashes(row: str, map_name: str) -> dict:
     record = records_to_json([result.record], 2.4, trajectories=True)[0]
     for k in TIMING_KEYS:
         record.pop(k, None)
-    parts = {"action": [k for k in keys if "action" in repr(k)], "reward": [k for k in keys if "reward" in repr(k)]}
-    parts["observation"] = [k for k in keys if k not in parts["action"] and k not in parts["reward"]]
-    out = {part: _digest((k, td.get(k)) for k in ks) for part, ks in parts.items()}
+    out = {"keys": {repr(k): _digest([(k, td.get(k))]) for k in keys}, "steps": int(td.shape[-1])}
     out["record"] = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
-    out["steps"] = int(td.shape[-1])
     return out
+
+
+def compare(expected: dict, got: dict) -> list[str]:
+    """What differs: a stored key that is missing or hashes differently, the step count, the record. A key
+    the rollout has beyond the stored ones (a module that writes one more) is allowed."""
+    changed = [f"key {k}" + ("" if k in got["keys"] else " (missing)") for k, h in expected["keys"].items()
+               if got["keys"].get(k) != h]
+    changed += [part for part in ("steps", "record") if got[part] != expected[part]]
+    return changed
 
 
 @pytest.mark.parametrize(("row", "map_name"), CASES)
 def test_recipe_episode_is_bit_identical_to_the_stored_one(row, map_name):
     expected = json.loads(HASHES.read_text())[f"{row}/{map_name}"]
-    got = episode_hashes(row, map_name)
-    changed = [part for part in expected if got.get(part) != expected[part]]
-    assert not changed, f"{row} on map {map_name}: {changed} changed ({got} != {expected})"
+    changed = compare(expected, episode_hashes(row, map_name))
+    assert not changed, f"{row} on map {map_name}: changed {changed}"
 
 
 if __name__ == "__main__":

@@ -9,8 +9,16 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from tr_forest.eval_files import FORMAT, load_results
-from tr_forest.report import AGREE, CANNOT_TELL, DISAGREE, beats, build_report, claim_verdicts, matches_rate
+from tr_forest.evaluation.files import FORMAT, load_results
+from tr_forest.reporting.report import (
+    AGREE,
+    CANNOT_TELL,
+    DISAGREE,
+    beats,
+    build_report,
+    claim_verdicts,
+    matches_rate,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 ENVIRONMENT = {"versions": {"python": "3.11.7", "torch": "2.14.1"}, "git_commit": "abc123", "platform": "Linux",
@@ -40,7 +48,7 @@ def row_file(row, m, successes, segmenter, n=30, checkpoint=None):
                          "path_length_m": 20.0 if ok else 8.0, "spl": 1.0 if ok else 0.0,
                          "trajectory_xy": [[0.0, 0.0], [float(i % 3), 1.0], [2.0, 2.0]], "episode": i, "seed": i,
                          "wall_s": 5.0, "cpu_s": 2.0})
-    from tr_forest.nav_metrics import wilson_interval
+    from tr_forest.evaluation.nav_metrics import wilson_interval
 
     p = successes / n
     summary = {"episodes": n, "successes": successes, "success_rate": p,
@@ -182,7 +190,7 @@ def test_report_recipe_writes_the_report_and_its_figures(fixture_dir):
 def test_frames_to_90_is_computed_from_an_older_history_with_the_runs_maps(tmp_path):
     """A history from before frames_to_90pct_success was recorded: per map, the frames at the end of the first
     episode whose trailing 20-episode success rate reaches 90 %, with the maps of the run's config.yaml."""
-    from tr_forest.report_figures import frames_to_90
+    from tr_forest.reporting.figures import frames_to_90
 
     n = 60  # episodes alternate A, B; A succeeds from its 5th episode on, B never
     index = [i % 2 for i in range(n)]

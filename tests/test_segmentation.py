@@ -8,10 +8,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite
 
-from tr_forest.camera import CameraModel
-from tr_forest.metrics import iou
 from tr_forest.segmenters import GroundTruthSegmenter, HSVSegmenter, Segmenter
+from tr_forest.segmenters.metrics import iou
 from tr_forest.testing import render_trail_mask
+from tr_forest.trail.camera import CameraModel
 from tr_forest.transforms import TrailSegmentation
 
 torch.set_num_threads(1)

@@ -1,11 +1,16 @@
-"""Snapshot selection (tr_forest.snapshots, recipes/select_snapshot.py) on validation worlds."""
+"""Snapshot selection (tr_forest.evaluation.snapshots, recipes/select_snapshot.py) on validation worlds."""
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 
-from tr_forest import factories as F
-from tr_forest.snapshots import best_snapshot, check_validation_worlds, score_snapshots, snapshot_paths
+from tr_forest.evaluation.snapshots import (
+    best_snapshot,
+    check_validation_worlds,
+    score_snapshots,
+    snapshot_paths,
+)
+from tr_forest.training import factories as F
 from tr_forest.validation import ConfigError
 
 

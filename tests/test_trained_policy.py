@@ -3,8 +3,8 @@
 import torch
 from omegaconf import OmegaConf
 
-from tr_forest import factories as F
-from tr_forest.trained_policy import with_training_config
+from tr_forest.training import factories as F
+from tr_forest.training.trained_policy import with_training_config
 
 torch.set_num_threads(1)
 

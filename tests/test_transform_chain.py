@@ -39,7 +39,7 @@ def test_chain_order():
     no_memory = make_perception_chain(GroundTruthSegmenter(), carry_over=False, fork=False, reward=False)
     assert [type(t) for t in no_memory] == [TrailSegmentation, TrailCenterline, TrailFeatures]
     with pytest.raises(ValueError, match="segmenter"):
-        make_perception_chain("gt")  # a name is not a segmenter: tr_forest.factories.make_segmenter builds one
+        make_perception_chain("gt")  # a name is not a segmenter: tr_forest.training.factories.make_segmenter builds one
 
 
 @pytest.mark.parametrize("map_name", ["A", "B", "C"])

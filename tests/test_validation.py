@@ -9,9 +9,9 @@ import torch
 from omegaconf import OmegaConf
 
 from tr_forest import validation as V
-from tr_forest.camera import CameraModel
 from tr_forest.envs import ForestTrailEnv
-from tr_forest.factories import validate_run_config
+from tr_forest.trail.camera import CameraModel
+from tr_forest.training.factories import validate_run_config
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -223,7 +223,7 @@ def test_config_block_turns_value_errors_into_config_errors_and_leaves_other_typ
 
 
 def test_factories_name_the_key_the_user_typed():
-    from tr_forest import factories as F
+    from tr_forest.training import factories as F
 
     with pytest.raises(V.ConfigError, match=r"^blend\.mode must be one of 'static', 'confidence', 'curvature', "
                                             r"got 'sideways'$"):

@@ -17,7 +17,7 @@ def _preview(args) -> int:
     import torch
 
     from tr_forest.envs import ForestTrailEnv
-    from tr_forest.viz import preview_figure
+    from tr_forest.reporting.viz import preview_figure
 
     torch.set_num_threads(1)
     env = ForestTrailEnv(map=args.map, map_seeds=args.seed, start_noise=False)
@@ -26,7 +26,9 @@ def _preview(args) -> int:
     out = args.out or f"preview_map{args.map.upper()}_seed{args.seed}.png"
     preview_figure(env, td, out)
     print(f"wrote {out}")
-    print("difficulty: " + ", ".join(f"{k} {v:.3g}" for k, v in env.world.difficulty.items()))
+    from tr_forest.envs.difficulty import difficulty
+
+    print("difficulty: " + ", ".join(f"{k} {v:.3g}" for k, v in difficulty(env.world).items()))
     env.close()
     return 0
 
@@ -61,11 +63,12 @@ def _difficulty(args) -> int:
 
     import numpy as np
 
+    from tr_forest.envs.difficulty import difficulty
+    from tr_forest.envs.generator import generate_world
     from tr_forest.envs.maps import get_map_spec
-    from tr_forest.envs.world import generate_world
 
     spec = get_map_spec(args.map)
-    rows = [generate_world(spec, s).difficulty for s in range(args.first, args.first + args.count)]
+    rows = [difficulty(generate_world(spec, s)) for s in range(args.first, args.first + args.count)]
     # 3 decimals: a millimetre of width, a thousandth of tortuosity, well below what tells worlds apart
     stats = {k: {q: round(float(np.percentile([r[k] for r in rows], p)), DIFFICULTY_DECIMALS) for q, p in
                  (("min", 0), ("p10", 10), ("median", 50), ("p90", 90), ("max", 100))} for k in rows[0]}

@@ -21,7 +21,7 @@ in the chain), the fork keys ``fork_choice``, ``fork_scores``, ``fork_num_candid
 ``fork_turn_back`` and ``fork_known`` (``docs/KEYS.md``).
 
 ``render_mode="rgb_array"``: ``render()`` returns the camera frame, or with ``render_view="top_down"`` a top-down
-map with the robot's path (``tr_forest.viz.TopDownRenderer``), so ``gymnasium.wrappers.RecordVideo`` works.
+map with the robot's path (``tr_forest.reporting.viz.TopDownRenderer``), so ``gymnasium.wrappers.RecordVideo`` works.
 ``gymnasium.make_vec(id, num_envs, vectorization_mode="sync" | "async")`` works (one pybullet client per env).
 
 Keyword arguments of ``gymnasium.make`` (all optional): ``render_mode``, ``render_view``, ``reward_kwargs``,
@@ -115,7 +115,7 @@ class ForestGymEnv(gymnasium.Env):
         base = ForestTrailEnv(map=map, action_out_of_range=action_out_of_range, **env_kwargs)
         reward_kwargs = dict(reward_kwargs or {})
         if self.perception:
-            from tr_forest.factories import make_perception
+            from tr_forest.training.factories import make_perception
 
             chain = make_perception(perception_cfg or {"segmenter": "gt"}, base.camera, reward_kwargs)
             self._env = TransformedEnv(base, Compose(InitTracker(), *chain))
@@ -185,7 +185,7 @@ class ForestGymEnv(gymnasium.Env):
 
     def top_down_frame(self, size_px: int = 320) -> np.ndarray:
         """The map with the robot's path so far, (size_px, size_px, 3) uint8 (the map letterboxed in the square)."""
-        from tr_forest.viz import TopDownRenderer
+        from tr_forest.reporting.viz import TopDownRenderer
 
         world = self.base_env.world
         if self._top_down is None or self._top_down.world is not world:
@@ -208,8 +208,7 @@ class ForestGymEnv(gymnasium.Env):
         return obs
 
     def _info(self, td, done: bool) -> dict:
-        from tr_forest.envs.forest_env import STATUS_NAMES
-        from tr_forest.evaluation import is_success
+        from tr_forest.envs.forest_env import STATUS_NAMES, is_success
 
         priv = _td_to_dict(td["privileged"])
         status = int(priv["status"][0])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tr_forest.camera import CameraModel
+from tr_forest.trail.camera import CameraModel
 
 
 def render_trail_mask(camera: CameraModel, centerlines: list[np.ndarray], half_width_m: float) -> np.ndarray:

@@ -6,9 +6,10 @@ from tr_forest.envs._pybullet import import_pybullet
 import_pybullet()
 
 from tr_forest.envs.forest_env import STATUS_NAMES, ForestTrailEnv, base_env
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import MAP_A, MAP_B, MAP_C, MAPS, MapSpec, get_map_spec
 from tr_forest.envs.sim import ForestSim
-from tr_forest.envs.world import World, generate_world
+from tr_forest.envs.world import World
 
 __all__ = [
     "MAPS",

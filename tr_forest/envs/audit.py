@@ -14,7 +14,7 @@ What "showed" means, per sensor:
   there. Whether a learned mask shows the same hole is the segmenter's IoU, measured elsewhere.
 
 The path check (did the centerline or Pure Pursuit's path pass within the robot's half-width of the body) needs
-the policy's keys, so it is made from the rollout afterwards (`tr_forest.evaluation.contact_path_checks`).
+the policy's keys, so it is made from the rollout afterwards (`tr_forest.evaluation.episodes.contact_path_checks`).
 Pure numpy; no TorchRL.
 """
 

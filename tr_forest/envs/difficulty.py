@@ -137,30 +137,3 @@ def difficulty(world: World) -> dict:
         "forks": len(world.branches),
         "dead_ends": len(world.branches),  # every side trail of the generator ends in the forest
     }
-
-
-def open_blocked_passages(world: World, max_removals: int = 50) -> int:
-    """Remove logs and rocks (nearest first) where the free width along the route falls under ``MIN_PASSAGE_M``,
-    until every gap is passable. Trunks and bushes are kept clear of the trail by ``trail_clearance_m`` already.
-    Returns how many obstacles were removed (``world`` is changed in place)."""
-    removed = 0
-    _, xy, _, _ = route_stations(world)
-    for _ in range(max_removals):
-        widths = free_widths(world)
-        if widths.min() >= MIN_PASSAGE_M:
-            break
-        where = xy[int(np.argmin(widths))]
-        d_rock = (np.linalg.norm(world.rocks[:, :2] - where, axis=1) - world.rocks[:, 2]
-                  if len(world.rocks) else np.zeros(0))
-        d_log = np.array([clearance(world, where[None], discs=np.zeros((0, 3)), segments=seg[None])[0]
-                          for seg in log_segments(world)]) if len(world.logs) else np.zeros(0)
-        best_rock = d_rock.min() if len(d_rock) else np.inf
-        best_log = d_log.min() if len(d_log) else np.inf
-        if min(best_rock, best_log) > 1.5:
-            break  # the gap is narrowed by something else: leave the world as it is
-        if best_rock <= best_log:
-            world.rocks = np.delete(world.rocks, int(np.argmin(d_rock)), axis=0)
-        else:
-            world.logs = np.delete(world.logs, int(np.argmin(d_log)), axis=0)
-        removed += 1
-    return removed

@@ -51,16 +51,23 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from tr_forest import validation as V
-from tr_forest.camera import CameraModel
 from tr_forest.envs.audit import ObstacleAudit, trail_obstacles_in_view
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import MapSpec, get_map_spec
 from tr_forest.envs.robot import WHEEL_RADIUS_M
 from tr_forest.envs.sim import ForestSim
-from tr_forest.envs.world import TrailIndex, World, generate_world
+from tr_forest.envs.world import TrailIndex, World
+from tr_forest.trail.camera import CameraModel
 
 STATUS_RUNNING, STATUS_GOAL, STATUS_STUCK, STATUS_OFF_TRAIL, STATUS_TIME_LIMIT, STATUS_FLIPPED = range(6)
 STATUS_NAMES = {0: "running", 1: "goal", 2: "stuck", 3: "off_trail", 4: "time_limit", 5: "flipped"}
 TRAIN_SEED_POOL = 10_000  # map seeds below this are for training; evaluation uses seeds >= 100_000
+
+
+def is_success(status, collision_count):
+    """The paper's success: the episode ended at the goal with zero collisions. Works on ints and on tensors
+    (elementwise) of ``privileged/status`` and ``privileged/collision_count``."""
+    return (status == STATUS_GOAL) & (collision_count == 0)
 
 
 def base_env(env) -> ForestTrailEnv:

@@ -24,9 +24,9 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import MAPS
 from tr_forest.envs.sim import ForestSim
-from tr_forest.envs.world import generate_world
 
 _FLAT = MAPS["A"].with_overrides(
     max_curvature_per_m=0.0, tree_density_per_m2=0.0, bush_density_per_m2=0.0, low_branches_per_10m=0.0,

@@ -1,4 +1,4 @@
-"""Map families A, B and C: one `MapSpec` each. A spec plus a seed gives one forest (see `world.generate_world`).
+"""Map families A, B and C: one `MapSpec` each. A spec plus a seed gives one forest (see `generator.generate_world`).
 
 Every field has a unit; ranges are ``(low, high)`` sampled uniformly per world (or per trail segment for widths).
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
-from tr_forest.camera import CameraModel
 from tr_forest.envs.scene import Scene
+from tr_forest.trail.camera import CameraModel
 
 WHEEL_RADIUS_M = 0.1
 WHEEL_WIDTH_M = 0.08

@@ -34,10 +34,10 @@ import numpy as np
 import pybullet as p
 
 from tr_forest import validation as V
-from tr_forest.camera import CameraModel
 from tr_forest.envs.robot import CameraSensor, Lidar, Robot
 from tr_forest.envs.scene import Scene
 from tr_forest.envs.world import World
+from tr_forest.trail.camera import CameraModel
 
 
 def check_beams_deg(beams_deg) -> tuple[float, ...]:

@@ -219,9 +219,9 @@ def render_dataset(model: ImageSteeringNet, maps: Sequence[str], seeds: Sequence
     model's input (``ImageSteeringNet.resize``), with their labels: ``{"frames": [N, h, w, 3] uint8, "labels": [N],
     "bearings_rad": [N], "map_index": [N] (into ``maps``), "map_seeds": [N]}``. Only training worlds (seeds < 10000) are allowed:
     the held-out evaluation worlds must never be seen in training."""
-    from tr_forest.camera import CameraModel
     from tr_forest.envs import ForestTrailEnv
     from tr_forest.envs.forest_env import TRAIN_SEED_POOL
+    from tr_forest.trail.camera import CameraModel
 
     seeds = V.check_seeds("seeds", list(seeds), allow_none=False)
     if max(seeds) >= TRAIN_SEED_POOL:

@@ -47,8 +47,9 @@ from tr_forest.envs.difficulty import (
     obstacle_discs,
     route_stations,
 )
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import MapSpec
-from tr_forest.envs.world import World, generate_world
+from tr_forest.envs.world import World
 
 
 class OraclePlanner(TensorDictModuleBase):

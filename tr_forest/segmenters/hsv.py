@@ -162,7 +162,9 @@ def tune_hsv_range(
     bounds is moved by ``±step`` while the mean IoU improves, for each step size in turn (coarse to fine); the other
     segmenter options (``segmenter_kwargs``) stay fixed. Returns the best range and its mean IoU.
     """
-    from tr_forest.metrics import iou  # the metrics module imports nothing from here; keep segmenters light
+    from tr_forest.segmenters.metrics import (
+        iou,  # the metrics module imports nothing from here; keep segmenters light
+    )
 
     images, truth = np.asarray(images), torch.as_tensor(np.asarray(masks, dtype=bool))
     if images.ndim != 4 or images.shape[:3] != truth.shape:

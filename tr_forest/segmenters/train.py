@@ -10,12 +10,12 @@ Checkpoints in ``checkpoint_dir``: ``last.pt`` (the full training state, for ``r
 and ``best.pt`` (a deployable :func:`~tr_forest.segmenters.maskrcnn.save_maskrcnn_checkpoint` file, fp16 by
 default) whenever the validation IoU improves.
 
-Metrics (:func:`evaluate_segmenter`), each per map and overall, from :mod:`tr_forest.metrics`
+Metrics (:func:`evaluate_segmenter`), each per map and overall, from :mod:`tr_forest.segmenters.metrics`
 ---------------------------------------------------------------------------------------------
 ``iou``, ``pixel_accuracy``, ``precision``, ``recall``, ``f1``, ``dice``: from the pixel counts TP/FP/FN/TN
 summed over the frames of the group (micro: a frame weighs by its pixels; F1 and Dice are then one number).
 ``frame_iou`` and ``frame_dice``: means over frames of the per-frame values (macro: every frame weighs the
-same, which is how a paper can report Dice apart from F1). Zero denominators follow :mod:`tr_forest.metrics`:
+same, which is how a paper can report Dice apart from F1). Zero denominators follow :mod:`tr_forest.segmenters.metrics`:
 a frame with no trail and none predicted scores 1.
 """
 
@@ -32,8 +32,8 @@ import torch
 from torch.utils.data import Dataset
 from tqdm.auto import tqdm
 
-from tr_forest import metrics
 from tr_forest.io import save_figure, save_torch
+from tr_forest.segmenters import metrics
 from tr_forest.segmenters.base import Segmenter
 from tr_forest.segmenters.maskrcnn import (
     CHECKPOINT_VERSION,

@@ -14,8 +14,8 @@ from collections.abc import Mapping
 
 from torchrl.envs import Compose
 
-from tr_forest.camera import CameraModel
 from tr_forest.segmenters.base import Segmenter
+from tr_forest.trail.camera import CameraModel
 from tr_forest.transforms._common import PerceptionTransform
 from tr_forest.transforms.carry_over import CenterlineCarryOver
 from tr_forest.transforms.centerline import TrailCenterline
@@ -56,7 +56,7 @@ def make_perception_chain(
 
     | parameter | default | unit | effect |
     |---|---|---|---|
-    | ``segmenter`` | (required) | - | any :class:`~tr_forest.segmenters.Segmenter` (``tr_forest.factories.make_segmenter`` builds one from the ``perception`` config: "gt", "hsv", "maskrcnn"). |
+    | ``segmenter`` | (required) | - | any :class:`~tr_forest.segmenters.Segmenter` (``tr_forest.training.factories.make_segmenter`` builds one from the ``perception`` config: "gt", "hsv", "maskrcnn"). |
     | ``camera`` | None | - | the env's :class:`CameraModel`; None lets ``TrailCenterline`` read ``base_env.camera``. |
     | ``reuse_stale_masks`` | True | - | ``TrailSegmentation(reuse_stale=...)``. |
     | ``centerline_kwargs`` | None | - | ``TrailCenterline`` keyword arguments (``num_points``, ``max_range_m``, ...). |

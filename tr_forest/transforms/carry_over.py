@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from tr_forest.geometry import arc_length, move_points, resample_polyline, trim_to_foot
+from tr_forest.trail.geometry import arc_length, move_points, resample_polyline, trim_to_foot
 from tr_forest.transforms._common import (
     CENTERLINE_KEYS,
     PerceptionTransform,

@@ -1,9 +1,9 @@
 """`TrailCenterline`: the transform that turns ``trail_mask`` into ``centerline`` and the fork
 ``centerline_branches`` in the robot frame, on every camera frame.
 
-The algorithm, one image at a time, is :class:`~tr_forest.centerline_extractor.CenterlineExtractor` (pure numpy,
-its module docstring walks through it); the polyline helpers are in ``tr_forest.geometry``, the ground grid in
-``tr_forest.camera``. This module adds the tensordict side: keys, batching, stale frames, resets and specs. The
+The algorithm, one image at a time, is :class:`~tr_forest.trail.centerline_extractor.CenterlineExtractor` (pure numpy,
+its module docstring walks through it); the polyline helpers are in ``tr_forest.trail.geometry``, the ground grid in
+``tr_forest.trail.camera``. This module adds the tensordict side: keys, batching, stale frames, resets and specs. The
 names it used to hold stay importable from here.
 """
 
@@ -14,16 +14,16 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 
-from tr_forest.camera import CameraModel, GroundGrid
-from tr_forest.centerline_extractor import CenterlineExtractor, CenterlineResult
-from tr_forest.geometry import (
+from tr_forest.testing import render_trail_mask
+from tr_forest.trail.camera import CameraModel, GroundGrid
+from tr_forest.trail.centerline_extractor import CenterlineExtractor, CenterlineResult
+from tr_forest.trail.geometry import (
     arc_length,
     nearest_on_polyline,
     path_curvature,
     resample_polyline,
     trim_to_foot,
 )
-from tr_forest.testing import render_trail_mask
 from tr_forest.transforms._common import (
     CENTERLINE_KEYS,
     PerceptionTransform,

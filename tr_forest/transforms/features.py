@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 
-from tr_forest.geometry import arc_length, nearest_on_polyline, path_curvature
+from tr_forest.trail.geometry import arc_length, nearest_on_polyline, path_curvature
 from tr_forest.transforms._common import PerceptionTransform, base_env_attribute
 
 __all__ = ["TrailFeatures", "trail_geometry"]

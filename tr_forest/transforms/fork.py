@@ -3,7 +3,7 @@
 Inputs, and only these: the branch candidates of :class:`~tr_forest.transforms.TrailCenterline` (carried over by
 :class:`~tr_forest.transforms.CenterlineCarryOver`), the odometry goal direction ``goal_rel`` and the odometry
 pose ``odom``. Nothing privileged. The rule itself, step by step, is
-:class:`~tr_forest.fork_decider.ForkDecider` (plain numpy, `tr_forest/fork_decider.py`); this module is the
+:class:`~tr_forest.trail.fork_decider.ForkDecider` (plain numpy, `tr_forest/trail/fork_decider.py`); this module is the
 transform that keeps one decider per env and writes what it decides.
 
 **Why a transform of its own** (and not inside ``TrailCenterline`` or ``PurePursuit``): the choice needs memory
@@ -37,8 +37,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 
-from tr_forest.camera import CameraModel
-from tr_forest.fork_decider import ForkDecider
+from tr_forest.trail.camera import CameraModel
+from tr_forest.trail.fork_decider import ForkDecider
 from tr_forest.transforms._common import PerceptionTransform, base_env_attribute, batch_reset_mask
 
 __all__ = ["FORK_KEYS", "ForkChoice", "ForkDecider"]
@@ -79,8 +79,8 @@ class ForkChoice(PerceptionTransform):
     | ``align_rad`` / ``align_ahead_m`` / ``max_align_steps`` | 0.5 / 1.5 / 40 | rad / m / control steps | after a turn-back the other branch usually leaves the way back at a sharp angle: ``fork_turn_back`` stays True (Pure Pursuit rotates in place) while the bearing of the point ``align_ahead_m`` along the held branch exceeds ``align_rad``, for at most ``max_align_steps``. Measured along the branch, not at a fixed share of its points: an arm that bends away just past the junction is turned onto until it is in view, or the stem (then the only trail in view) is taken back instead. |
     | ``stitch_m`` | 0.4 | m | a candidate starting farther than this from the robot (at a fork, the stem before the junction is often not measured and an arm's near end is extrapolated the wrong way) is joined to the held branch's near part where it meets it. |
     | ``max_turn_back_steps`` | 300 | control steps | a turn-back that has not reached the fork by then, or that has moved more than 1 m away from it again, is abandoned. Driving back out of Map C's longest side trail (14 m) at Pure Pursuit's 0.8 m/s, with the rotations at both ends, takes about 200 steps. |
-    | ``wrong_way_m`` / ``wrong_way_ratio`` | 3.0 / 0.6 | m / - | outside a turn-back, when over the last ``wrong_way_m`` of the robot's path the odometry goal got farther by more than ``wrong_way_ratio`` of that distance, that stretch is rejected and the robot turns around (``fork_dead_end`` True on that step): back along its path to an arm seen but not driven (the trail map), or else the stretch back and straight on (`tr_forest/fork_decider.py` step 7). A correct route never leads away from the goal like this (on the held-out worlds of every map at most 0.3 of any 3 m); the robot taking the trail back towards the start after a turn-back does. ``wrong_way_m`` 0 turns it off. |
-    | ``trail_map`` | True | - | count every fresh ``trail_mask`` in an odometry-frame :class:`~tr_forest.trail_map.TrailMap`: at a dead end with no fork remembered, the trail seen but not driven is the arm not taken, and the robot turns back to it along its own path. False: such a dead end is only flagged (the ablation). |
+    | ``wrong_way_m`` / ``wrong_way_ratio`` | 3.0 / 0.6 | m / - | outside a turn-back, when over the last ``wrong_way_m`` of the robot's path the odometry goal got farther by more than ``wrong_way_ratio`` of that distance, that stretch is rejected and the robot turns around (``fork_dead_end`` True on that step): back along its path to an arm seen but not driven (the trail map), or else the stretch back and straight on (`tr_forest/trail/fork_decider.py` step 7). A correct route never leads away from the goal like this (on the held-out worlds of every map at most 0.3 of any 3 m); the robot taking the trail back towards the start after a turn-back does. ``wrong_way_m`` 0 turns it off. |
+    | ``trail_map`` | True | - | count every fresh ``trail_mask`` in an odometry-frame :class:`~tr_forest.trail.trail_map.TrailMap`: at a dead end with no fork remembered, the trail seen but not driven is the arm not taken, and the robot turns back to it along its own path. False: such a dead end is only flagged (the ablation). |
     | ``track_m`` | 25 | m | how much of its own path (odometry) the robot remembers: every turn-back drives back along it to the junction, remembered or found in the trail map (a Map C side trail is 5-14 m long; a straight line back cuts through the trees beside a bending one). |
     | ``missed_branch_m`` | 1.5 | m | trail cells farther than this from the remembered path and from the dead end (and within twice it of the path) are trail not driven: trail edges lie within a half width (0.5-0.75 m on Map C) plus the robot's offset of its path. |
     | ``missed_branch_area_m2`` | 0.3 | m² | the least area of such cells, seen on two frames or more, that counts as an arm not taken. |

@@ -1,6 +1,6 @@
-"""Media for the loggers the recipes build (``tr_forest.factories.make_logger``): overlay videos and figures.
+"""Media for the loggers the recipes build (``tr_forest.training.factories.make_logger``): overlay videos and figures.
 
-A video is always written as an H.264 mp4 next to the run's other artifacts (``tr_forest.viz.write_mp4``:
+A video is always written as an H.264 mp4 next to the run's other artifacts (``tr_forest.reporting.viz.write_mp4``:
 imageio-ffmpeg's bundled FFmpeg, written atomically), then sent to the logger: wandb gets a ``wandb.Video``
 (needs ``moviepy``) and an image for PNGs; the CSV logger gets the frames as its ``.pt`` video; no logger: only
 the file. :func:`require_video_support` checks both packages at start-up, before any frame is collected.
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 VIDEO_PACKAGES = {  # module: what needs it
-    "imageio_ffmpeg": "the mp4 files (tr_forest.viz.write_mp4)",
+    "imageio_ffmpeg": "the mp4 files (tr_forest.reporting.viz.write_mp4)",
     "moviepy": "wandb.Video (the videos in wandb)",
 }
 
@@ -54,12 +54,12 @@ def is_wandb(logger) -> bool:
 
 
 def episode_video(env, td, path: str | Path | None = None, fps: int | None = None) -> list[np.ndarray]:
-    """Overlay frames of one episode of ``env`` (``tr_forest.viz.episode_frames``: camera with mask,
+    """Overlay frames of one episode of ``env`` (``tr_forest.reporting.viz.episode_frames``: camera with mask,
     centerline, fork branches, Pure Pursuit lookahead, lambda and (v, omega); top-down inset with the path),
     written to ``path`` as mp4 when given. Call it while the episode's world is loaded (``evaluate``'s
     ``on_episode``)."""
     from tr_forest.envs import base_env
-    from tr_forest.viz import episode_frames, write_mp4
+    from tr_forest.reporting.viz import episode_frames, write_mp4
 
     base = base_env(env)
     frames = episode_frames(td, base.camera, base.world)

@@ -2,14 +2,14 @@
 
 Pure numpy, no TorchRL: `tr_forest.transforms.TrailCenterline` runs it on every camera frame. One module because
 the six steps below share one ground grid, its kernels and the tuned constants, and a reader follows one image
-through them top to bottom; the polyline helpers it shares with others are in ``tr_forest.geometry``.
+through them top to bottom; the polyline helpers it shares with others are in ``tr_forest.trail.geometry``.
 
 Pipeline, one image at a time (numpy, OpenCV, scikit-image, scipy):
 
 1. **Denoise** the mask in the image: morphological opening (removes salt) then closing (fills pepper and thin
    occluders such as roots and branches), OpenCV.
 2. **Bird's-eye view.** Warp the mask onto a metric ground grid in the robot frame through the flat-ground
-   homography of :class:`~tr_forest.camera.CameraModel` (``cv2.warpPerspective``). The geometry is taken *here*,
+   homography of :class:`~tr_forest.trail.camera.CameraModel` (``cv2.warpPerspective``). The geometry is taken *here*,
    not in the image: the medial axis of the perspective image of a trail is not the image of the trail's
    centerline (perspective does not preserve distances), on the metric grid it is. A closing on the grid bridges
    small gaps; the trail component nearest the robot is kept.
@@ -62,8 +62,8 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from skimage.morphology import skeletonize
 
 from tr_forest import validation as V
-from tr_forest.camera import CameraModel, GroundGrid
-from tr_forest.geometry import (
+from tr_forest.trail.camera import CameraModel, GroundGrid
+from tr_forest.trail.geometry import (
     arc_length,
     resample_polyline,
     trim_to_foot,

@@ -33,8 +33,8 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 from torchrl.envs import ExplorationType
 
 from tr_forest import validation as V
-from tr_forest.distributed import make_ray_collector
-from tr_forest.seeding import rng_states, set_rng_states
+from tr_forest.training.distributed import make_ray_collector
+from tr_forest.training.seeding import rng_states, set_rng_states
 
 COLLECTOR_MODES = ("sync", "async")
 
@@ -80,7 +80,7 @@ def make_collector(cfg, policy, make_train_env, total_frames: int | None = None)
               "total_frames": c.total_frames if total_frames is None else total_frames,
               "init_random_frames": c.init_random_frames, "exploration_type": ExplorationType.RANDOM,
               "device": c.device}
-    if c.get("backend", "local") != "local":  # collector.backend=ray: TorchRL's RayCollector (tr_forest.distributed)
+    if c.get("backend", "local") != "local":  # collector.backend=ray: TorchRL's RayCollector (tr_forest.training.distributed)
         return make_ray_collector(c, policy, make_train_env, total_frames=common["total_frames"])
     if mode == "async":
         return StagedWeightsAsyncCollector([make_train_env] * c.num_workers, copy.deepcopy(policy),
@@ -159,7 +159,7 @@ class TrainingBatches:
 
 
 def _children_ignore_sigint():
-    from tr_forest.checkpointing import StopOnInterrupt
+    from tr_forest.training.checkpointing import StopOnInterrupt
 
     return StopOnInterrupt.children_ignore()
 
@@ -169,7 +169,7 @@ def finished_episodes(batch: TensorDictBase, frames_before: int) -> dict:
     several stepping together), in the order they end, as lists: ``frames`` (the run's frame counter at the step
     the episode ended: ``frames_before`` + (t + 1) x the envs stepping together), ``episode_reward``,
     ``success``, ``map_index`` and ``episode_length`` (when the batch has ``step_count``)."""
-    from tr_forest.evaluation import is_success
+    from tr_forest.envs.forest_env import is_success
 
     done = batch["next", "done"].squeeze(-1)
     envs = done[..., 0].numel()  # the leading dims: envs stepping together

@@ -1,4 +1,4 @@
-"""The figures of the report (``tr_forest.report``): every row's path on one world per map (the paper's Fig. 5),
+"""The figures of the report (``tr_forest.reporting.report``): every row's path on one world per map (the paper's Fig. 5),
 the training curves of the rows' checkpoints (Fig. 6) and the segmentation of one frame per map by each
 perception option (Fig. 4)."""
 
@@ -14,10 +14,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from tr_forest.envs.generator import generate_world
 from tr_forest.envs.maps import get_map_spec
-from tr_forest.envs.world import generate_world
 from tr_forest.io import save_figure
-from tr_forest.viz import draw_map, mask_overlay
+from tr_forest.reporting.viz import draw_map, mask_overlay
 
 
 def _world_of(doc: dict, map_seed: int):
@@ -58,7 +58,7 @@ def training_curves(results: dict, rows: list[str], fig_dir: Path, report_dir: P
     """Per checkpoint directory of ``rows``: its ``training_curve.png`` (linked), or one plotted from its
     ``history.json``; and the convergence frame and frames to 90 % success the run recorded. Returns ``[(rows,
     image or None, converged at frames or None, directory, frames to 90 % success by map or None)]``."""
-    from tr_forest.curves import plot_training_curve
+    from tr_forest.training.curves import plot_training_curve
 
     by_dir: dict[Path, list[str]] = {}
     for row in rows:
@@ -90,8 +90,8 @@ def frames_to_90(history: dict, run_dir: Path, window: int) -> dict | None:
     None without either."""
     from omegaconf import OmegaConf
 
-    from tr_forest.curves import frames_to_success_rate
     from tr_forest.envs.forest_env import map_families
+    from tr_forest.training.curves import frames_to_success_rate
 
     if history.get("frames_to_90pct_success") is not None:
         return history["frames_to_90pct_success"]
@@ -113,8 +113,8 @@ def segmentation_examples(perception: dict, segmenters: list[str], maps: list[st
     import torch
 
     from tr_forest.envs import ForestTrailEnv
-    from tr_forest.factories import make_segmenter
-    from tr_forest.metrics import iou
+    from tr_forest.segmenters.metrics import iou
+    from tr_forest.training.factories import make_segmenter
 
     built = {name: make_segmenter({**perception, "segmenter": name}) for name in segmenters}
     fig, axes = plt.subplots(len(maps), 2 + len(built), figsize=(3.2 * (2 + len(built)), 2.6 * len(maps)),

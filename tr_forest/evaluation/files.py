@@ -22,7 +22,7 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
-from tr_forest.evaluation import EpisodeRecord, summarize
+from tr_forest.evaluation.episodes import EpisodeRecord, summarize
 from tr_forest.io import save_text
 
 FORMAT = "tr-forest evaluation 1"
@@ -49,7 +49,7 @@ def _cpu_model() -> str:
 
 
 def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()

@@ -56,7 +56,7 @@ Per env, each step:
 6. **Turn back without a remembered fork.** Often the arm not taken was never resolved as a branch beside the
    one taken (it left the junction at a sharp angle, was seen only at the border of the view, or the arms had not
    parted within the centerline's reach), but its pixels were seen: every fresh ``trail_mask`` is also counted in a
-   :class:`~tr_forest.trail_map.TrailMap` in the odometry frame, and the robot's own path (the last ``track_m``) is
+   :class:`~tr_forest.trail.trail_map.TrailMap` in the odometry frame, and the robot's own path (the last ``track_m``) is
    kept. At such a dead end, the trail seen but not driven nearest back along that path is the arm not taken
    (``missed_branch_m``, ``missed_branch_area_m2``): the turn-back path runs back along the robot's own path to
    where that arm leaves it, then onto the arm, and goes on as in step 5. With nothing of the kind in the map the
@@ -85,9 +85,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from tr_forest import validation as V
-from tr_forest.camera import CameraModel
-from tr_forest.geometry import arc_length, move_points, nearest_on_polyline, resample_polyline, trim_to_foot
-from tr_forest.trail_map import TrailMap
+from tr_forest.trail.camera import CameraModel
+from tr_forest.trail.geometry import (
+    arc_length,
+    move_points,
+    nearest_on_polyline,
+    resample_polyline,
+    trim_to_foot,
+)
+from tr_forest.trail.trail_map import TrailMap
 
 __all__ = ["ForkDecider"]
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from tr_forest import factories as F
 from tr_forest.io import load_json_or_none
+from tr_forest.training import factories as F
 
 # The blocks that shape the policy a checkpoint was trained with, and what it saw (segmenter, centerline,
 # carry-over, fork choice, features); they come from the run's config.yaml. The env block does not: where it

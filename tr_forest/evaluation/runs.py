@@ -23,8 +23,8 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tr_forest import factories as F
-from tr_forest.evaluation import EpisodeRecord, run_episode
+from tr_forest.evaluation.episodes import EpisodeRecord, run_episode
+from tr_forest.training import factories as F
 from tr_forest.validation import ConfigError
 
 
@@ -73,7 +73,7 @@ class EpisodeRunner:
         self._notes: tuple[str, ...] = ()
 
     def _build(self, row: str, map_name: str, world_seed: int) -> None:
-        from tr_forest.trained_policy import build_policy
+        from tr_forest.training.trained_policy import build_policy
 
         self.close()
         spec = self.row_configs[row]

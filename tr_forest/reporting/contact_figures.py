@@ -9,18 +9,17 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import numpy as np
 
-from tr_forest.evaluation import EpisodeRecord, planned_path_world
+from tr_forest.evaluation.episodes import EpisodeRecord, planned_path_world
 from tr_forest.io import save_figure
-from tr_forest.viz import draw_map, mask_overlay
+from tr_forest.reporting.viz import draw_map, mask_overlay
 
 CROP_HALF_M = 3.0  # half the side of the top-down crop around the contact
 
 
 def contact_figure(world, record: EpisodeRecord, td, path: str, frames_before: int = 3) -> bool:
     """Write the figure of ``record``'s first contact to ``path`` (PNG); False (nothing written) when the
-    episode touched nothing. ``td`` is the episode's rollout (``tr_forest.evaluation.run_episode``), the world
+    episode touched nothing. ``td`` is the episode's rollout (``tr_forest.evaluation.episodes.run_episode``), the world
     still loaded; the camera frame is ``frames_before`` steps before the onset."""
     contact = record.first_contact
     if contact is None:

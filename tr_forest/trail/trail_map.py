@@ -1,7 +1,7 @@
 """The trail seen so far, in the odometry frame: :class:`TrailMap`. Pure numpy and OpenCV, no TorchRL.
 
-:class:`~tr_forest.fork_decider.ForkDecider` keeps one per env. Each fresh camera frame's trail mask is warped onto
-the flat ground (the same homography as :class:`~tr_forest.camera.GroundGrid`) and every trail cell is counted
+:class:`~tr_forest.trail.fork_decider.ForkDecider` keeps one per env. Each fresh camera frame's trail mask is warped onto
+the flat ground (the same homography as :class:`~tr_forest.trail.camera.GroundGrid`) and every trail cell is counted
 in a fixed grid centred on the odometry origin. It answers one question at a dead end: *which trail has been
 seen that the robot has not driven?* At a junction whose two arms were never both resolved as branches of one
 image (an arm leaving at a sharp angle, seen only at the border of the view, or cut short by the centerline's
@@ -23,8 +23,8 @@ from __future__ import annotations
 import numpy as np
 
 from tr_forest import validation as V
-from tr_forest.camera import CameraModel, GroundGrid
-from tr_forest.geometry import move_points
+from tr_forest.trail.camera import CameraModel, GroundGrid
+from tr_forest.trail.geometry import move_points
 
 __all__ = ["TrailMap"]
 

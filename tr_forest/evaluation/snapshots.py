@@ -18,10 +18,10 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from tr_forest import factories as F
-from tr_forest.eval_runs import iter_results, make_tasks
-from tr_forest.evaluation import summarize
-from tr_forest.trained_policy import with_training_config
+from tr_forest.evaluation.episodes import summarize
+from tr_forest.evaluation.runs import iter_results, make_tasks
+from tr_forest.training import factories as F
+from tr_forest.training.trained_policy import with_training_config
 from tr_forest.validation import ConfigError
 
 __all__ = ["VALIDATION_WORLDS", "best_snapshot", "score_snapshots", "snapshot_paths"]
@@ -55,7 +55,7 @@ def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_s
                     seed: int = 0, workers: int = 1, overrides: list[str] | tuple = ()) -> list[dict]:
     """One row per snapshot: ``frames``, ``checkpoint``, per map ``success_rate`` and
     ``collisions_per_episode``, and pooled over the maps. Every snapshot drives the same worlds from the same
-    starts (``tr_forest.eval_runs``), with the run's own config and ``overrides`` on top."""
+    starts (``tr_forest.evaluation.runs``), with the run's own config and ``overrides`` on top."""
     check_validation_worlds(world_seed_first, episodes)
     run_dir = Path(run_dir)
     snapshots = snapshot_paths(run_dir)

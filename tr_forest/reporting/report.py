@@ -1,5 +1,5 @@
 """The report of an evaluation: the paper's Tables 1-4 on our maps, the verdict on each of its claims, and how
-every number was made, from the row files of ``recipes/evaluate.py`` (``tr_forest.eval_files``).
+every number was made, from the row files of ``recipes/evaluate.py`` (``tr_forest.evaluation.files``).
 
 A row or map that was not evaluated is shown as missing, never filled in. A claim is judged on Wilson
 intervals (``evaluation.summarize``):
@@ -19,13 +19,13 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
-from tr_forest.eval_files import ALL_MAPS, pooled_summary
+from tr_forest.evaluation.files import ALL_MAPS, pooled_summary
 
 AGREE, DISAGREE, CANNOT_TELL = "agree", "disagree", "cannot tell"
 MISSING = "missing"
 
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def shown_path(path) -> str:
@@ -315,7 +315,7 @@ def _reproduction(results: dict, cfg: Mapping) -> list[str]:
     for seed, first, n in seeds:
         lines.append(f"- seed {seed}: worlds {first}..{first + n - 1} (episode i of every map drives world "
                      f"{first} + i, the same for every row); each episode's env, torch, numpy and Python seed is "
-                     f"`SeedSequence([{seed}, i, *map name bytes])` (`tr_forest.eval_runs.episode_seed`), so "
+                     f"`SeedSequence([{seed}, i, *map name bytes])` (`tr_forest.evaluation.runs.episode_seed`), so "
                      "the results do not depend on the worker count.")
     envs = {json.dumps(d["environment"], sort_keys=True) for doc in results.values()
             for d in (doc, doc.get("extends") or {}) if d.get("environment")}
@@ -363,7 +363,7 @@ def _rows_section(results: dict, cfg: Mapping) -> list[str]:
 
 def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, figures: dict | None = None) -> dict:
     """The markdown of REPORT.md (``"markdown"``) and each table on its own (``"table1"`` ... ``"claims"``).
-    ``figures``: what ``tr_forest.report_figures`` drew (``trajectories``, ``training_curves``,
+    ``figures``: what ``tr_forest.reporting.figures`` drew (``trajectories``, ``training_curves``,
     ``segmentation``), linked relative to ``report_path``."""
     figures = figures or {}
     verdicts = claim_verdicts(results, cfg)

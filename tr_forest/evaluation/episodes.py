@@ -30,14 +30,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tr_forest.envs.forest_env import STATUS_GOAL, STATUS_NAMES, base_env
-from tr_forest.nav_metrics import barn_time_score, path_length, spl, wilson_interval
-
-
-def is_success(status, collision_count):
-    """The paper's success: the episode ended at the goal with zero collisions. Works on ints and on tensors
-    (elementwise) of ``privileged/status`` and ``privileged/collision_count``."""
-    return (status == STATUS_GOAL) & (collision_count == 0)
+from tr_forest.envs.forest_env import STATUS_NAMES, base_env, is_success
+from tr_forest.evaluation.nav_metrics import barn_time_score, path_length, spl, wilson_interval
 
 
 @dataclass

@@ -19,18 +19,18 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 
 from tr_forest import validation as V
-from tr_forest.checkpointing import check_frame_counts
-from tr_forest.collection import (  # noqa: F401 (the recipes' one import)
+from tr_forest.envs import ForestTrailEnv, base_env
+from tr_forest.io import load_torch, save_torch
+from tr_forest.modules import actor_runs_controller
+from tr_forest.training.checkpointing import check_frame_counts
+from tr_forest.training.collection import (  # noqa: F401 (the recipes' one import)
     COLLECTOR_MODES,
     TrainingBatches,
     make_collector,
     restart_envs,
 )
-from tr_forest.distributed import check_backend
-from tr_forest.envs import ForestTrailEnv, base_env
-from tr_forest.io import load_torch, save_torch
-from tr_forest.modules import actor_runs_controller
-from tr_forest.seeding import rng_states, set_rng_states  # noqa: F401 (the recipes' one import)
+from tr_forest.training.distributed import check_backend
+from tr_forest.training.seeding import rng_states, set_rng_states  # noqa: F401 (the recipes' one import)
 
 
 def config_dir() -> Path:
@@ -41,7 +41,7 @@ def config_dir() -> Path:
 
     spec = importlib.util.find_spec("tr_forest.configs")
     candidates = [Path(p) for p in (spec.submodule_search_locations or [])] if spec is not None else []
-    candidates.append(Path(__file__).resolve().parent.parent / "configs")
+    candidates.append(Path(__file__).resolve().parents[2] / "configs")
     for folder in candidates:
         if (folder / "train_sac.yaml").is_file():
             return folder.resolve()
@@ -103,7 +103,7 @@ def _make_segmenter(name: str, cfg: dict):
             raise ValueError("perception.maskrcnn.model must name a checkpoint (recipes/train_segmenter.py best.pt)")
         return MaskRCNNSegmenter(**kw)
     if name == "onnx":
-        from tr_forest.export import OnnxMaskRCNNSegmenter
+        from tr_forest.segmenters.onnx import OnnxMaskRCNNSegmenter
 
         kw = cfg.get("onnx", {})
         if "model" not in kw:
@@ -333,10 +333,14 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
 
 def make_demonstrations(cfg, actor, loss):
     """The ``demonstrations`` block: a replay buffer of ``frames`` transitions of Pure Pursuit alone on the
-    training env's maps (``tr_forest.demonstrations``, stored with the keys ``loss`` reads and the controller's
+    training env's maps (``tr_forest.training.demonstrations``, stored with the keys ``loss`` reads and the controller's
     command on next states), or None with ``frames`` 0 or no block (runs from before it existed)."""
-    from tr_forest.demonstrations import DEMO_SEED_OFFSET, check_demonstrations, collect_demonstrations
     from tr_forest.modules import make_replay_buffer, store_next_commands
+    from tr_forest.training.demonstrations import (
+        DEMO_SEED_OFFSET,
+        check_demonstrations,
+        collect_demonstrations,
+    )
 
     block = _plain(cfg.get("demonstrations") or {})
     frames, _ = check_demonstrations(block.get("frames", 0), block.get("fraction", 0.5))
@@ -356,7 +360,7 @@ def make_demonstrations(cfg, actor, loss):
 # ------------------------------------------------------------------------------------------------- logging
 def make_logger(logger_cfg, exp_name: str, config: dict, run_id: str | None = None):
     """wandb (offline by default), CSV, or None (backend ""). ``run_id``: the wandb run's id, kept in the run
-    directory (``tr_forest.checkpointing.wandb_run_id``), so a resumed run logs to the same wandb run
+    directory (``tr_forest.training.checkpointing.wandb_run_id``), so a resumed run logs to the same wandb run
     (``resume="allow"``: the run is created when it does not exist yet)."""
     from torchrl.record.loggers import CSVLogger, get_logger
 
@@ -408,7 +412,7 @@ def validate_run_config(cfg) -> None:
     V.check_float("optim.lr", o.lr, 0.0, low_open=True)
     V.check_int("replay_buffer.size", cfg.replay_buffer.size, low=1)
     if cfg.get("demonstrations") is not None:
-        from tr_forest.demonstrations import check_demonstrations
+        from tr_forest.training.demonstrations import check_demonstrations
 
         check_demonstrations(cfg.demonstrations.frames, cfg.demonstrations.fraction)
     k = cfg.checkpoint

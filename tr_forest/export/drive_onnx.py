@@ -16,9 +16,9 @@ from pathlib import Path
 
 import torch
 
-from tr_forest import factories as F
 from tr_forest.envs.forest_env import STATUS_GOAL
 from tr_forest.export import OnnxPolicy
+from tr_forest.training import factories as F
 
 
 def make_onnx_env(export_dir: str | Path, map_seeds=None, threads: int = 1):

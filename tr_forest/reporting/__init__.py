@@ -1,0 +1,1 @@
+"""Reporting: the results report, its figures, overlays and videos of episodes, contact figures."""
