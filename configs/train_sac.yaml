@@ -31,6 +31,7 @@ defaults:
   - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)
   - _self_
 
+config_version: 5       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
 threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy); everything runs on the CPU
 

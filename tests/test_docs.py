@@ -1,4 +1,4 @@
-"""The python snippets of README.md and docs/EXTENDING.md run as written (each file's blocks in order, in one
+"""The python snippets of README.md, docs/USAGE.md and docs/EXTENDING.md run as written (each file's blocks in order, in one
 namespace, as a reader pastes them into one session)."""
 
 import re
@@ -30,7 +30,7 @@ def run_blocks(path: Path, blocks: list[str], monkeypatch, tmp_path) -> dict:
     return namespace
 
 
-@pytest.mark.parametrize("name", ["README.md", "docs/EXTENDING.md"])
+@pytest.mark.parametrize("name", ["README.md", "docs/USAGE.md", "docs/EXTENDING.md"])
 def test_snippets_run(name, monkeypatch, tmp_path):
     path = ROOT / name
     blocks = python_blocks(path, slow=False)
@@ -56,8 +56,8 @@ def test_readme_lists_every_recipe_and_cli_command():
 
 
 @pytest.mark.slow
-def test_slow_readme_snippets_run(monkeypatch, tmp_path):
-    path = ROOT / "README.md"
+def test_slow_usage_snippets_run(monkeypatch, tmp_path):
+    path = ROOT / "docs/USAGE.md"
     blocks = python_blocks(path, slow=True)
     assert blocks
     run_blocks(path, blocks, monkeypatch, tmp_path)
@@ -75,3 +75,9 @@ def test_packaging_metadata():
     assert cff["preferred-citation"]["title"].startswith("Autonomous navigation in unstructured outdoor")
     assert "## [Unreleased]" in (ROOT / "CHANGELOG.md").read_text()
     assert "@article{" in (ROOT / "README.md").read_text()
+
+
+def test_readme_stays_an_overview():
+    """README.md is the overview (what it is, the commands, the pieces, one results table, links); the rest lives
+    in docs/."""
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 220

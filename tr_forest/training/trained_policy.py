@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest.io import load_json_or_none
 from tr_forest.training import factories as F
+from tr_forest.training.config_versions import migrate
 
 # The blocks that shape the policy a checkpoint was trained with, and what it saw (segmenter, centerline,
 # carry-over, fork choice, features); they come from the run's config.yaml. The env block does not: where it
@@ -30,34 +31,6 @@ def sac_has_no_say(cfg) -> bool:
     """True when no SAC output reaches the action: a policy that is not trained (rule-based, oracle, the
     baselines) or a static blend at lambda 0 (Pure Pursuit alone)."""
     return not F.policy_is_trained(cfg) or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
-
-
-def _upgrade_old_keys(trained: DictConfig) -> None:
-    """Configs of runs from before a key changed, read as those runs behaved."""
-    if "network" in trained and "controller_prior" not in trained.network:
-        trained.network.controller_prior = False  # runs from before the key existed used the paper's actor
-    if "blend" in trained and "clip_to_action_spec" in trained.blend:
-        # runs from before the key was deleted: the blend of two in-bounds commands never needed the clip
-        trained.blend.pop("clip_to_action_spec")
-    perception = trained.get("perception")
-    if perception is not None and isinstance(perception.get("carry_over"), bool):
-        # runs from before carry_over became a block of keyword arguments (true + carry_over_kwargs, or false)
-        kwargs = perception.pop("carry_over_kwargs", None) or {}
-        perception.carry_over = OmegaConf.create(dict(kwargs)) if perception.carry_over else None
-    if perception is not None and perception.get("carry_over") is not None and \
-            "smoothing_gain" not in perception.carry_over:
-        # runs from before the config set smoothing_gain 0.1 ran with the class default, 0.4 (merging their
-        # {} onto today's block would keep 0.1)
-        perception.carry_over.smoothing_gain = 0.4
-    pure_pursuit = trained.get("controller", {}).get("pure_pursuit")
-    if pure_pursuit is not None and "use_obstacle_avoidance" not in pure_pursuit:
-        pure_pursuit.use_obstacle_avoidance = False  # runs from before the key existed: no avoidance
-    if pure_pursuit is not None:
-        # runs from before these avoidance keys existed drove with the class defaults (today's config sets others)
-        for key, ran_with in (("avoid_behind_m", 0.3), ("avoid_best_effort", False), ("avoid_speed_mps", None),
-                              ("use_arc_check", False)):
-            if key not in pure_pursuit:
-                pure_pursuit[key] = ran_with
 
 
 def with_training_config(cfg: DictConfig, config_file: str | Path, overrides: Sequence[str] = (),
@@ -72,7 +45,7 @@ def with_training_config(cfg: DictConfig, config_file: str | Path, overrides: Se
         raise FileNotFoundError(f"training config {config_file} does not exist (train_sac.py writes config.yaml "
                                 "beside actor.pt)")
     trained = OmegaConf.load(config_file)
-    _upgrade_old_keys(trained)
+    migrate(trained)  # a run from before a key changed reads as it was trained
     merged = OmegaConf.merge(cfg, {k: trained[k] for k in blocks if k in trained})
     return OmegaConf.merge(merged, OmegaConf.from_dotlist(list(overrides)))
 

@@ -31,6 +31,25 @@ class PerceptionTransform(Transform):
         return self._reset(tensordict, tensordict_reset)
 
 
+class StatefulPerceptionTransform(PerceptionTransform):
+    """A perception transform with per-env state: a step runs ``_process(next_tensordict, reset=None)``, a reset
+    ``_process(tensordict_reset, reset=<bool mask of the envs being reset>)`` (``batch_reset_mask``). A subclass
+    defines ``_process`` and ``_batch_shape`` (the env batch shape of a reset TensorDict, read off one of its
+    keys)."""
+
+    def _process(self, tensordict: TensorDictBase, reset: np.ndarray | None) -> TensorDictBase:
+        raise NotImplementedError
+
+    def _batch_shape(self, tensordict_reset: TensorDictBase) -> torch.Size:
+        raise NotImplementedError
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._process(next_tensordict, reset=None)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, self._batch_shape(tensordict_reset)))
+
+
 # What TrailCenterline writes (its OUT_KEYS) and CenterlineCarryOver carries over: one tuple for both.
 CENTERLINE_KEYS = (
     "centerline",

@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from tr_forest.trail.geometry import arc_length, move_points, resample_polyline, trim_to_foot
 from tr_forest.transforms._common import (
     CENTERLINE_KEYS,
-    PerceptionTransform,
+    StatefulPerceptionTransform,
     base_env_attribute,
     batch_reset_mask,
 )
@@ -34,7 +34,7 @@ class _Memory:
     age: int = 0  # control steps since the measurement
 
 
-class CenterlineCarryOver(PerceptionTransform):
+class CenterlineCarryOver(StatefulPerceptionTransform):
     """Bridge camera gaps and short trail losses with the last measured centerline, moved by odometry.
 
     Placed right after :class:`~tr_forest.transforms.TrailCenterline`. On each step, per env:
@@ -185,12 +185,8 @@ class CenterlineCarryOver(PerceptionTransform):
             out[b] = resample_polyline(trim_to_foot(new), num_points)
         return out
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._process(next_tensordict, reset=None)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        batch_shape = tensordict_reset.get("centerline_branches").shape[:-3]
-        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, batch_shape))
+    def _batch_shape(self, tensordict_reset: TensorDictBase) -> torch.Size:
+        return tensordict_reset.get("centerline_branches").shape[:-3]
 
     def transform_observation_spec(self, observation_spec):
         missing = [k for k in (*self.KEYS, self.odom_key) if k not in observation_spec.keys(True)]

@@ -26,9 +26,8 @@ from tr_forest.trail.geometry import (
 )
 from tr_forest.transforms._common import (
     CENTERLINE_KEYS,
-    PerceptionTransform,
+    StatefulPerceptionTransform,
     base_env_attribute,
-    batch_reset_mask,
 )
 
 # half_width_range_m="map": the map family's half-width range widened by this much, for the segmentation's blur
@@ -48,7 +47,7 @@ __all__ = [
 ]
 
 
-class TrailCenterline(PerceptionTransform):
+class TrailCenterline(StatefulPerceptionTransform):
     """``trail_mask`` → ``centerline`` and fork ``centerline_branches`` in the robot frame (see the module doc).
 
     Keys read: ``trail_mask`` (bool ``[*B, H, W]``), ``goal_rel`` (``[*B, 2]``, optional: branch choice),
@@ -219,12 +218,8 @@ class TrailCenterline(PerceptionTransform):
         td.set("centerline_age", torch.as_tensor(self._age, dtype=torch.float32, device=device).reshape(*batch_shape, 1))
         return td
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._process(next_tensordict, reset=None)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        batch_shape = tensordict_reset.get(self.mask_key).shape[:-2]
-        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, batch_shape))
+    def _batch_shape(self, tensordict_reset: TensorDictBase) -> torch.Size:
+        return tensordict_reset.get(self.mask_key).shape[:-2]
 
     # -------------------------------------------------------------- specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:

@@ -7,12 +7,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Composite
 
 from tr_forest.segmenters.base import Segmenter
-from tr_forest.transforms._common import PerceptionTransform, batch_reset_mask
+from tr_forest.transforms._common import StatefulPerceptionTransform
 
 __all__ = ["TrailSegmentation"]
 
 
-class TrailSegmentation(PerceptionTransform):
+class TrailSegmentation(StatefulPerceptionTransform):
     """``segmenter.input_key`` (``pixels`` uint8 ``[*B, H, W, 3]``, or ``trail_mask_gt`` for the oracle) →
     ``trail_mask`` (bool ``[*B, H, W]``) and ``trail_confidence`` (float32 ``[*B, 1]`` in [0, 1]).
 
@@ -96,13 +96,9 @@ class TrailSegmentation(PerceptionTransform):
         td.set(self.confidence_key, self._cache_conf.reshape(*batch_shape, 1).clone())
         return td
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._process(next_tensordict, reset=None)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _batch_shape(self, tensordict_reset: TensorDictBase) -> torch.Size:
         x = tensordict_reset.get(self.input_key)
-        batch_shape = x.shape[: x.ndim - self._image_ndim()]
-        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, batch_shape))
+        return x.shape[: x.ndim - self._image_ndim()]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask, conf = self._segment(tensordict.get(self.input_key))

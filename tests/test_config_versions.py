@@ -1,0 +1,52 @@
+"""Numbered migrations of a run's config: each turns version n into n + 1, an unversioned config is version 0,
+a newer one is refused, and today's train_sac.yaml is at CONFIG_VERSION."""
+
+import pytest
+from omegaconf import OmegaConf
+
+from tr_forest.training.config_versions import CONFIG_VERSION, MIGRATIONS, config_version, migrate
+from tr_forest.training.factories import compose_config
+from tr_forest.validation import ConfigError
+
+# a run's config as written before config_version existed, with every key a migration handles at its oldest
+OLDEST = {
+    "network": {"hidden": [256, 256]},
+    "blend": {"mode": "confidence", "clip_to_action_spec": True},
+    "perception": {"carry_over": True, "carry_over_kwargs": {"max_age_steps": 5}},
+    "controller": {"pure_pursuit": {"lookahead_m": 1.2}},
+}
+
+
+def test_an_unversioned_config_is_migrated_to_how_its_run_drove():
+    cfg = migrate(OmegaConf.create(OLDEST))
+    assert cfg.config_version == CONFIG_VERSION == len(MIGRATIONS)
+    assert cfg.network.controller_prior is False
+    assert "clip_to_action_spec" not in cfg.blend
+    assert OmegaConf.to_container(cfg.perception) == {"carry_over": {"max_age_steps": 5, "smoothing_gain": 0.4}}
+    assert OmegaConf.to_container(cfg.controller.pure_pursuit) == {
+        "lookahead_m": 1.2, "use_obstacle_avoidance": False, "avoid_behind_m": 0.3, "avoid_best_effort": False,
+        "avoid_speed_mps": None, "use_arc_check": False}
+
+
+def test_each_migration_changes_only_what_its_version_lacks():
+    v2 = OmegaConf.create({"config_version": 2, "perception": {"carry_over": False},
+                           "network": {}, "controller": {"pure_pursuit": {"use_obstacle_avoidance": True}}})
+    cfg = migrate(v2)
+    assert "controller_prior" not in cfg.network  # migration 0 is for versions below 1: not run
+    assert cfg.perception.carry_over is None  # migration 2: false became null
+    pp = cfg.controller.pure_pursuit
+    assert pp.use_obstacle_avoidance is True and pp.avoid_behind_m == 0.3 and pp.use_arc_check is False
+    current = OmegaConf.create({"config_version": CONFIG_VERSION, "controller": {"pure_pursuit": {}}})
+    assert OmegaConf.to_container(migrate(current)) == {"config_version": CONFIG_VERSION,
+                                                        "controller": {"pure_pursuit": {}}}
+
+
+def test_a_newer_or_malformed_version_is_refused():
+    with pytest.raises(ConfigError, match=rf"^config_version {CONFIG_VERSION + 1} is newer than this tr-forest"):
+        migrate(OmegaConf.create({"config_version": CONFIG_VERSION + 1}))
+    with pytest.raises(ConfigError, match=r"^config_version must be an int >= 0, got -1$"):
+        config_version(OmegaConf.create({"config_version": -1}))
+
+
+def test_the_recipe_config_is_at_the_current_version():
+    assert compose_config("train_sac").config_version == CONFIG_VERSION
