@@ -148,7 +148,7 @@ def main() -> None:
             "reward": _ms_per_frame(TrailReward(goal_radius_m=0.75), with_features),
             "chain_hsv": _ms_per_frame(
                 make_perception_chain(
-                    HSVSegmenter(), camera=camera, features_kwargs={"lidar_max_range_m": 12.0},
+                    HSVSegmenter(), camera=camera, fork=False, features_kwargs={"lidar_max_range_m": 12.0},
                     reward_kwargs={"goal_radius_m": 0.75},
                 ),
                 inputs,

@@ -5,20 +5,17 @@
 # of the recipe sits in this file. Paper numbers are marked.
 #
 # The defaults: Map A, ground-truth segmentation, residual actor centred on Pure Pursuit, confidence blend, 5k-frame
-# critic warm-up (the recipe of artifacts/sac_mapA_gt_prior_confidence, 30/30 held-out worlds), with the perception
-# and controller additions made after that run switched on. That run's own config (its config.yaml) had no fork
-# choice, no LiDAR obstacle avoidance, carry-over smoothing_gain 0.4, a 5.0 m centerline, checkpoints and
-# evaluations every 5000 frames and no video, and predates the centerline keys half_width_range_m,
-# max_abs_curvature and near_curvature_window_m. To train as it did, add:
-#   perception.fork=null controller.pure_pursuit.use_obstacle_avoidance=false perception.carry_over.smoothing_gain=0.4
-#   perception.centerline.max_range_m=5.0 checkpoint.every_frames=5000 logger.eval_every_frames=5000 logger.video=false
+# critic warm-up, with the fork rule, Pure Pursuit's LiDAR obstacle avoidance and arc check, and the carry-over's
+# trail memory on. A key that differs from its class default says why; tests/test_config_defaults.py keeps the
+# others equal to the class defaults (RECIPE_OVERRIDES there lists the differences).
 # A ~2-minute end-to-end run on a 2-core CPU (few frames, small networks and buffer, CSV logs): +preset=smoke
 # (configs/preset/smoke.yaml).
 # The paper's literal formulation (an MLP actor of the observation, static blend) is
 #   network.controller_prior=false optim.actor_delay_frames=0 blend.mode=static blend.lambda_static=0.5
 # and without this repository's additions to the perception and the controller (each one switch; on by default:
 # the fork rule, Pure Pursuit's LiDAR obstacle avoidance, the carry-over's trail memory)
-#   perception.fork=null controller.pure_pursuit.use_obstacle_avoidance=false perception.carry_over.smoothing_gain=0.4
+#   perception.fork=null controller.pure_pursuit.use_obstacle_avoidance=false controller.pure_pursuit.use_arc_check=false
+#   perception.carry_over.smoothing_gain=0.4
 #
 # The paper's ablations (Table 2) are overrides of this one file, never copied scripts:
 #   full model               (defaults)
@@ -75,9 +72,8 @@ perception:
     # (why these four: the centerline lateral error they gave, README "Forks, dead ends and rugged trails")
     reuse_stale: true   # carry the last centerline over frames the camera did not refresh
   # tr_forest.transforms.CenterlineCarryOver keyword arguments: odometry carries the centerline over camera gaps
-  # and short losses; null leaves it out (the "no memory" ablation). smoothing_gain 0.1 (the class default is 0.4)
-  # makes the near part a trail memory (the foot as seen 1-1.5 m ahead, not each frame's extrapolation): Map B
-  # centerline median lateral error 12.0 -> 8.1 cm on 100 worlds (artifacts/fork_targets, "Session 12")
+  # and short losses; null leaves it out (the "no memory" ablation). smoothing_gain 0.1 makes the near part a trail
+  # memory (the foot as seen 1-1.5 m ahead, not each frame's extrapolation): a lower centerline lateral error on Map B
   carry_over: {smoothing_gain: 0.1}
   # tr_forest.transforms.ForkChoice keyword arguments, e.g. {switch_margin: 0.3}: branch toward the goal held
   # through forks, turn-back from dead ends; null leaves it out (the extractor's per-frame goal choice). A

@@ -373,8 +373,8 @@ def test_carry_over_memory_beats_extrapolation_on_a_curve():
         return float(np.mean(errors))
 
     extrapolated = lateral_errors(smoothing_m=0.0)
-    class_default = lateral_errors(smoothing_gain=0.4)
+    no_memory = lateral_errors(smoothing_gain=0.4)
     memory = lateral_errors(smoothing_gain=0.05)
     assert extrapolated > 0.025
-    assert memory < 0.01 < class_default
+    assert memory < 0.01 < no_memory
     assert memory < 0.25 * extrapolated

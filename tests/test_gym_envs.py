@@ -150,7 +150,13 @@ def test_perception_cfg_picks_the_segmenter_and_the_fork_keys_reach_info():
     assert info["fork_num_candidates"].dtype == np.int64 and info["fork_dead_end"].dtype == np.bool_
     assert "centerline_chosen_branch" not in info
     env.close()
-    env = gymnasium.make(PERCEPTION_GYM_IDS["C"], **SHORT)  # default {"segmenter": "gt"}: no ForkChoice
+    env = gymnasium.make(PERCEPTION_GYM_IDS["C"], **SHORT)  # default: the recipes' chain, ground truth, fork rule
+    base = env.unwrapped.base_env
+    assert np.allclose(np.rad2deg(base.sim.lidar_sensor.beams_rad), [0, -4, -8])  # the recipes' env block
     _, info = env.reset(seed=1)
-    assert not set(FORK_KEYS) & set(info) and "trail_visible" in info
+    assert set(FORK_KEYS) <= set(info) and "trail_visible" in info
+    env.close()
+    env = gymnasium.make(PERCEPTION_GYM_IDS["C"], perception_cfg={"segmenter": "gt", "fork": None}, **SHORT)
+    _, info = env.reset(seed=1)
+    assert not set(FORK_KEYS) & set(info)  # fork: null leaves ForkChoice out
     env.close()

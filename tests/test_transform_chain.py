@@ -32,10 +32,10 @@ def make_base(map_name="A", **kwargs):
 
 
 def test_chain_order():
-    chain = make_perception_chain(GroundTruthSegmenter())
-    assert [type(t) for t in chain] == CHAIN_TYPES
-    with_fork = make_perception_chain(GroundTruthSegmenter(), fork=True)  # opt-in until measured on the simulator
-    assert [type(t) for t in with_fork] == [*CHAIN_TYPES[:3], ForkChoice, *CHAIN_TYPES[3:]]
+    chain = make_perception_chain(GroundTruthSegmenter())  # the recipes' chain: the fork rule is on
+    assert [type(t) for t in chain] == [*CHAIN_TYPES[:3], ForkChoice, *CHAIN_TYPES[3:]]
+    no_fork = make_perception_chain(GroundTruthSegmenter(), fork=False)
+    assert [type(t) for t in no_fork] == CHAIN_TYPES
     no_memory = make_perception_chain(GroundTruthSegmenter(), carry_over=False, fork=False, reward=False)
     assert [type(t) for t in no_memory] == [TrailSegmentation, TrailCenterline, TrailFeatures]
     with pytest.raises(ValueError, match="segmenter"):

@@ -26,9 +26,11 @@ map with the robot's path (``tr_forest.reporting.viz.TopDownRenderer``), so ``gy
 
 Keyword arguments of ``gymnasium.make`` (all optional): ``render_mode``, ``render_view``, ``reward_kwargs``,
 ``action_out_of_range``, for the perception family ``perception_cfg`` (the ``perception`` block of
-``configs/train_sac.yaml`` as a dict, default ``{"segmenter": "gt"}``: ground-truth segmentation, no
-``ForkChoice``; ``{"segmenter": "hsv", "fork": {}}`` for colour thresholds and the fork rule), and the keyword
-arguments of ``ForestTrailEnv`` (``map_seeds``, ``max_episode_s``, ...). Any other keyword is refused with a
+``configs/train_sac.yaml`` as a dict, default: that block with ground-truth segmentation, so the fork rule and
+the carry-over's trail memory are on as in the recipes; ``{"segmenter": "hsv", "fork": {}}`` for colour thresholds
+and the fork rule), and the keyword arguments of ``ForestTrailEnv`` (``map_seeds``, ``max_episode_s``, ...).
+What is not given comes from the recipes' config: its ``env`` block (three LiDAR beams, the ground clearance)
+and its ``reward`` block (``tr_forest.training.factories.recipe_blocks``). Any other keyword is refused with a
 ``TypeError`` that lists the accepted ones, so a misspelt option never runs silently with the defaults.
 
     gymnasium.make("tr_forest/MapC-Perception-v0", perception_cfg={"segmenter": "hsv", "fork": {}}, map_seeds=3)
@@ -81,7 +83,7 @@ class ForestGymEnv(gymnasium.Env):
     | ``render_mode`` | None | - | None or "rgb_array". |
     | ``render_view`` | "camera" | - | "camera" (the robot's camera) or "top_down" (map with the robot's path). |
     | ``reward_kwargs`` | None | - | ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ...). |
-    | ``perception_cfg`` | None | - | the ``perception`` config block for the perception family (segmenter "gt", "hsv" or "maskrcnn" and the options of each; a ``fork`` block adds ``ForkChoice``), as in ``configs/train_sac.yaml``; None: ``{"segmenter": "gt"}``. Refused on the sensor family, which has no chain. |
+    | ``perception_cfg`` | None | - | the ``perception`` config block for the perception family (segmenter "gt", "hsv" or "maskrcnn" and the options of each; a ``fork`` block adds ``ForkChoice``), as in ``configs/train_sac.yaml``; None: the recipes' block with ``segmenter: gt`` (fork rule and trail memory on). Refused on the sensor family, which has no chain. |
     | ``action_out_of_range`` | "clip" | - | "clip" (default here) or "raise". |
     | ``**env_kwargs`` | - | - | ``ForestTrailEnv`` keyword arguments; any other name raises ``TypeError`` listing the accepted ones. |
     """
@@ -112,12 +114,17 @@ class ForestGymEnv(gymnasium.Env):
             raise ValueError(f"render_view must be one of {RENDER_VIEWS}, got {render_view!r}")
         torch.set_num_threads(1)  # a CPU simulator: one thread per env (vector envs run several)
         self.render_mode, self.render_view, self.perception = render_mode, render_view, bool(perception)
-        base = ForestTrailEnv(map=map, action_out_of_range=action_out_of_range, **env_kwargs)
-        reward_kwargs = dict(reward_kwargs or {})
+        from tr_forest.training.factories import recipe_blocks
+
+        # the recipes' robot (LiDAR beams, perception chain, reward) under the caller's keyword arguments
+        recipe = recipe_blocks(["perception.segmenter=gt"])
+        env_kw = {**recipe["env"], "map": map, "action_out_of_range": action_out_of_range, **env_kwargs}
+        base = ForestTrailEnv(**env_kw)
+        reward_kwargs = {**recipe["reward"], **dict(reward_kwargs or {})}
         if self.perception:
             from tr_forest.training.factories import make_perception
 
-            chain = make_perception(perception_cfg or {"segmenter": "gt"}, base.camera, reward_kwargs)
+            chain = make_perception(perception_cfg or recipe["perception"], base.camera, reward_kwargs)
             self._env = TransformedEnv(base, Compose(InitTracker(), *chain))
         else:
             from tr_forest.transforms import TrailReward

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 
@@ -422,3 +423,19 @@ def validate_run_config(cfg) -> None:
     V.check_bool("logger.video", cfg.logger.video)
     V.check_int("logger.eval_every_frames", cfg.logger.eval_every_frames, low=1)
     V.check_int("logger.eval_episodes", cfg.logger.eval_episodes, low=1)
+
+
+def recipe_blocks(overrides: list[str] | tuple = ()) -> dict:
+    """The ``env``, ``perception`` and ``reward`` blocks of the recipes' config (``configs/train_sac.yaml`` with
+    dotlist ``overrides``), plain and resolved: what the recipes' robot senses and is rewarded by."""
+    cfg = OmegaConf.to_container(compose_config("train_sac", overrides), resolve=True)
+    return {block: cfg[block] for block in ("env", "perception", "reward")}
+
+
+def make_recipe_env(map: str = "A", overrides: list[str] | tuple = ()) -> TransformedEnv:
+    """The recipes' env on ``map``: ``ForestTrailEnv`` with the recipes' env block, the perception chain of their
+    ``perception`` block (fork rule, carry-over trail memory) and their reward, as :func:`make_env` builds it
+    for training and evaluation. ``overrides`` are train_sac.yaml dotlist keys, e.g.
+    ``["perception.segmenter=maskrcnn", "env.map_seeds=[100000]"]``."""
+    blocks = recipe_blocks([f"env.map={map}", *overrides])
+    return make_env(blocks["env"], blocks["perception"], blocks["reward"])

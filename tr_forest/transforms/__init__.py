@@ -44,7 +44,7 @@ def make_perception_chain(
     centerline_kwargs: Mapping | None = None,
     carry_over: bool = True,
     carry_over_kwargs: Mapping | None = None,
-    fork: bool = False,
+    fork: bool = True,
     fork_kwargs: Mapping | None = None,
     features_kwargs: Mapping | None = None,
     reward: bool = True,
@@ -62,7 +62,7 @@ def make_perception_chain(
     | ``centerline_kwargs`` | None | - | ``TrailCenterline`` keyword arguments (``num_points``, ``max_range_m``, ...). |
     | ``carry_over`` | True | - | False leaves ``CenterlineCarryOver`` out (the "no memory" ablation). |
     | ``carry_over_kwargs`` | None | - | ``CenterlineCarryOver`` keyword arguments (``max_age_steps``). |
-    | ``fork`` | False | - | False leaves ``ForkChoice`` out (the extractor's per-frame goal choice, no hysteresis, no turn-back). |
+    | ``fork`` | True | - | ``ForkChoice``: the branch toward the goal held through forks, turn-back from dead ends, as in the recipes. False leaves it out (the extractor's per-frame goal choice, no hysteresis, no turn-back). |
     | ``fork_kwargs`` | None | - | ``ForkChoice`` keyword arguments (``switch_margin``, ``dead_end_range_m``, ...). |
     | ``features_kwargs`` | None | - | ``TrailFeatures`` keyword arguments. Its ``max_age_steps`` defaults to the carry-over's. |
     | ``reward`` | True | - | False leaves ``TrailReward`` out (the env's reward stays 0). |

@@ -54,7 +54,7 @@ class CenterlineCarryOver(StatefulPerceptionTransform):
     | parameter | default | unit | effect |
     |---|---|---|---|
     | ``max_age_steps`` | 10 | control steps | oldest centerline still trusted (1 s at 10 Hz). Longer bridges longer occlusions but lets odometry drift and trail changes (a fork appearing) go unseen longer. |
-    | ``smoothing_m`` / ``smoothing_gain`` / ``outlier_m`` | 1.5 / 0.4 / 0.4 | m / - / m | temporal smoothing of a fresh measurement's near part with the previous one moved by odometry (see ``_smooth``): the weight of the new measurement ramps from ``smoothing_gain`` at the robot's foot to 1 at ``smoothing_m`` of arc. A small gain makes the near part a trail memory: the ground under the robot as it was seen 1-1.5 m ahead, where the view measures it best, instead of each frame's extrapolation; 0.05 lowers the centerline's lateral error on every map (Map B: median 12.9 -> 7.4 cm, ``artifacts/fork_targets/README.md``), but a small gain also takes longer to follow a real change of the near trail (a turn-back at a dead end). The class default stays 0.4; the recipes' config uses 0.1 (``perception.carry_over.smoothing_gain`` in ``configs/train_sac.yaml``) because it measured 8.1 cm against 12.0 cm median centerline lateral error on Map B worlds 200000-200099 (README, *Forks, dead ends and rugged trails*). ``smoothing_m=0`` turns it off (a fresh measurement then passes through unchanged). |
+    | ``smoothing_m`` / ``smoothing_gain`` / ``outlier_m`` | 1.5 / 0.1 / 0.4 | m / - / m | temporal smoothing of a fresh measurement's near part with the previous one moved by odometry (see ``_smooth``): the weight of the new measurement ramps from ``smoothing_gain`` at the robot's foot to 1 at ``smoothing_m`` of arc. A small gain makes the near part a trail memory: the ground under the robot as it was seen 1-1.5 m ahead, where the view measures it best, instead of each frame's extrapolation; 0.05 lowers the centerline's lateral error on every map (Map B: median 12.9 -> 7.4 cm, ``artifacts/fork_targets/README.md``), but a small gain also takes longer to follow a real change of the near trail (a turn-back at a dead end). 0.1 is the balance the recipes drive with: 8.1 cm against 12.0 cm (gain 0.4) median centerline lateral error on Map B (``docs/RESULTS.md``, *Forks, dead ends and rugged trails*). ``smoothing_m=0`` turns it off (a fresh measurement then passes through unchanged). |
     | ``enabled`` | True | - | False passes everything through (the "no memory" ablation), leaving the age written by ``TrailCenterline`` (steps since its camera frame). |
     | ``odom_key`` | "odom" | - | odometry pose (x, y, theta) in the start frame. |
 
@@ -66,7 +66,7 @@ class CenterlineCarryOver(StatefulPerceptionTransform):
     KEYS = CENTERLINE_KEYS
 
     def __init__(self, max_age_steps: int = 10, *, enabled: bool = True, odom_key: str = "odom",
-                 smoothing_m: float = 1.5, smoothing_gain: float = 0.4, outlier_m: float = 0.4):
+                 smoothing_m: float = 1.5, smoothing_gain: float = 0.1, outlier_m: float = 0.4):
         if isinstance(max_age_steps, bool) or not isinstance(max_age_steps, (int, np.integer)) or max_age_steps < 0:
             raise ValueError(f"max_age_steps must be an integer >= 0, got {max_age_steps!r}")
         if not isinstance(enabled, bool):
