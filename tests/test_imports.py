@@ -1,6 +1,7 @@
 """The package's import graph: every module imports, nothing imports in a circle (lazy imports inside functions
-included: a circle they hide is still a circle), the world layer never imports perception, the centerline
-extractor and the fork rule read without TorchRL, and a module over 450 lines says why it is one."""
+included: a circle they hide is still a circle), the world layer never imports perception, no module
+imports from a higher layer, and the trail layer loads without TorchRL. (The size budget of functions:
+tests/test_complexity.py.)"""
 
 from __future__ import annotations
 
@@ -130,21 +131,3 @@ def test_the_trail_layer_loads_without_torchrl():
     code = f"import sys, tr_forest.testing, {', '.join(modules)}; print('torchrl' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"
-
-
-LONG_MODULE_LINES = 450
-SCRIPTS = sorted([*(ROOT / "recipes").glob("*.py"), *(ROOT / "benchmarks").glob("*.py"), *(ROOT / "scripts").glob("*.py")])
-
-
-def test_long_modules_say_why():
-    """A module of the package, a recipe or a benchmark over 450 lines says in its docstring why it is one module
-    ("One module because ...")."""
-    paths = [*MODULES.values(), *SCRIPTS]
-    assert len(paths) > len(MODULES)  # the scripts were found
-    unexplained = []
-    for path in paths:
-        text = path.read_text()
-        lines = len(text.splitlines())
-        if lines > LONG_MODULE_LINES and "One module because" not in (ast.get_docstring(ast.parse(text)) or ""):
-            unexplained.append(f"{path.relative_to(ROOT)} ({lines} lines)")
-    assert not unexplained, "long modules without a reason in their docstring: " + ", ".join(unexplained)

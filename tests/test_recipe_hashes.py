@@ -1,6 +1,6 @@
 """What the recipes drive stays bit-identical through refactors: a fixed episode per map of the evaluation
 rows, hashed key by key (every observation, action and reward of the rollout) with the evaluation record,
-against ``tests/data/recipe_hashes.json``.
+against ``tests/recipe_hashes.json``.
 
 A failure names the row, map and part that changed. Refresh the file only for an intended change of behaviour,
 and say so in the CHANGELOG:
@@ -19,7 +19,7 @@ import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-HASHES = Path(__file__).parent / "data" / "recipe_hashes.json"
+HASHES = Path(__file__).parent / "recipe_hashes.json"
 # (row of configs/evaluate.yaml, map): the recipes' own stack (Mask R-CNN, fork rule, LiDAR avoidance, arc
 # check) on every map, and the committed full system (SAC blended with Pure Pursuit) on one
 CASES = [("pp_defaults", "A"), ("pp_defaults", "B"), ("pp_defaults", "C"), ("full_system", "B")]
