@@ -319,6 +319,26 @@ def test_trunk_across_the_trail_stays_within_10cm():
     assert abs(lateral) < 0.10
 
 
+def test_extractor_params_dataclass_and_overrides():
+    import dataclasses
+
+    from tr_forest.trail.centerline_extractor import CenterlineExtractorParams
+
+    assert CenterlineExtractor(CAM).params == CenterlineExtractorParams()
+    ex = CenterlineExtractor(CAM, CenterlineExtractorParams(num_points=12), max_branches=2)
+    assert (ex.params.num_points, ex.params.max_branches) == (12, 2)
+    r = ex(render_trail_mask(CAM, [trail()], 0.4))
+    assert r.centerline.shape == (12, 2) and r.branches.shape == (2, 12, 2)
+    with pytest.raises(ValueError, match=r"^num_point is not a parameter of CenterlineExtractor \(allowed: num_points, "):
+        CenterlineExtractor(CAM, num_point=12)
+    with pytest.raises(ValueError, match=r"resolution_m=0\.5 is too coarse"):
+        dataclasses.replace(ex.params, resolution_m=0.5)
+    ex.half_width_range_m = [0.2, 0.4]  # settable (TrailCenterline's "map"), checked
+    assert ex.params.half_width_range_m == (0.2, 0.4)
+    with pytest.raises(ValueError, match="half_width_range_m"):
+        ex.half_width_range_m = [0.4, 0.2]
+
+
 def test_half_width_range_is_checked_and_map_reads_the_map_family():
     from torchrl.envs import TransformedEnv
 

@@ -55,6 +55,9 @@ def test_parameter_docs_are_markdown_tables(path):
 # (module, class): every constructor parameter is a row of the class's (or its module's) table.
 DOCUMENTED = [
     ("tr_forest.modules.pure_pursuit", "PurePursuit"),
+    ("tr_forest.modules.pure_pursuit", "PurePursuitParams"),
+    ("tr_forest.trail.centerline_extractor", "CenterlineExtractor"),
+    ("tr_forest.trail.centerline_extractor", "CenterlineExtractorParams"),
     ("tr_forest.modules.blend", "ActionBlend"),
     ("tr_forest.transforms.centerline", "TrailCenterline"),
     ("tr_forest.transforms.carry_over", "CenterlineCarryOver"),

@@ -207,6 +207,33 @@ def test_bad_config_names_the_parameter(kwargs, name):
         PurePursuit(**kwargs)
 
 
+def test_params_dataclass_keyword_overrides_and_unknown_names():
+    import dataclasses
+
+    from tr_forest import validation as V
+    from tr_forest.modules.pure_pursuit import PurePursuitParams
+
+    assert PurePursuit().params == PurePursuitParams()
+    base = PurePursuitParams(lookahead_m=1.5, use_curvature_regulation=True)
+    pp = PurePursuit(base, desired_speed_mps=0.5)  # keywords replace fields of the given params
+    assert (pp.params.lookahead_m, pp.params.use_curvature_regulation, pp.params.desired_speed_mps) == (1.5, True, 0.5)
+    lookahead = PurePursuit(lookahead_m=2).params.lookahead_m  # a YAML int reads as a float
+    assert lookahead == 2.0 and isinstance(lookahead, float)
+    torch.testing.assert_close(run(PurePursuit(base), arc(3.0))["pp_action"],
+                               run(PurePursuit(lookahead_m=1.5, use_curvature_regulation=True), arc(3.0))["pp_action"])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        base.lookahead_m = 2.0
+    with pytest.raises(ValueError, match="lookahead_m must be a finite number > 0, got 0"):
+        dataclasses.replace(base, lookahead_m=0)  # replace checks again
+    with pytest.raises(ValueError, match=r"^lookahed_m is not a parameter of PurePursuit \(allowed: lookahead_m, "):
+        PurePursuit(lookahed_m=1.0)
+    with pytest.raises(ValueError, match="params must be a PurePursuitParams or None"):
+        PurePursuit({"lookahead_m": 1.0})
+    with pytest.raises(V.ConfigError, match=r"^controller\.pure_pursuit\.lookahed_m is not a parameter"), \
+            V.config_block("controller.pure_pursuit"):
+        PurePursuit(lookahed_m=1.0)
+
+
 def test_closed_loop_unicycle_tracks_a_5m_circle():
     """Exact unicycle integration at 10 Hz; the centerline is the circle ahead, sampled like TrailCenterline
     (20 points over 6 m of arc from the robot's foot on it). Start 0.3 m inside the circle."""
@@ -328,6 +355,38 @@ def test_avoid_speed_caps_v_only_while_the_path_is_blocked():
     assert out["pp_goal_point"][1].item() == pytest.approx(-0.3, abs=1e-4)
     with pytest.raises(ValueError, match="avoid_speed_mps"):
         PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES, avoid_speed_mps=0.0)
+
+
+def test_the_overlay_draws_the_point_pure_pursuit_steered_at_on_the_shifted_path():
+    """A rock 1.5 m ahead, 0.3 m left of a straight trail: avoidance shifts the path 0.3 m to the right, so the goal
+    point at L_d = 1 m is (sqrt(1 - 0.3^2), -0.3) = (0.954, -0.3), where the lookahead point on the unshifted
+    centerline (what the overlay draws for a rollout without ``pp_goal_point``) is (1, 0). The video's dot is at
+    the first."""
+    import numpy as np
+
+    from tr_forest.reporting.viz import GOAL_DOT_RGB, overlay_frame, overlay_goal_point
+    from tr_forest.trail.camera import CameraModel
+
+    pp = PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES)
+    out = run(pp, straight(0.0), lidar=disc_scan((0.0, 0.0, 0.0), (1.5, 0.3), 0.2))
+    assert out["pp_avoid_shift"].item() == pytest.approx(-0.3)
+    steered = out["pp_goal_point"].numpy()
+    np.testing.assert_allclose(steered, [0.95394, -0.3], atol=1e-4)
+    drawn, unshifted = overlay_goal_point(out), overlay_goal_point(out.exclude("pp_goal_point"))
+    assert (drawn == steered).all()
+    np.testing.assert_allclose(unshifted, [1.0, 0.0], atol=1e-5)
+    assert drawn[1] - unshifted[1] == pytest.approx(-0.3, abs=1e-5)  # the shift
+
+    camera = CameraModel()
+    out["pixels"] = torch.zeros(camera.height_px, camera.width_px, 3, dtype=torch.uint8)
+    centres = []
+    for td in (out, out.exclude("pp_goal_point")):
+        dot = (overlay_frame(td, camera, scale=2) == GOAL_DOT_RGB).all(-1)
+        assert dot.sum() > 10
+        centres.append(np.argwhere(dot).mean(0)[::-1])  # (u, v) pixels of the dot's centre
+    uv, in_front = camera.project(np.array([[*drawn, 0.0]]))
+    assert in_front[0] and np.abs(centres[0] - 2 * uv[0]).max() < 1.5
+    assert centres[0][0] > centres[1][0] + 20  # right of the unshifted point in the image
 
 
 def test_avoid_behind_holds_the_shift_until_the_obstacle_is_past():

@@ -181,6 +181,41 @@ def test_validation_helpers_do_not_coerce():
         V.check_float("p", 0, 0, 1, low_open=True)
 
 
+def test_controller_checks_and_parameter_dataclass_overrides():
+    import dataclasses
+
+    V.check_positive(a=1, b=0.5)
+    with pytest.raises(V.ConfigError, match=r"^b must be a finite number > 0, got nan$"):
+        V.check_positive(a=1, b=float("nan"))
+    V.check_fallback("creep", 0.2, 1.2)
+    with pytest.raises(V.ConfigError, match=r"creep_speed_mps must be in \[0, max_linear_speed_mps\], got 2"):
+        V.check_fallback("creep", 2, 1.2)
+    with pytest.raises(V.ConfigError, match=r"invalid_behavior must be one of \('stop', "):
+        V.check_fallback("fly", 0.2, 1.2)
+
+    @dataclasses.dataclass(frozen=True)
+    class Params:
+        gain: float = 1.0
+        steps: int = 2
+        on: bool = False
+        cap: float | None = None
+
+        def __post_init__(self):
+            V.check_positive(gain=self.gain)
+            V.canonical_fields(self)
+
+    built = V.with_overrides(Params, None, {"gain": 2, "cap": 1}, "Thing")
+    assert built == Params(2.0, 2, False, 1.0) and isinstance(built.gain, float) and isinstance(built.cap, float)
+    assert V.with_overrides(Params, built, {}, "Thing") is built
+    assert V.with_overrides(Params, built, {"on": True}, "Thing") == Params(2.0, 2, True, 1.0)
+    with pytest.raises(V.ConfigError, match=r"^gian is not a parameter of Thing \(allowed: gain, steps, on, cap\)$"):
+        V.with_overrides(Params, None, {"gian": 2}, "Thing")
+    with pytest.raises(V.ConfigError, match="gain must be a finite number > 0, got 0"):
+        V.with_overrides(Params, built, {"gain": 0}, "Thing")
+    with pytest.raises(V.ConfigError, match="params must be a Params or None"):
+        V.with_overrides(Params, {"gain": 2}, {}, "Thing")
+
+
 def test_interval_and_list_checks_name_the_parameter_and_what_is_allowed():
     from tr_forest import validation as V
 

@@ -18,14 +18,19 @@ status 2, instead of a traceback. ``TR_FOREST_TRACEBACK=1`` in the environment s
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import math
 import numbers
 import os
 import re
 import sys
+import typing
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
+# The no-trail behaviours of the trail controllers (``tr_forest.modules.pure_pursuit.fallback_command``), here so
+# that ``check_fallback`` checks them without the validation layer importing the control layer.
+INVALID_BEHAVIORS = ("stop", "creep", "creep_to_goal", "rotate_to_goal")
 CONFIG_ERROR_EXIT_CODE = 2  # what a recipe exits with on a refused config value (argparse's code for bad usage)
 TRACEBACK_ENV = "TR_FOREST_TRACEBACK"  # set to 1: exit_on_config_error shows the traceback too
 
@@ -253,3 +258,61 @@ def check_int_list(name: str, value, low: int | None = None) -> list[int]:
         return [check_int(name, v, low) for v in value]
     except ValueError:
         raise _fail(name, allowed, value) from None
+
+
+def check_positive(**values) -> None:
+    """Refuse the first keyword that is not a finite number > 0 (ints welcome): ``lookahead_m must be a finite
+    number > 0, got 0.0``."""
+    for name, value in values.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise _fail(name, "a finite number > 0", value)
+
+
+def check_fallback(invalid_behavior: str, creep_speed_mps: float, max_linear_speed_mps: float) -> None:
+    """The no-trail behaviour shared by the trail controllers: ``invalid_behavior`` one of
+    ``INVALID_BEHAVIORS``, ``creep_speed_mps`` in [0, ``max_linear_speed_mps``]."""
+    if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
+        raise ConfigError(f"creep_speed_mps must be in [0, max_linear_speed_mps], got {creep_speed_mps}")
+    if invalid_behavior not in INVALID_BEHAVIORS:
+        raise ConfigError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {invalid_behavior!r}")
+
+
+def with_overrides(params_cls: type, params, overrides: Mapping, owner: str):
+    """The parameters a constructor runs with: ``params`` (an instance of the frozen dataclass ``params_cls``, or
+    None for its defaults) with the fields named in ``overrides`` replaced (``dataclasses.replace``, so the
+    dataclass's ``__post_init__`` checks the result). A name that is not a field is refused, naming it and the
+    fields allowed: ``lookahed_m is not a parameter of PurePursuit (allowed: lookahead_m, ...)``.
+
+        self.params = V.with_overrides(PurePursuitParams, params, overrides, "PurePursuit")
+    """
+    allowed = [f.name for f in dataclasses.fields(params_cls)]
+    unknown = [name for name in overrides if name not in allowed]
+    if unknown:
+        raise ConfigError(f"{unknown[0]} is not a parameter of {owner} (allowed: {', '.join(allowed)})")
+    if params is None:
+        return params_cls(**overrides)
+    if not isinstance(params, params_cls):
+        raise _fail("params", f"a {params_cls.__name__} or None", params)
+    return dataclasses.replace(params, **overrides) if overrides else params
+
+
+_FIELD_TYPES = {"float": float, "int": int, "bool": bool}
+
+
+def _scalar_type(annotation) -> type | None:
+    """float, int or bool for a field annotated with it (or with it ``| None``), as a string or a type; else None."""
+    if isinstance(annotation, str):
+        return _FIELD_TYPES.get(annotation.removesuffix(" | None"))
+    args = [a for a in typing.get_args(annotation) if a is not type(None)] or [annotation]
+    return args[0] if len(args) == 1 and args[0] in (float, int, bool) else None
+
+
+def canonical_fields(params) -> None:
+    """For a frozen dataclass's ``__post_init__``, after its checks: every field annotated ``float``, ``int`` or
+    ``bool`` (``float | None`` too, None kept) is converted to that type: a YAML ``1`` reads as ``1.0``, the
+    code computes with the declared types, and equal parameters compare equal."""
+    for f in dataclasses.fields(params):
+        convert = _scalar_type(f.type)
+        value = getattr(params, f.name)
+        if convert is not None and value is not None:
+            object.__setattr__(params, f.name, convert(value))

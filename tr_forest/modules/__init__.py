@@ -15,7 +15,13 @@ from tr_forest.modules.blend import BLEND_MODES, ActionBlend
 from tr_forest.modules.gap_follower import GapFollower
 from tr_forest.modules.image_steering import ImageSteeringNet, ImageSteeringPolicy
 from tr_forest.modules.oracle import OraclePlanner
-from tr_forest.modules.pure_pursuit import INVALID_BEHAVIORS, PurePursuit, fallback_command, lookahead_point
+from tr_forest.modules.pure_pursuit import (
+    INVALID_BEHAVIORS,
+    PurePursuit,
+    PurePursuitParams,
+    fallback_command,
+    lookahead_point,
+)
 from tr_forest.modules.sac import (
     ControllerPriorNet,
     StoredCommandController,
@@ -76,6 +82,7 @@ __all__ = [
     "NaiveWaypointController",
     "OraclePlanner",
     "PurePursuit",
+    "PurePursuitParams",
     "RuleBasedPolicy",
     "StoredCommandController",
     "actor_runs_controller",

@@ -20,13 +20,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from tr_forest.modules.pure_pursuit import (
-    check_fallback,
-    check_positive,
-    clean_centerline,
-    fallback_command,
-    gather_point,
-)
+from tr_forest.modules.pure_pursuit import clean_centerline, fallback_command, gather_point
+from tr_forest.validation import check_fallback, check_positive
 
 _EPS = 1e-6
 

@@ -1,9 +1,10 @@
 """Pure Pursuit on the perceived trail centerline (paper eqs. 8-13), with Nav2 RPP-style options.
 
-The whole controller is in this file: ``PurePursuit.command`` is the control law on plain tensors,
-``PurePursuit.forward`` reads and writes the tensordict keys, ``lookahead_point`` finds the goal point on the
-polyline, and ``fallback_command`` says what to do when no trail is seen (shared with the naive baseline so
-the "without Pure Pursuit" ablation differs only in the tracking law).
+The whole controller is in this file: ``PurePursuitParams`` holds its parameters (checked, frozen),
+``PurePursuit.command`` is the control law on plain tensors, ``PurePursuit.forward`` reads and writes the
+tensordict keys, ``lookahead_point`` finds the goal point on the polyline, and ``fallback_command`` says what to
+do when no trail is seen (shared with the naive baseline so the "without Pure Pursuit" ablation differs only in
+the tracking law).
 
 One module because the options (Regulated Pure Pursuit's lookahead, curvature and proximity regulation, the
 LiDAR obstacle avoidance) each change one step of the one control law in ``PurePursuit.command``, and a reader
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -22,7 +24,7 @@ from tensordict.nn import TensorDictModuleBase
 from tr_forest import validation as V
 from tr_forest.modules.arc_check import FOOTPRINT_HALF_LENGTH_M, FOOTPRINT_HALF_WIDTH_M, safe_command
 
-INVALID_BEHAVIORS = ("stop", "creep", "creep_to_goal", "rotate_to_goal")
+INVALID_BEHAVIORS = V.INVALID_BEHAVIORS  # the no-trail behaviours of ``fallback_command``
 _EPS = 1e-6
 
 
@@ -154,35 +156,21 @@ def _segment_offsets(returns: torch.Tensor, path: torch.Tensor, normals: torch.T
     return off.norm(dim=-1), torch.sign((off * normals[..., None, :-1, :]).sum(-1))
 
 
-def check_fallback(invalid_behavior: str, creep_speed_mps: float, max_linear_speed_mps: float) -> None:
-    """Validate the no-trail behaviour shared by the trail controllers (see ``fallback_command``)."""
-    if not 0.0 <= creep_speed_mps <= max_linear_speed_mps:
-        raise ValueError(f"creep_speed_mps must be in [0, max_linear_speed_mps], got {creep_speed_mps}")
-    if invalid_behavior not in INVALID_BEHAVIORS:
-        raise ValueError(f"invalid_behavior must be one of {INVALID_BEHAVIORS}, got {invalid_behavior!r}")
+# the fields of PurePursuitParams that must be finite numbers > 0
+_POSITIVE_PARAMS = (
+    "lookahead_m", "max_linear_speed_mps", "max_angular_speed_radps", "lookahead_time_s", "min_lookahead_m",
+    "max_lookahead_m", "curvature_min_radius_m", "proximity_slow_m", "proximity_sector_rad", "avoid_range_m",
+    "avoid_clearance_m", "avoid_max_shift_m", "avoid_shift_step_m", "avoid_behind_m", "arc_check_m",
+    "arc_evade_speed_mps", "arc_max_curvature", "goal_heading_gain", "turn_back_rotate_rad", "rotate_gain",
+)
 
 
-def check_positive(**values: float) -> None:
-    """Raise ValueError naming the first keyword that is not a finite number > 0."""
-    for name, value in values.items():
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+@dataclass(frozen=True)
+class PurePursuitParams:
+    """The parameters of :class:`PurePursuit`, checked on construction (``ValueError`` naming the parameter).
 
-
-class PurePursuit(TensorDictModuleBase):
-    """Pure Pursuit on the perceived trail centerline, writing ``pp_action`` = (v m/s, omega rad/s).
-
-    Control law (paper eqs. 8-12): pick the goal point g on ``centerline`` at distance L_d (interpolated along
-    the polyline, see ``lookahead_point``), curvature kappa = 2 y_g / d^2 with d = |g| the actual distance
-    (= L_d except when the trail starts beyond L_d), commanded speed v (constant, optionally regulated), and
-    omega = v * kappa. If |omega| would exceed ``max_angular_speed_radps``, v is lowered to
-    ``max_angular_speed_radps / |kappa|`` so the robot still drives the arc through g (clipping omega alone
-    would widen the turn and cut the trail). Finally v is clipped to [0, ``max_linear_speed_mps``] and omega
-    to +-``max_angular_speed_radps``. v is never negative: reversing on a trail is left to SAC.
-
-    Defaults reproduce the paper's controller: fixed L_d, constant speed. The Nav2 Regulated Pure Pursuit
-    features are opt-in by name, so "full model vs ablation" compares against the paper's Pure Pursuit and each
-    feature is one config switch.
+    Frozen: ``dataclasses.replace(params, lookahead_m=1.2)`` (or ``PurePursuit(params, lookahead_m=1.2)``)
+    gives a changed copy, checked again. Defaults reproduce the paper's controller (see ``PurePursuit``).
 
     | parameter | default | unit | effect |
     |---|---|---|---|
@@ -214,175 +202,168 @@ class PurePursuit(TensorDictModuleBase):
     | ``arc_margin_m`` | 0.05 | m | added to the footprint on every side (LiDAR noise, the time to the next command). |
     | ``arc_evade_speed_mps`` | 0.3 | m/s | speed while the commanded arc is blocked: a tight evasive arc the robot can follow, a soft touch when none is clear. |
     | ``arc_max_curvature`` / ``arc_curvature_samples`` | 2.5 / 11 | 1/m / - | curvatures tried when the commanded arc is blocked: evenly spaced in +-max (2.5 1/m at 0.3 m/s is 0.75 rad/s). |
-    | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count for proximity regulation; obstacle avoidance needs them. |
     | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
     | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
     | ``goal_heading_gain`` | 1.0 | 1/s | omega = gain * goal bearing (rad) in the "*_to_goal" behaviours, clipped. |
     | ``turn_back_rotate_rad`` | 0.6 | rad | dead-end fallback (``fork_turn_back`` True, written by ``ForkChoice``): rotate in place while the goal point's bearing is larger, then follow the path back to the fork. |
     | ``rotate_gain`` | 1.5 | 1/s | omega = gain * bearing while rotating. |
+    """
+
+    lookahead_m: float = 1.0
+    desired_speed_mps: float = 0.8
+    max_linear_speed_mps: float = 1.2
+    max_angular_speed_radps: float = 2.0
+    use_velocity_scaled_lookahead: bool = False
+    lookahead_time_s: float = 1.25
+    min_lookahead_m: float = 0.6
+    max_lookahead_m: float = 1.5
+    use_curvature_regulation: bool = False
+    curvature_min_radius_m: float = 1.0
+    regulated_min_speed_mps: float = 0.25
+    use_proximity_regulation: bool = False
+    proximity_slow_m: float = 1.0
+    proximity_stop_m: float = 0.3
+    proximity_sector_rad: float = 0.35
+    use_obstacle_avoidance: bool = False
+    avoid_range_m: float = 1.5
+    avoid_clearance_m: float = 0.35
+    avoid_max_shift_m: float = 0.5
+    avoid_shift_step_m: float = 0.1
+    avoid_behind_m: float = 0.3
+    avoid_best_effort: bool = False
+    avoid_speed_mps: float | None = None
+    use_arc_check: bool = False
+    arc_check_m: float = 0.6
+    arc_margin_m: float = 0.05
+    arc_evade_speed_mps: float = 0.3
+    arc_max_curvature: float = 2.5
+    arc_curvature_samples: int = 11
+    invalid_behavior: str = "creep_to_goal"
+    creep_speed_mps: float = 0.2
+    goal_heading_gain: float = 1.0
+    turn_back_rotate_rad: float = 0.6
+    rotate_gain: float = 1.5
+
+    def __post_init__(self) -> None:
+        V.check_positive(**{name: getattr(self, name) for name in _POSITIVE_PARAMS})
+        self._check_speeds_and_ranges()
+        self._check_arc_check()
+        V.check_fallback(self.invalid_behavior, self.creep_speed_mps, self.max_linear_speed_mps)
+        V.canonical_fields(self)
+
+    def _check_speeds_and_ranges(self) -> None:
+        v_max = self.max_linear_speed_mps
+        if not 0.0 <= self.desired_speed_mps <= v_max:
+            raise V.ConfigError(f"desired_speed_mps must be in [0, max_linear_speed_mps={v_max}], "
+                                f"got {self.desired_speed_mps}")
+        if self.min_lookahead_m > self.max_lookahead_m:
+            raise V.ConfigError(f"min_lookahead_m ({self.min_lookahead_m}) must be <= max_lookahead_m "
+                                f"({self.max_lookahead_m})")
+        if not 0.0 <= self.regulated_min_speed_mps <= v_max:
+            raise V.ConfigError(f"regulated_min_speed_mps must be in [0, max_linear_speed_mps], "
+                                f"got {self.regulated_min_speed_mps}")
+        if not 0.0 <= self.proximity_stop_m < self.proximity_slow_m:
+            raise V.ConfigError(f"proximity_stop_m must be in [0, proximity_slow_m={self.proximity_slow_m}), "
+                                f"got {self.proximity_stop_m}")
+        if self.avoid_shift_step_m > self.avoid_max_shift_m:
+            raise V.ConfigError(f"avoid_shift_step_m ({self.avoid_shift_step_m}) must be <= avoid_max_shift_m "
+                                f"({self.avoid_max_shift_m})")
+        if self.avoid_speed_mps is not None and not 0.0 < self.avoid_speed_mps <= v_max:
+            raise V.ConfigError(f"avoid_speed_mps must be None or in (0, max_linear_speed_mps={v_max}], "
+                                f"got {self.avoid_speed_mps}")
+
+    def _check_arc_check(self) -> None:
+        V.check_bool("use_arc_check", self.use_arc_check)
+        V.check_float("arc_margin_m", self.arc_margin_m, 0.0, 0.5)
+        if self.arc_evade_speed_mps > self.max_linear_speed_mps:
+            raise V.ConfigError(f"arc_evade_speed_mps must be in (0, max_linear_speed_mps="
+                                f"{self.max_linear_speed_mps}], got {self.arc_evade_speed_mps}")
+        V.check_int("arc_curvature_samples", self.arc_curvature_samples, low=2)
+
+    def avoid_shifts(self) -> list[float]:
+        """The shifts obstacle avoidance tries, in order: 0, then +-step, +-2 step, ... up to ``avoid_max_shift_m``
+        (the first clear one is the smallest detour)."""
+        step = self.avoid_shift_step_m
+        steps = math.floor(self.avoid_max_shift_m / step + 1e-9)
+        return [0.0] + [sign * i * step for i in range(1, steps + 1) for sign in (1.0, -1.0)]
+
+
+class PurePursuit(TensorDictModuleBase):
+    """Pure Pursuit on the perceived trail centerline, writing ``pp_action`` = (v m/s, omega rad/s).
+
+    Control law (paper eqs. 8-12): pick the goal point g on ``centerline`` at distance L_d (interpolated along
+    the polyline, see ``lookahead_point``), curvature kappa = 2 y_g / d^2 with d = |g| the actual distance
+    (= L_d except when the trail starts beyond L_d), commanded speed v (constant, optionally regulated), and
+    omega = v * kappa. If |omega| would exceed ``max_angular_speed_radps``, v is lowered to
+    ``max_angular_speed_radps / |kappa|`` so the robot still drives the arc through g (clipping omega alone
+    would widen the turn and cut the trail). Finally v is clipped to [0, ``max_linear_speed_mps``] and omega
+    to +-``max_angular_speed_radps``. v is never negative: reversing on a trail is left to SAC.
+
+    Defaults reproduce the paper's controller: fixed L_d, constant speed. The Nav2 Regulated Pure Pursuit
+    features are opt-in by name, so "full model vs ablation" compares against the paper's Pure Pursuit and each
+    feature is one config switch.
+
+    | parameter | default | unit | effect |
+    |---|---|---|---|
+    | ``params`` | None → ``PurePursuitParams()`` | - | the control law's parameters (:class:`PurePursuitParams`, whose table documents each one). |
+    | ``**overrides`` | - | - | fields of ``params`` to replace, by name (``PurePursuit(**yaml_block)``, ``PurePursuit(params, lookahead_m=1.2)``); an unknown name is a ``ValueError`` listing the allowed ones. |
+    | ``lidar_angles_rad`` | None | rad | ray angles (``env.lidar_angles_rad``, 0 = forward, CCW+); None: all rays count for proximity regulation; obstacle avoidance and the arc check need them. |
     | ``out_key`` | "pp_action" | - | where (v, omega) is written. |
+
+    ``pp.params`` is the :class:`PurePursuitParams` it runs with.
 
     Keys read (only those the configuration needs): ``centerline`` [..., K, 2] float (robot frame, metres,
     ordered from the robot outward), ``centerline_valid`` [..., 1] bool, ``velocity`` [..., 2] (with
-    velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation or obstacle avoidance), ``goal_rel`` [..., 2] (with
-    the "*_to_goal" behaviours), ``fork_turn_back`` [..., 1] (optional, read when present: the dead-end fallback; not
-    in ``in_keys``, so envs without ``ForkChoice`` need not have it). Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of
-    the trail, 1/m, left positive, 0 when the centerline is invalid; read by ``ActionBlend(mode="curvature")``)
-    ``pp_lookahead_m`` [..., 1] (for logging), ``pp_goal_point`` [..., 2] (the point it steered at, robot frame, m,
-    on the shifted path with obstacle avoidance: what the video overlay draws) and ``pp_avoid_shift`` [..., 1]
-    (the avoidance shift, m, left positive; 0 without avoidance). Any leading batch dims; non-finite centerline points mark the centerline
-    invalid, non-finite LiDAR ranges count as "no return", so the output never holds NaN.
+    velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation, obstacle avoidance or the arc
+    check), ``goal_rel`` [..., 2] (with the "*_to_goal" behaviours), ``fork_turn_back`` [..., 1] (optional, read
+    when present: the dead-end fallback; not in ``in_keys``, so envs without ``ForkChoice`` need not have it).
+    Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of the trail, 1/m, left positive, 0 when
+    the centerline is invalid; read by ``ActionBlend(mode="curvature")``), ``pp_lookahead_m`` [..., 1] (L_d, for
+    logging), ``pp_goal_point`` [..., 2] and ``pp_avoid_shift`` [..., 1] (below). Any leading batch dims;
+    non-finite centerline points mark the centerline invalid, non-finite LiDAR ranges count as "no return", so
+    the output never holds NaN.
+
+    The goal point it steered at, ``pp_goal_point`` (robot frame, m): g of eq. 11 on the path Pure Pursuit
+    tracked, i.e. the centerline moved by ``pp_avoid_shift`` along its normals (``_normals``) when obstacle
+    avoidance shifts it, the centerline itself otherwise; the point at distance L_d, or the path's first point
+    when the path starts beyond L_d (``lookahead_point``). kappa (``pp_curvature``) is the arc through it. It is
+    the point of the Pure Pursuit law: the turn-back rotation aims at it too, the arc check may then drive
+    another arc. ``pp_avoid_shift`` (m, left positive) is the shift chosen by ``avoidance``: 0 without obstacle
+    avoidance, with nothing on the path, with no clear shift (unless ``avoid_best_effort``), and on a centerline
+    of fewer than 2 points. Both are 0 when ``centerline_valid`` is False (or the centerline has no points).
     """
 
     def __init__(
         self,
-        lookahead_m: float = 1.0,
-        desired_speed_mps: float = 0.8,
-        max_linear_speed_mps: float = 1.2,
-        max_angular_speed_radps: float = 2.0,
-        use_velocity_scaled_lookahead: bool = False,
-        lookahead_time_s: float = 1.25,
-        min_lookahead_m: float = 0.6,
-        max_lookahead_m: float = 1.5,
-        use_curvature_regulation: bool = False,
-        curvature_min_radius_m: float = 1.0,
-        regulated_min_speed_mps: float = 0.25,
-        use_proximity_regulation: bool = False,
-        proximity_slow_m: float = 1.0,
-        proximity_stop_m: float = 0.3,
-        proximity_sector_rad: float = 0.35,
-        use_obstacle_avoidance: bool = False,
-        avoid_range_m: float = 1.5,
-        avoid_clearance_m: float = 0.35,
-        avoid_max_shift_m: float = 0.5,
-        avoid_shift_step_m: float = 0.1,
-        avoid_behind_m: float = 0.3,
-        avoid_best_effort: bool = False,
-        avoid_speed_mps: float | None = None,
-        use_arc_check: bool = False,
-        arc_check_m: float = 0.6,
-        arc_margin_m: float = 0.05,
-        arc_evade_speed_mps: float = 0.3,
-        arc_max_curvature: float = 2.5,
-        arc_curvature_samples: int = 11,
+        params: PurePursuitParams | None = None,
+        *,
         lidar_angles_rad: Sequence[float] | torch.Tensor | None = None,
-        invalid_behavior: str = "creep_to_goal",
-        creep_speed_mps: float = 0.2,
-        goal_heading_gain: float = 1.0,
-        turn_back_rotate_rad: float = 0.6,
-        rotate_gain: float = 1.5,
         out_key: str = "pp_action",
+        **overrides,
     ) -> None:
         super().__init__()
-        check_positive(
-            lookahead_m=lookahead_m,
-            max_linear_speed_mps=max_linear_speed_mps,
-            max_angular_speed_radps=max_angular_speed_radps,
-            lookahead_time_s=lookahead_time_s,
-            min_lookahead_m=min_lookahead_m,
-            max_lookahead_m=max_lookahead_m,
-            curvature_min_radius_m=curvature_min_radius_m,
-            proximity_slow_m=proximity_slow_m,
-            proximity_sector_rad=proximity_sector_rad,
-            avoid_range_m=avoid_range_m,
-            avoid_clearance_m=avoid_clearance_m,
-            avoid_max_shift_m=avoid_max_shift_m,
-            avoid_shift_step_m=avoid_shift_step_m,
-            avoid_behind_m=avoid_behind_m,
-            arc_check_m=arc_check_m,
-            arc_evade_speed_mps=arc_evade_speed_mps,
-            arc_max_curvature=arc_max_curvature,
-            goal_heading_gain=goal_heading_gain,
-            turn_back_rotate_rad=turn_back_rotate_rad,
-            rotate_gain=rotate_gain,
-        )
-        if not 0.0 <= desired_speed_mps <= max_linear_speed_mps:
-            raise ValueError(
-                f"desired_speed_mps must be in [0, max_linear_speed_mps={max_linear_speed_mps}], "
-                f"got {desired_speed_mps}"
-            )
-        if min_lookahead_m > max_lookahead_m:
-            raise ValueError(
-                f"min_lookahead_m ({min_lookahead_m}) must be <= max_lookahead_m ({max_lookahead_m})"
-            )
-        if not 0.0 <= regulated_min_speed_mps <= max_linear_speed_mps:
-            raise ValueError(
-                f"regulated_min_speed_mps must be in [0, max_linear_speed_mps], got {regulated_min_speed_mps}"
-            )
-        if not 0.0 <= proximity_stop_m < proximity_slow_m:
-            raise ValueError(
-                f"proximity_stop_m must be in [0, proximity_slow_m={proximity_slow_m}), got {proximity_stop_m}"
-            )
-        if avoid_shift_step_m > avoid_max_shift_m:
-            raise ValueError(
-                f"avoid_shift_step_m ({avoid_shift_step_m}) must be <= avoid_max_shift_m ({avoid_max_shift_m})"
-            )
-        if avoid_speed_mps is not None and not 0.0 < avoid_speed_mps <= max_linear_speed_mps:
-            raise ValueError(f"avoid_speed_mps must be None or in (0, max_linear_speed_mps={max_linear_speed_mps}], "
-                             f"got {avoid_speed_mps}")
-        if use_obstacle_avoidance and lidar_angles_rad is None:
-            raise ValueError("use_obstacle_avoidance=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
-        if use_arc_check and lidar_angles_rad is None:
-            raise ValueError("use_arc_check=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
-        V.check_bool("use_arc_check", use_arc_check)
-        V.check_float("arc_margin_m", arc_margin_m, 0.0, 0.5)
-        if arc_evade_speed_mps > max_linear_speed_mps:
-            raise ValueError(f"arc_evade_speed_mps must be in (0, max_linear_speed_mps={max_linear_speed_mps}], "
-                             f"got {arc_evade_speed_mps}")
-        V.check_int("arc_curvature_samples", arc_curvature_samples, low=2)
-        check_fallback(invalid_behavior, creep_speed_mps, max_linear_speed_mps)
-
-        self.lookahead_m = float(lookahead_m)
-        self.desired_speed_mps = float(desired_speed_mps)
-        self.max_linear_speed_mps = float(max_linear_speed_mps)
-        self.max_angular_speed_radps = float(max_angular_speed_radps)
-        self.use_velocity_scaled_lookahead = bool(use_velocity_scaled_lookahead)
-        self.lookahead_time_s = float(lookahead_time_s)
-        self.min_lookahead_m = float(min_lookahead_m)
-        self.max_lookahead_m = float(max_lookahead_m)
-        self.use_curvature_regulation = bool(use_curvature_regulation)
-        self.curvature_min_radius_m = float(curvature_min_radius_m)
-        self.regulated_min_speed_mps = float(regulated_min_speed_mps)
-        self.use_proximity_regulation = bool(use_proximity_regulation)
-        self.proximity_slow_m = float(proximity_slow_m)
-        self.proximity_stop_m = float(proximity_stop_m)
-        self.proximity_sector_rad = float(proximity_sector_rad)
-        self.use_obstacle_avoidance = bool(use_obstacle_avoidance)
-        self.avoid_range_m = float(avoid_range_m)
-        self.avoid_clearance_m = float(avoid_clearance_m)
-        self.avoid_behind_m = float(avoid_behind_m)
-        self.avoid_best_effort = bool(avoid_best_effort)
-        self.avoid_speed_mps = None if avoid_speed_mps is None else float(avoid_speed_mps)
-        steps = math.floor(avoid_max_shift_m / avoid_shift_step_m + 1e-9)
-        # 0 first, then +-step, +-2 step, ...: the first clear one is the smallest detour
-        shifts = [0.0] + [sign * i * avoid_shift_step_m for i in range(1, steps + 1) for sign in (1.0, -1.0)]
-        self.register_buffer("avoid_shifts_m", torch.tensor(shifts, dtype=torch.float32), persistent=False)
-        self.use_arc_check = use_arc_check
-        self.arc_check_m, self.arc_margin_m = float(arc_check_m), float(arc_margin_m)
-        self.arc_evade_speed_mps = float(arc_evade_speed_mps)
-        self.arc_max_curvature, self.arc_curvature_samples = float(arc_max_curvature), int(arc_curvature_samples)
-        self.register_buffer("arc_curvatures", torch.linspace(-arc_max_curvature, arc_max_curvature,
-                                                              arc_curvature_samples), persistent=False)
-        self.invalid_behavior = invalid_behavior
-        self.creep_speed_mps = float(creep_speed_mps)
-        self.goal_heading_gain = float(goal_heading_gain)
-        self.turn_back_rotate_rad = float(turn_back_rotate_rad)
-        self.rotate_gain = float(rotate_gain)
+        self.params = p = V.with_overrides(PurePursuitParams, params, overrides, "PurePursuit")
+        if p.use_obstacle_avoidance and lidar_angles_rad is None:
+            raise V.ConfigError("use_obstacle_avoidance=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
+        if p.use_arc_check and lidar_angles_rad is None:
+            raise V.ConfigError("use_arc_check=True needs lidar_angles_rad (the env's env.lidar_angles_rad)")
+        # not persistent: derived from the parameters and the env's ray angles, not learned, so a checkpoint of an
+        # actor with Pure Pursuit inside loads whether or not the LiDAR options were on when it was saved
+        self.register_buffer("avoid_shifts_m", torch.tensor(p.avoid_shifts(), dtype=torch.float32), persistent=False)
+        self.register_buffer("arc_curvatures", torch.linspace(-p.arc_max_curvature, p.arc_max_curvature,
+                                                              p.arc_curvature_samples), persistent=False)
         if lidar_angles_rad is None:
             self.lidar_angles_rad = None
         else:
-            # not persistent: the env's ray angles, not a learned value, so a checkpoint of an actor with Pure
-            # Pursuit inside loads whether or not the LiDAR options were on when it was saved
             self.register_buffer(
                 "lidar_angles_rad", torch.as_tensor(lidar_angles_rad, dtype=torch.float32).flatten(), persistent=False
             )
-
         self.in_keys = ["centerline", "centerline_valid"]
-        if self.use_velocity_scaled_lookahead:
+        if p.use_velocity_scaled_lookahead:
             self.in_keys.append("velocity")
-        if self.use_proximity_regulation or self.use_obstacle_avoidance or self.use_arc_check:
+        if p.use_proximity_regulation or p.use_obstacle_avoidance or p.use_arc_check:
             self.in_keys.append("lidar")
-        if self.invalid_behavior.endswith("_to_goal"):
+        if p.invalid_behavior.endswith("_to_goal"):
             self.in_keys.append("goal_rel")
         self.out_keys = [out_key, "pp_curvature", "pp_lookahead_m", "pp_goal_point", "pp_avoid_shift"]
 
@@ -391,12 +372,13 @@ class PurePursuit(TensorDictModuleBase):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _lookahead(self, velocity: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
-        if not self.use_velocity_scaled_lookahead:
-            return torch.full_like(like, self.lookahead_m)
+        p = self.params
+        if not p.use_velocity_scaled_lookahead:
+            return torch.full_like(like, p.lookahead_m)
         if velocity is None:
             raise ValueError("use_velocity_scaled_lookahead=True needs velocity")
         speed = torch.nan_to_num(velocity[..., 0:1], nan=0.0, posinf=0.0, neginf=0.0).abs()
-        return (speed * self.lookahead_time_s).clamp(self.min_lookahead_m, self.max_lookahead_m).to(like)
+        return (speed * p.lookahead_time_s).clamp(p.min_lookahead_m, p.max_lookahead_m).to(like)
 
     def _ranges(self, lidar: torch.Tensor) -> torch.Tensor:
         """LiDAR ranges with non-finite values as "no return" (inf), checked against ``lidar_angles_rad``."""
@@ -415,30 +397,32 @@ class PurePursuit(TensorDictModuleBase):
         return torch.stack([ranges * torch.cos(angles), ranges * torch.sin(angles)], dim=-1)
 
     def _proximity_scale(self, lidar: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
-        if not self.use_proximity_regulation:
+        p = self.params
+        if not p.use_proximity_regulation:
             return torch.ones_like(like)
         if lidar is None:
             raise ValueError("use_proximity_regulation=True needs lidar")
         ranges = self._ranges(lidar.to(like))
         if self.lidar_angles_rad is not None:
-            in_sector = self.lidar_angles_rad.abs() <= self.proximity_sector_rad
+            in_sector = self.lidar_angles_rad.abs() <= p.proximity_sector_rad
             ranges = torch.where(in_sector, ranges, torch.full_like(ranges, math.inf))
         nearest = ranges.amin(dim=-1, keepdim=True)
-        scale = (nearest - self.proximity_stop_m) / (self.proximity_slow_m - self.proximity_stop_m)
+        scale = (nearest - p.proximity_stop_m) / (p.proximity_slow_m - p.proximity_stop_m)
         return scale.clamp(0.0, 1.0)
 
     def _arc_checked(self, v: torch.Tensor, omega: torch.Tensor, lidar: torch.Tensor | None,
                      like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(v, omega) after the arc check (``use_arc_check``; ``tr_forest.modules.arc_check.safe_command``)."""
+        p = self.params
         if lidar is None:
             raise ValueError("use_arc_check=True needs lidar")
         ranges = self._ranges(lidar.to(like))
-        reach = self.arc_check_m + 1.0  # farther returns cannot touch a footprint swept over arc_check_m
+        reach = p.arc_check_m + 1.0  # farther returns cannot touch a footprint swept over arc_check_m
         v, omega, _ = safe_command(
-            v, omega, self._return_points(ranges, reach), ranges <= reach, half_length_m=FOOTPRINT_HALF_LENGTH_M + self.arc_margin_m,
-            half_width_m=FOOTPRINT_HALF_WIDTH_M + self.arc_margin_m, check_m=self.arc_check_m,
-            curvatures=self.arc_curvatures, evade_speed_mps=self.arc_evade_speed_mps)
-        return v, omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
+            v, omega, self._return_points(ranges, reach), ranges <= reach, half_length_m=FOOTPRINT_HALF_LENGTH_M + p.arc_margin_m,
+            half_width_m=FOOTPRINT_HALF_WIDTH_M + p.arc_margin_m, check_m=p.arc_check_m,
+            curvatures=self.arc_curvatures, evade_speed_mps=p.arc_evade_speed_mps)
+        return v, omega.clamp(-p.max_angular_speed_radps, p.max_angular_speed_radps)
 
     def avoidance_shift(self, points: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:
         """The sideways shift [..., 1] (m, left positive) of the path ``points`` [..., K, 2] that clears the LiDAR
@@ -458,36 +442,86 @@ class PurePursuit(TensorDictModuleBase):
         if points.shape[-2] < 2:
             zero = torch.zeros((*points.shape[:-2], 1), dtype=points.dtype, device=points.device)
             return zero, zero.to(torch.bool)
-        ranges = self._ranges(lidar)
-        far = self.avoid_range_m + self.avoid_clearance_m
-        returns = self._return_points(ranges, far + 1.0)  # [..., N, 2]
-        counted = (returns[..., 0] > -self.avoid_behind_m) & (ranges <= far)  # [..., N]
-        # segments of the near path (arc length of their start below avoid_range_m)
-        seg = points[..., 1:, :] - points[..., :-1, :]
-        arc = torch.cat([torch.zeros_like(seg[..., :1, 0]), seg.norm(dim=-1).cumsum(-1)[..., :-1]], dim=-1)
-        near = arc < self.avoid_range_m  # [..., K-1]
+        p = self.params
+        returns, counted, near = self._counted_returns(points, lidar)
         normals = _normals(points)
         # which side the blocking returns lie on, from the path as it is: pass on the other side (where a
         # trail centred on the path has more room); a tie (or nothing blocking) goes left
         dist0, side0 = _segment_offsets(returns, points, normals)  # [..., N, S] each
-        blocking = (dist0 < self.avoid_clearance_m) & counted[..., :, None] & near[..., None, :]
+        blocking = (dist0 < p.avoid_clearance_m) & counted[..., :, None] & near[..., None, :]
         lean = torch.where(blocking, side0, torch.zeros_like(side0)).sum((-1, -2))  # [...]
         away = torch.where(lean > 0, -1.0, 1.0).to(points).unsqueeze(-1)  # [..., 1]
         # [..., M]: 0, away * step, -away * step, away * 2 step, ... (the buffer is 0, +step, -step, ...)
         shifts = self.avoid_shifts_m.to(points) * away
         moved = points.unsqueeze(-3) + shifts[..., :, None, None] * normals.unsqueeze(-3)  # [..., M, K, 2]
         dist, _ = _segment_offsets(returns.unsqueeze(-3), moved, normals.unsqueeze(-3))  # [..., M, N, S]
-        hits = (dist < self.avoid_clearance_m) & counted[..., None, :, None] & near[..., None, None, :]
-        clear = ~hits.flatten(-2).any(-1)  # [..., M]
+        counted_near = counted[..., None, :, None] & near[..., None, None, :]
+        clear = ~((dist < p.avoid_clearance_m) & counted_near).flatten(-2).any(-1)  # [..., M]
         choice = clear.to(torch.int64).argmax(-1, keepdim=True)  # the first clear shift (0 when none is)
-        if self.avoid_best_effort:
+        if p.avoid_best_effort:
             # no clear shift: the one that keeps the nearest counted return farthest from the path (the widest
             # squeeze), rather than the unshifted path straight into the obstacle
-            counted_near = counted[..., None, :, None] & near[..., None, None, :]
             gap = torch.where(counted_near, dist, torch.full_like(dist, math.inf)).flatten(-2).amin(-1)  # [..., M]
             widest = gap.argmax(-1, keepdim=True)
             choice = torch.where(clear.any(-1, keepdim=True), choice, widest)
         return shifts.gather(-1, choice), ~clear[..., :1]
+
+    def _counted_returns(self, points: torch.Tensor, lidar: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """For ``avoidance``: the LiDAR returns as points [..., N, 2], which of them count [..., N] (ahead of
+        -``avoid_behind_m`` and within reach of the near path), and which segments of ``points`` are near [..., K-1]
+        (arc length of their start below ``avoid_range_m``)."""
+        p = self.params
+        ranges = self._ranges(lidar)
+        far = p.avoid_range_m + p.avoid_clearance_m
+        returns = self._return_points(ranges, far + 1.0)  # [..., N, 2]
+        counted = (returns[..., 0] > -p.avoid_behind_m) & (ranges <= far)  # [..., N]
+        seg = points[..., 1:, :] - points[..., :-1, :]
+        arc = torch.cat([torch.zeros_like(seg[..., :1, 0]), seg.norm(dim=-1).cumsum(-1)[..., :-1]], dim=-1)
+        return returns, counted, arc < p.avoid_range_m
+
+    def _goal(self, points: torch.Tensor, lookahead: torch.Tensor, lidar: torch.Tensor | None, like: torch.Tensor):
+        """The goal point g [..., 2] on the tracked path, kappa [..., 1] of the arc through it, the avoidance shift
+        [..., 1] the path was moved by, and whether the unshifted path is blocked [..., 1] (None without
+        avoidance). ``points`` [..., K, 2] is the cleaned centerline; K = 0 gives g = 0, kappa = 0."""
+        shift, blocked = torch.zeros_like(like), None
+        if points.shape[-2] == 0:
+            goal = torch.zeros((*like.shape[:-1], 2), dtype=like.dtype, device=like.device)
+            return goal, torch.zeros_like(like), shift, blocked
+        if self.params.use_obstacle_avoidance:
+            if lidar is None:
+                raise ValueError("use_obstacle_avoidance=True needs lidar")
+            shift, blocked = self.avoidance(points, lidar.to(points))
+            points = points + shift.unsqueeze(-1) * _normals(points)
+        goal = lookahead_point(points, lookahead)
+        dist_sq = (goal * goal).sum(-1, keepdim=True)
+        return goal, 2.0 * goal[..., 1:2] / dist_sq.clamp_min(_EPS), shift, blocked
+
+    def _speed(self, kappa: torch.Tensor, proximity: torch.Tensor, blocked: torch.Tensor | None,
+               like: torch.Tensor) -> torch.Tensor:
+        """v on the trail [..., 1]: the cruise speed, regulated (curvature, proximity, a blocked path), lowered so
+        that omega = v * kappa stays within ``max_angular_speed_radps``, clipped to [0, v_max]."""
+        p = self.params
+        speed = torch.full_like(like, p.desired_speed_mps)
+        if p.use_curvature_regulation:
+            radius_ratio = 1.0 / (kappa.abs() * p.curvature_min_radius_m).clamp_min(_EPS)
+            floor = min(p.regulated_min_speed_mps, p.desired_speed_mps)
+            speed = (speed * radius_ratio.clamp(max=1.0)).clamp_min(floor)
+        speed = speed * proximity
+        if blocked is not None and p.avoid_speed_mps is not None:
+            speed = torch.where(blocked, speed.clamp(max=p.avoid_speed_mps), speed)
+        # Keep the arc through g when omega saturates: slow down instead of widening the turn.
+        speed = torch.minimum(speed, p.max_angular_speed_radps / kappa.abs().clamp_min(_EPS))
+        return speed.clamp(0.0, p.max_linear_speed_mps)
+
+    def _turned_back(self, v: torch.Tensor, omega: torch.Tensor, goal: torch.Tensor, valid: torch.Tensor,
+                     turn_back: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(v, omega) of the dead-end fallback: rotate in place towards g while its bearing exceeds
+        ``turn_back_rotate_rad`` (see ``command``)."""
+        p = self.params
+        bearing = torch.atan2(goal[..., 1:2], goal[..., 0:1])
+        rotate = turn_back.to(torch.bool).reshape(valid.shape) & valid & (bearing.abs() > p.turn_back_rotate_rad)
+        v = torch.where(rotate, torch.zeros_like(v), v)
+        return v, torch.where(rotate, p.rotate_gain * bearing, omega)
 
     def command(
         self,
@@ -499,60 +533,32 @@ class PurePursuit(TensorDictModuleBase):
         turn_back: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1], the goal point g
-        [..., 2] it steered at (robot frame, m; 0 without a centerline), the avoidance shift [..., 1] (m, left +)).
+        [..., 2] it steered at (``pp_goal_point``), the avoidance shift [..., 1] (``pp_avoid_shift``)).
 
         ``turn_back`` [..., 1] bool (``fork_turn_back``): the centerline is a path back to the last fork (it starts
         behind the robot); while the goal point's bearing exceeds ``turn_back_rotate_rad`` the robot rotates in
         place towards it (v = 0, omega = ``rotate_gain`` * bearing, clipped), then Pure Pursuit follows the path."""
+        p = self.params
         points, valid = clean_centerline(centerline, centerline_valid)
         like = valid.to(points.dtype)
-
         lookahead = self._lookahead(velocity, like)
         proximity = self._proximity_scale(lidar, like)
-
-        shift = torch.zeros_like(like)
-        if points.shape[-2] == 0:
-            kappa = torch.zeros_like(like)
-            goal = torch.zeros((*like.shape[:-1], 2), dtype=like.dtype, device=like.device)
-        else:
-            if self.use_obstacle_avoidance:
-                if lidar is None:
-                    raise ValueError("use_obstacle_avoidance=True needs lidar")
-                shift, blocked = self.avoidance(points, lidar.to(points))
-                points = points + shift.unsqueeze(-1) * _normals(points)
-            goal = lookahead_point(points, lookahead)
-            dist_sq = (goal * goal).sum(-1, keepdim=True)
-            kappa = 2.0 * goal[..., 1:2] / dist_sq.clamp_min(_EPS)
-
-        speed = torch.full_like(like, self.desired_speed_mps)
-        if self.use_curvature_regulation:
-            radius_ratio = 1.0 / (kappa.abs() * self.curvature_min_radius_m).clamp_min(_EPS)
-            floor = min(self.regulated_min_speed_mps, self.desired_speed_mps)
-            speed = (speed * radius_ratio.clamp(max=1.0)).clamp_min(floor)
-        speed = speed * proximity
-        if self.use_obstacle_avoidance and self.avoid_speed_mps is not None and points.shape[-2] > 0:
-            speed = torch.where(blocked, speed.clamp(max=self.avoid_speed_mps), speed)
-        # Keep the arc through g when omega saturates: slow down instead of widening the turn.
-        speed = torch.minimum(speed, self.max_angular_speed_radps / kappa.abs().clamp_min(_EPS))
-        speed = speed.clamp(0.0, self.max_linear_speed_mps)
+        goal, kappa, shift, blocked = self._goal(points, lookahead, lidar, like)
+        speed = self._speed(kappa, proximity, blocked, like)
         omega = speed * kappa
-
         v_fb, omega_fb = fallback_command(
-            self.invalid_behavior,
-            self.creep_speed_mps * proximity,
+            p.invalid_behavior,
+            p.creep_speed_mps * proximity,
             None if goal_rel is None else torch.nan_to_num(goal_rel.to(like)),
-            self.goal_heading_gain,
-            self.max_angular_speed_radps,
+            p.goal_heading_gain,
+            p.max_angular_speed_radps,
         )
-        v = torch.where(valid, speed, v_fb).clamp(0.0, self.max_linear_speed_mps)
+        v = torch.where(valid, speed, v_fb).clamp(0.0, p.max_linear_speed_mps)
         omega = torch.where(valid, omega, omega_fb)
         if turn_back is not None:
-            bearing = torch.atan2(goal[..., 1:2], goal[..., 0:1])
-            rotate = turn_back.to(torch.bool).reshape(valid.shape) & valid & (bearing.abs() > self.turn_back_rotate_rad)
-            v = torch.where(rotate, torch.zeros_like(v), v)
-            omega = torch.where(rotate, self.rotate_gain * bearing, omega)
-        omega = omega.clamp(-self.max_angular_speed_radps, self.max_angular_speed_radps)
-        if self.use_arc_check:
+            v, omega = self._turned_back(v, omega, goal, valid, turn_back)
+        omega = omega.clamp(-p.max_angular_speed_radps, p.max_angular_speed_radps)
+        if p.use_arc_check:
             v, omega = self._arc_checked(v, omega, lidar, like)
         kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
         goal = torch.where(valid, goal, torch.zeros_like(goal))

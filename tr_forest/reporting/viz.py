@@ -239,6 +239,7 @@ def _project_polyline(camera, pts_xy: np.ndarray, scale: float) -> np.ndarray | 
 # Keys a fork-aware centerline may write to say which branch it chose (read when present, otherwise slot 0 of
 # ``centerline_branches`` is the chosen one, as docs/KEYS.md says).
 FORK_CHOICE_KEYS = ("centerline_chosen_branch", "centerline_branch_index", "fork_choice", "branch_choice")
+GOAL_DOT_RGB = (255, 60, 0)  # the overlay's dot at the point Pure Pursuit steered at
 
 
 def _get(td, key):
@@ -248,11 +249,86 @@ def _get(td, key):
     return None
 
 
+def overlay_goal_point(td) -> np.ndarray | None:
+    """The goal point the video overlay draws, robot frame (m), shape (2,): ``pp_goal_point``, the point Pure
+    Pursuit steered at (on the path obstacle avoidance shifted, see ``PurePursuit``), when ``td`` has it; for
+    rollouts without that key, the lookahead point at ``pp_lookahead_m`` on the unshifted ``centerline``. None
+    without a valid centerline, or without either key."""
+    cl, cl_valid = _get(td, "centerline"), _get(td, "centerline_valid")
+    if cl is None or (cl_valid is not None and not bool(np.asarray(cl_valid).reshape(-1)[0])):
+        return None
+    steered = _get(td, "pp_goal_point")
+    if steered is not None:
+        return np.asarray(steered, dtype=np.float64).reshape(2)
+    look = _get(td, "pp_lookahead_m")
+    if look is None:
+        return None
+    import torch
+
+    from tr_forest.modules.pure_pursuit import lookahead_point
+
+    goal = lookahead_point(torch.as_tensor(cl, dtype=torch.float32), torch.as_tensor(look, dtype=torch.float32).reshape(1))
+    return goal.numpy().astype(np.float64)
+
+
+def _chosen_branch(td) -> int | None:
+    for key in FORK_CHOICE_KEYS:
+        c = _get(td, key)
+        if c is not None:
+            return int(np.asarray(c).reshape(-1)[0])
+    return None
+
+
+def _draw_trail(cam: np.ndarray, td, camera, chosen: int | None, scale: int) -> None:
+    """On the upscaled camera image ``cam``: the other fork branches (thin), the centerline (bold) and the goal
+    point of ``overlay_goal_point``."""
+    import cv2
+
+    branches, bvalid = _get(td, "centerline_branches"), _get(td, "centerline_branches_valid")
+    if branches is not None:
+        valid = bvalid.reshape(-1).astype(bool) if bvalid is not None else np.ones(len(branches), bool)
+        for i, br in enumerate(branches):
+            if valid[i] and i != (chosen if chosen is not None else 0):
+                uv = _project_polyline(camera, br, scale)
+                if uv is not None:
+                    cv2.polylines(cam, [uv], False, (255, 220, 0), 1, cv2.LINE_AA)
+    cl, cl_valid = _get(td, "centerline"), _get(td, "centerline_valid")
+    if cl is None or (cl_valid is not None and not bool(np.asarray(cl_valid).reshape(-1)[0])):
+        return
+    uv = _project_polyline(camera, cl, scale)
+    if uv is not None:
+        cv2.polylines(cam, [uv], False, (0, 255, 255), 2, cv2.LINE_AA)
+    goal = overlay_goal_point(td)
+    uv = None if goal is None else _project_polyline(camera, goal, scale)
+    if uv is not None:
+        cv2.circle(cam, tuple(uv[0]), 5, GOAL_DOT_RGB, -1, cv2.LINE_AA)
+        cv2.circle(cam, tuple(uv[0]), 5, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def _text_panel(td, chosen: int | None, width: int) -> np.ndarray:
+    """lambda, the fork branch and (v, omega) of SAC, PP and the blend, one line each."""
+    import cv2
+
+    lines = []
+    lam = _get(td, "blend_lambda")
+    lines.append("lambda " + (f"{float(lam.reshape(-1)[0]):.2f}" if lam is not None else "-")
+                 + (f"   fork: branch {chosen}" if chosen is not None else ""))
+    for name, key in (("SAC", "sac_action"), ("PP", "pp_action"), ("blend", "action")):
+        a = _get(td, key)
+        if a is not None:
+            a = a.reshape(-1)
+            lines.append(f"{name:5s} v {a[0]:+.2f} m/s  w {a[1]:+.2f} rad/s")
+    panel = np.full((14 * len(lines) + 6, width, 3), 20, np.uint8)
+    for i, text in enumerate(lines):
+        cv2.putText(panel, text, (4, 14 * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (235, 235, 235), 1, cv2.LINE_AA)
+    return panel
+
+
 def overlay_frame(td, camera, top_down: TopDownRenderer | None = None, path=None, scale: int = 2) -> np.ndarray:
     """One video frame from the root tensordict of one step (what the policy saw and did): the camera
     (upscaled by ``scale``) with the predicted mask tinted, the centerline (bold) and the other fork branches
-    (thin), the chosen branch at forks, the Pure Pursuit lookahead point; a text panel with lambda and
-    (v, omega) of SAC, PP and the blend; beside it, the top-down inset with the robot's path (when
+    (thin), the chosen branch at forks, the point Pure Pursuit steered at (``overlay_goal_point``); a text panel
+    with lambda and (v, omega) of SAC, PP and the blend; beside it, the top-down inset with the robot's path (when
     ``top_down`` is given). Missing keys are skipped, so it works on any stage of the chain. RGB uint8."""
     import cv2
 
@@ -263,54 +339,9 @@ def overlay_frame(td, camera, top_down: TopDownRenderer | None = None, path=None
     if mask is not None:
         m = cv2.resize(mask.astype(np.uint8), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST).astype(bool)
         cam[m] = (0.7 * cam[m] + 0.3 * np.array([255, 40, 200])).astype(np.uint8)
-    branches, bvalid = _get(td, "centerline_branches"), _get(td, "centerline_branches_valid")
-    chosen = None
-    for key in FORK_CHOICE_KEYS:
-        c = _get(td, key)
-        if c is not None:
-            chosen = int(np.asarray(c).reshape(-1)[0])
-            break
-    if branches is not None:
-        valid = bvalid.reshape(-1).astype(bool) if bvalid is not None else np.ones(len(branches), bool)
-        for i, br in enumerate(branches):
-            if valid[i] and i != (chosen if chosen is not None else 0):
-                uv = _project_polyline(camera, br, scale)
-                if uv is not None:
-                    cv2.polylines(cam, [uv], False, (255, 220, 0), 1, cv2.LINE_AA)
-    cl, cl_valid = _get(td, "centerline"), _get(td, "centerline_valid")
-    if cl is not None and (cl_valid is None or bool(np.asarray(cl_valid).reshape(-1)[0])):
-        uv = _project_polyline(camera, cl, scale)
-        if uv is not None:
-            cv2.polylines(cam, [uv], False, (0, 255, 255), 2, cv2.LINE_AA)
-        look = _get(td, "pp_lookahead_m")
-        steered = _get(td, "pp_goal_point")  # the point Pure Pursuit steered at (on the avoidance-shifted path)
-        if steered is not None or look is not None:
-            if steered is not None:
-                g = np.asarray(steered, dtype=np.float64).reshape(1, 2)
-            else:  # rollouts from before PurePursuit wrote pp_goal_point: the point on the unshifted centerline
-                import torch
-
-                from tr_forest.modules.pure_pursuit import lookahead_point
-
-                g = lookahead_point(torch.as_tensor(cl, dtype=torch.float32),
-                                    torch.as_tensor(look, dtype=torch.float32).reshape(1)).numpy()
-            uv = _project_polyline(camera, g, scale)
-            if uv is not None:
-                cv2.circle(cam, tuple(uv[0]), 5, (255, 60, 0), -1, cv2.LINE_AA)
-                cv2.circle(cam, tuple(uv[0]), 5, (255, 255, 255), 1, cv2.LINE_AA)
-    lines = []
-    lam = _get(td, "blend_lambda")
-    lines.append("lambda " + (f"{float(lam.reshape(-1)[0]):.2f}" if lam is not None else "-")
-                 + (f"   fork: branch {chosen}" if chosen is not None else ""))
-    for name, key in (("SAC", "sac_action"), ("PP", "pp_action"), ("blend", "action")):
-        a = _get(td, key)
-        if a is not None:
-            a = a.reshape(-1)
-            lines.append(f"{name:5s} v {a[0]:+.2f} m/s  w {a[1]:+.2f} rad/s")
-    panel = np.full((14 * len(lines) + 6, cam.shape[1], 3), 20, np.uint8)
-    for i, text in enumerate(lines):
-        cv2.putText(panel, text, (4, 14 * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (235, 235, 235), 1, cv2.LINE_AA)
-    left = np.concatenate([cam, panel], 0)
+    chosen = _chosen_branch(td)
+    _draw_trail(cam, td, camera, chosen, scale)
+    left = np.concatenate([cam, _text_panel(td, chosen, cam.shape[1])], 0)
     if top_down is None:
         return left
     pose = _get(td, ("privileged", "pose"))

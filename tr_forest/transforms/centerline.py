@@ -16,7 +16,11 @@ from torchrl.data import Binary, Composite, Unbounded
 
 from tr_forest.testing import render_trail_mask
 from tr_forest.trail.camera import CameraModel, GroundGrid
-from tr_forest.trail.centerline_extractor import CenterlineExtractor, CenterlineResult
+from tr_forest.trail.centerline_extractor import (
+    CenterlineExtractor,
+    CenterlineExtractorParams,
+    CenterlineResult,
+)
 from tr_forest.trail.geometry import (
     arc_length,
     nearest_on_polyline,
@@ -36,6 +40,7 @@ _WIDTH_MARGIN_M = 0.05
 
 __all__ = [
     "CenterlineExtractor",
+    "CenterlineExtractorParams",
     "CenterlineResult",
     "GroundGrid",
     "TrailCenterline",
@@ -70,24 +75,8 @@ class TrailCenterline(PerceptionTransform):
     | parameter | default | unit | effect |
     |---|---|---|---|
     | ``camera`` | None → ``parent.base_env.camera`` | - | the :class:`CameraModel` the mask was rendered with. |
-    | ``num_points`` | 20 | - | K, points per centerline. |
-    | ``max_branches`` | 3 | - | N, branch slots kept at forks. |
-    | ``max_range_m`` | 5.0 | m | forward extent of the ground grid. At 160x120 an image row covers ~0.5 m of ground at 5 m (0.8 m at 6 m); beyond 5 m the measured centerline degrades to ~10 cm errors. |
-    | ``lateral_range_m`` | 4.0 | m | half the sideways extent of the ground grid. |
-    | ``resolution_m`` | 0.04 | m | ground-grid cell size. Smaller is more precise and slower (cost ~ 1/res²). |
-    | ``open_px`` / ``close_px`` | 3 / 5 | px | image-space opening / closing kernel diameters, 0 disables. |
-    | ``ground_close_m`` | 0.2 | m | closing on the ground grid; bridges gaps in the trail up to about this size. |
-    | ``min_area_m2`` | 0.2 | m² | smaller trail pieces on the ground are noise. |
-    | ``min_branch_length_m`` | 1.0 | m | how far a fork arm must reach beyond the fork to count as a branch (shorter ones are skeleton spurs or trail-edge bumps). |
-    | ``min_length_m`` | 0.5 | m | shorter visible trails are not valid. |
-    | ``spline_rms_m`` | 0.02 | m | RMS distance the smoothing spline may keep from the skeleton. |
-    | ``max_extension_m`` | 1.5 | m | longest extrapolation of the near end back to the robot. |
-    | ``near_curvature_window_m`` / ``max_abs_curvature`` | 1.5 / 0.5 | m / 1/m | the extrapolation follows the curvature of the first ``near_curvature_window_m`` of the fit, clipped to ``max_abs_curvature``. |
-    | ``half_width_range_m`` | None | m | the known range of the trail's half width as ``[low, high]``, or ``"map"`` for the env's map family (``MapSpec.trail_width_m`` / 2, +-5 cm, read at every reset): a measured or guessed half width outside it is clipped into it, so the centres of one-edge probes (a wide trail, an edge out of view) sit at a plausible width. None: no prior. |
-    | ``narrow_ratio`` | 0.7 | - | a two-edge half width below this fraction of the one measured in earlier frames is taken for an occluder cutting the trail (a log, a trunk): the earlier width is used instead. |
-    | ``bite_window_m`` / ``bite_ratio`` | 0.75 / 0.9 | m / - | a two-edge width below ``bite_ratio`` times the local width (80th percentile over +-``bite_window_m`` along the trail) is a bite or a notch: the centre is taken one local half width inside the farther edge. |
-    | ``second_pass`` | True | - | probe the edges a second time along the normals of a spline through the first pass's centres (the skeleton's normals are tilted where it bends: wide trails cut by the view, bites). |
-    | ``outlier_m`` | 0.05 | m | measured centres farther than this from a stiff spline through them (beside a bite, a notch or an occluder) are dropped before the final fit; 0 keeps them all. |
+    | ``**extractor_kwargs`` | - | - | every other keyword is a field of :class:`~tr_forest.trail.centerline_extractor.CenterlineExtractorParams` (``num_points``, ``max_range_m``, ... ``half_width_range_m``: its table documents each one, with its default). |
+    | ``half_width_range_m`` | None | m | as in ``CenterlineExtractorParams`` (``[low, high]`` or None), or ``"map"`` for the env's map family (``MapSpec.trail_width_m`` / 2, +-5 cm, read at every reset). |
     | ``width_smoothing`` | 0.3 | - | weight of a new two-edge half width in the running (exponential) average kept across frames, the prior for one-edge frames and for ``narrow_ratio``; 1 keeps only the last measurement. |
     | ``reuse_stale`` | True | - | when ``camera_fresh`` is False, reuse the last result instead of recomputing it from the same (stale) mask; ``centerline_age`` counts those steps either way. |
     | ``mask_key``, ``goal_key``, ``camera_fresh_key`` | "trail_mask", "goal_rel", "camera_fresh" | - | key names read. |
@@ -109,9 +98,9 @@ class TrailCenterline(PerceptionTransform):
         camera_fresh_key: str = "camera_fresh",
         **extractor_kwargs,
     ):
-        # Every other keyword (num_points ... max_abs_curvature, listed above) is a CenterlineExtractor parameter,
-        # with its default there; building one now (with a default camera if none is given) validates them, so a
-        # bad config, or an unknown name, fails at construction rather than at the first step.
+        # Every other keyword is a CenterlineExtractorParams field, with its default there; building an extractor
+        # now (with a default camera if none is given) validates them, so a bad config, or an unknown name, fails
+        # at construction rather than at the first step.
         super().__init__(in_keys=[mask_key], out_keys=list(self.OUT_KEYS))
         if camera is not None and not isinstance(camera, CameraModel):
             raise ValueError(f"camera must be a CameraModel or None, got {type(camera).__name__}")
@@ -122,8 +111,8 @@ class TrailCenterline(PerceptionTransform):
             extractor_kwargs = {**extractor_kwargs, "half_width_range_m": None}
         probe = CenterlineExtractor(camera or CameraModel(), **extractor_kwargs)
         self._extractor_kwargs = dict(extractor_kwargs)
-        self.num_points = probe.num_points
-        self.max_branches = probe.max_branches
+        self.num_points = probe.params.num_points
+        self.max_branches = probe.params.max_branches
         self.reuse_stale = bool(reuse_stale)
         if not (isinstance(width_smoothing, (int, float)) and 0.0 < width_smoothing <= 1.0):
             raise ValueError(f"width_smoothing must be in (0, 1], got {width_smoothing!r}")
@@ -164,14 +153,8 @@ class TrailCenterline(PerceptionTransform):
         goals = goal.reshape(n, -1).detach().cpu().numpy().astype(np.float64) if goal is not None else None
         fresh = td.get(self.camera_fresh_key, None)
         fresh = fresh.reshape(n, -1).any(-1).cpu().numpy() if fresh is not None else np.ones(n, bool)
-
         if reset is not None and self._width_range_from_map:
-            spec = base_env_attribute(self, "map_spec")
-            widths = getattr(spec, "trail_width_m", None)
-            if widths is None:
-                raise ValueError("half_width_range_m='map' needs a base env with a map_spec (ForestTrailEnv); pass "
-                                 "[low, high] in metres instead")
-            self.extractor.half_width_range_m = (0.5 * widths[0] - _WIDTH_MARGIN_M, 0.5 * widths[1] + _WIDTH_MARGIN_M)
+            self._set_map_width_range()
         results = []
         for k in range(n):
             if reset is not None:
@@ -183,20 +166,34 @@ class TrailCenterline(PerceptionTransform):
             if reset is None and not fresh[k] and self.reuse_stale and self._last[k] is not None:
                 self._age[k] += 1.0
             else:
-                result = self.extractor(
-                    masks[k], goals[k] if goals is not None else None, half_width_prior_m=self._width[k] or None
-                )
-                if result.half_width_measured:
-                    # smoothed over frames (the "known trail width" of one-edge frames and of narrowing occluders)
-                    w_old = self._width[k]
-                    self._width[k] = result.half_width_m if w_old <= 0 else (
-                        (1.0 - self.width_smoothing) * w_old + self.width_smoothing * result.half_width_m)
-                self._last[k] = result
-                self._age[k] = 0.0 if (fresh[k] or reset is not None) else self._age[k] + 1.0
+                self._measure(k, masks[k], goals[k] if goals is not None else None, fresh[k] or reset is not None)
             results.append(self._last[k])
+        return self._write(td, results, batch_shape, mask.device)
 
-        device = mask.device
+    def _set_map_width_range(self) -> None:
+        """``half_width_range_m="map"``: the extractor's range from the base env's map family, widened by
+        ``_WIDTH_MARGIN_M``."""
+        spec = base_env_attribute(self, "map_spec")
+        widths = getattr(spec, "trail_width_m", None)
+        if widths is None:
+            raise ValueError("half_width_range_m='map' needs a base env with a map_spec (ForestTrailEnv); pass "
+                             "[low, high] in metres instead")
+        self.extractor.half_width_range_m = (0.5 * widths[0] - _WIDTH_MARGIN_M, 0.5 * widths[1] + _WIDTH_MARGIN_M)
 
+    def _measure(self, k: int, mask: np.ndarray, goal: np.ndarray | None, new_frame: bool) -> None:
+        """Env ``k``'s centerline from its ``mask``: its last result, running half width and age (0 on a
+        ``new_frame``, a fresh camera frame or a reset; else one more step)."""
+        result = self.extractor(mask, goal, half_width_prior_m=self._width[k] or None)
+        if result.half_width_measured:
+            # smoothed over frames (the "known trail width" of one-edge frames and of narrowing occluders)
+            w_old = self._width[k]
+            self._width[k] = result.half_width_m if w_old <= 0 else (
+                (1.0 - self.width_smoothing) * w_old + self.width_smoothing * result.half_width_m)
+        self._last[k] = result
+        self._age[k] = 0.0 if new_frame else self._age[k] + 1.0
+
+    def _write(self, td: TensorDictBase, results: list[CenterlineResult], batch_shape, device) -> TensorDictBase:
+        """The per-env ``results`` and ages as the centerline keys of ``td`` (batch dims ``batch_shape``)."""
         def stack(values, dtype):
             return torch.as_tensor(np.stack(values), dtype=dtype, device=device)
 
