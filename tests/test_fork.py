@@ -184,7 +184,7 @@ def test_held_branch_is_matched_only_where_it_was_seen():
     scores = dec.scores(np.stack([right, left]), np.array([True, True]), goal_left)
     assert dec._match([right, left], stem, list(scores))[0] == 1  # both match the stem: the goal's arm
     i, d = dec._match([right], left, [scores[0]])
-    assert i == 0 and d > dec.match_max_m  # the other arm is not the held one
+    assert i == 0 and d > dec.params.match_max_m  # the other arm is not the held one
 
 
 def test_an_arm_leaving_at_a_sharp_angle_is_held_while_it_is_out_of_view():

@@ -6,6 +6,7 @@ constructor parameter there."""
 from __future__ import annotations
 
 import ast
+import dataclasses
 import importlib
 import inspect
 import re
@@ -64,6 +65,7 @@ DOCUMENTED = [
     ("tr_forest.segmenters.hsv", "HSVSegmenter"),
     ("tr_forest.envs.sim", "ForestSim"),
     ("tr_forest.trail.camera", "CameraModel"),
+    ("tr_forest.trail.fork_decider", "ForkDeciderParams"),
 ]
 
 
@@ -72,14 +74,16 @@ def test_every_constructor_parameter_is_in_the_table(module, cls):
     mod = importlib.import_module(module)
     klass = getattr(mod, cls)
     doc = (klass.__doc__ or "") + (mod.__doc__ or "")
+    if cls == "ForkChoice":  # its other keyword arguments are the fields of ForkDeciderParams, documented there
+        from tr_forest.trail.fork_decider import ForkDeciderParams
+        doc += ForkDeciderParams.__doc__ or ""
     if HEADER not in doc:
         doc = ""
     documented = set(re.findall(r"^\s*\|([^|]*)\|", doc, re.M))
     names = {n for cell in documented for n in re.findall(r"``\**(\w+)``", cell)}
     params = [p.name for p in inspect.signature(klass).parameters.values()
               if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)]
-    if cls == "ForkChoice":  # its keyword arguments go to ForkDecider: those are the table's rows
-        from tr_forest.trail.fork_decider import ForkDecider
-        params += [p for p in inspect.signature(ForkDecider).parameters if p != "camera"]
+    if cls == "ForkChoice":
+        params += [f.name for f in dataclasses.fields(ForkDeciderParams)]
     missing = [p for p in params if p not in names]
     assert params and not missing, f"{cls}: parameters without a row: {missing}"

@@ -36,8 +36,9 @@ Pipeline, one image at a time (numpy, OpenCV, scikit-image, scipy):
    near end is extended back to the robot (the first ~0.5 m under the camera are never in view) along the circle
    fitted to the first ``near_curvature_window_m`` of the fit, then the curve is resampled to ``num_points``
    points equally spaced in arc length.
-6. **Branch choice**: the branch whose far end points most nearly along ``goal_rel`` (largest cosine between
-   robot → branch end and robot → goal) becomes ``centerline``; with no goal (zero vector) the longest one does.
+6. **Branch choice**: the branch whose far end points most nearly along ``goal_rel`` (largest
+   :func:`~tr_forest.trail.branch_score.goal_cosine` of robot → branch end and robot → goal) becomes
+   ``centerline``; with no goal (zero vector) the longest one does.
 
 Output convention: metres, robot frame (x forward, y left). Point 0 is the foot of the robot on the centerline (its
 distance to the robot is the lateral offset), the last point is the far end of the visible trail. With no trail
@@ -62,6 +63,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from skimage.morphology import skeletonize
 
 from tr_forest import validation as V
+from tr_forest.trail.branch_score import goal_cosine
 from tr_forest.trail.camera import CameraModel, GroundGrid
 from tr_forest.trail.geometry import (
     arc_length,
@@ -466,7 +468,7 @@ class CenterlineExtractor:
         ends = np.array([c[-1] for c in curves])
         if goal_rel is not None and np.linalg.norm(goal_rel) > 1e-6:
             g = np.asarray(goal_rel, dtype=np.float64) / np.linalg.norm(goal_rel)
-            score = ends @ g / np.maximum(np.linalg.norm(ends, axis=1), 1e-9)
+            score = np.array([goal_cosine(end, g) for end in ends])
             order = np.argsort(-score, kind="stable")
         else:
             order = np.arange(len(curves))  # already longest first

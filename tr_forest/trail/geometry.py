@@ -1,7 +1,8 @@
 """Polyline and ground-plane geometry in the robot frame (metres, x forward, y left), pure numpy.
 
 Shared by the centerline extractor, the carry-over, the fork choice and the features: arc length, resampling
-and curvature of a polyline, the robot's foot on it, and moving robot-frame points with the odometry.
+and curvature of a polyline, the robot's foot on it, distances to it and its straight continuation, and moving
+robot-frame points with the odometry (into the odometry frame and back).
 """
 
 from __future__ import annotations
@@ -90,3 +91,49 @@ def move_points(points: np.ndarray, pose_then: np.ndarray, pose_now: np.ndarray)
     c1, s1 = np.cos(t1), np.sin(t1)
     dx, dy = world[..., 0] - x1, world[..., 1] - y1
     return np.stack([c1 * dx + s1 * dy, -s1 * dx + c1 * dy], axis=-1)
+
+
+def robot_to_odom(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Robot-frame points (..., 2) at odometry pose ``pose`` → odometry (start) frame."""
+    return move_points(points, pose, np.zeros(3))
+
+
+def odom_to_robot(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Odometry-frame points (..., 2) → the robot frame at odometry pose ``pose``."""
+    return move_points(points, np.zeros(3), pose)
+
+
+def polyline_length(points: np.ndarray) -> float:
+    """Total length of a polyline (n, 2); 0 for fewer than two points."""
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def segment_distances(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (n, m-1) from each point to each segment of a polyline (m >= 2, 2), and the unclipped position
+    (n, m-1) of the point's projection along each segment (0 at its start, 1 at its end)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    l2 = np.maximum((ab * ab).sum(-1), 1e-12)
+    ap = points[:, None, :] - a[None]
+    t_raw = (ap * ab[None]).sum(-1) / l2[None]
+    d = ap - np.clip(t_raw, 0.0, 1.0)[..., None] * ab[None]
+    return np.sqrt((d * d).sum(-1)), t_raw
+
+
+def polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance (n,) from each point to a polyline (m >= 2, 2)."""
+    return segment_distances(points, line)[0].min(axis=1)
+
+
+def extend_straight(line: np.ndarray, length_m: float, chord_m: float = 0.0) -> np.ndarray:
+    """The polyline continued straight by ``length_m`` along the chord of its last ``chord_m`` of arc (0: its last
+    segment; the last segment of an arm cut by the image border often hooks back, so arms use 1 m)."""
+    if len(line) < 2 or length_m <= 0:
+        return line
+    s = arc_length(line)
+    j = int(np.searchsorted(s, s[-1] - chord_m, side="right")) - 1
+    tail = line[-1] - line[max(min(j, len(line) - 2), 0)]
+    n = np.linalg.norm(tail)
+    if n < 1e-9:
+        return line
+    return np.vstack([line, line[-1] + tail / n * length_m])
