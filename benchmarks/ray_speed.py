@@ -23,6 +23,7 @@ import time
 import torch
 
 from tr_forest.training import factories as F
+from tr_forest.training.collection import make_collector, restart_envs
 
 
 def run(workers: int, args) -> dict:
@@ -38,8 +39,8 @@ def run(workers: int, args) -> dict:
     actor, policy = F.make_policy_parts(cfg, env)
     policy(env.fake_tensordict())
     sac = F.make_sac_parts(cfg, env, actor)
-    collector = F.make_collector(cfg, policy, make_train_env)
-    F.restart_envs(collector, cfg.seed, 0)
+    collector = make_collector(cfg, policy, make_train_env)
+    restart_envs(collector, cfg.seed, 0)
     startup = time.perf_counter() - t0
     frames = updates = 0
     collect = update = 0.0

@@ -17,6 +17,7 @@ from torchrl.envs.utils import ExplorationType
 
 from tr_forest.training import distributed as D
 from tr_forest.training import factories as F
+from tr_forest.training.collection import make_collector
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_ray = pytest.mark.skipif(not D.ray_available(), reason="ray is not installed: pip install -e '.[distributed]'")
@@ -53,7 +54,7 @@ def test_yaml_defaults_are_local_and_name_every_ray_key():
 ])
 def test_make_collector_rejects_bad_ray_config_before_building_anything(overrides, message):
     with pytest.raises(ValueError) as err:  # policy and env factory are never touched
-        F.make_collector(ray_cfg(*overrides), policy=None, make_train_env=None)
+        make_collector(ray_cfg(*overrides), policy=None, make_train_env=None)
     assert message in str(err.value)
 
 
@@ -101,11 +102,11 @@ def test_ray_workers_collect_what_in_process_collectors_collect():
     policy(probe)
     initial = copy.deepcopy(actor.state_dict())
 
-    collector = F.make_collector(cfg, policy, make_train_env)
+    collector = make_collector(cfg, policy, make_train_env)
     batches = []
     try:
         assert ray.nodes()[0]["NodeManagerAddress"] == "127.0.0.1"
-        collector.set_seed(seed)  # what F.restart_envs does, with a seed of our choosing
+        collector.set_seed(seed)  # what collection.restart_envs does, with a seed of our choosing
         collector.reset()
         for data in collector:
             batches.append(data)

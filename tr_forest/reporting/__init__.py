@@ -1,1 +1,2 @@
-"""Reporting: the results report, its figures, overlays and videos of episodes, contact figures."""
+"""Reporting: the results report, its figures, overlays and videos of episodes, contact figures, and the
+evaluations during a training run (``training_eval``)."""

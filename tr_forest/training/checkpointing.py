@@ -1,6 +1,7 @@
 """What makes a long training run safe to stop and continue: the config of a resumed run, the cadence checks, a
 Ctrl-C that ends in a checkpoint, and the wandb run id kept across resumes. ``recipes/train_sac.py`` calls these;
-the replay buffer's part of a checkpoint is ``tr_forest.modules.sac.replay_buffer_state``.
+the files of a checkpoint are ``tr_forest.training.run_checkpoint``, the replay buffer's part of one
+``tr_forest.modules.sac.replay_buffer_state``.
 
 | function | what |
 |---|---|
@@ -11,6 +12,8 @@ the replay buffer's part of a checkpoint is ``tr_forest.modules.sac.replay_buffe
 | :class:`StopOnInterrupt` | the first Ctrl-C asks the loop to stop at the end of the batch, checkpointed; a second one quits |
 | :func:`resume_command` | the command line that continues a run |
 | :func:`wandb_run_id` | the run's wandb id: read from, or written to, ``<checkpoint.dir>/wandb_run_id`` |
+| :func:`claim_run_dir` | once the run has started: the run directory emptied or kept, ``config.yaml`` and the wandb id written |
+| :class:`Cadence` | every N frames from where the run stands (checkpoints, evaluations) |
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from tr_forest.io import save_text
+from tr_forest.io import prepare_run_dir, save_text, save_yaml
 
 # What a resumed run may change on its command line: how long it runs, what it logs, how often it checkpoints,
 # and CPU threads. Everything else (env, perception, reward, policy, network, optim, replay_buffer, collector
@@ -230,3 +233,33 @@ def wandb_run_id(run_dir: str | Path, resume: bool) -> tuple[str, bool]:
 
 def save_wandb_run_id(run_dir: str | Path, run_id: str) -> None:
     save_text(run_id + "\n", Path(run_dir) / "wandb_run_id")
+
+
+def claim_run_dir(run_dir: str | Path, cfg, resume: bool, overwrite: bool,
+                  new_wandb_run_id: str | None = None) -> None:
+    """Call once the run has started (everything built): create ``run_dir`` (emptied first with ``overwrite``,
+    ``tr_forest.io.prepare_run_dir``), record the config the artifacts come from as ``config.yaml`` (a resumed run
+    keeps its own: the command line's changes go to history.json's notes), and write ``new_wandb_run_id`` when
+    :func:`wandb_run_id` made one."""
+    prepare_run_dir(run_dir, resume, overwrite)
+    if not resume:
+        save_yaml(cfg, Path(run_dir) / "config.yaml")
+    if new_wandb_run_id is not None:
+        save_wandb_run_id(run_dir, new_wandb_run_id)
+
+
+class Cadence:
+    """Every ``every`` frames, counted from 0, for a run that stands at ``frames``: the first point is the next
+    multiple of ``every`` above it. :meth:`reached` is checked once per batch; a batch that passes several
+    points is one hit, and the points left behind fall due one batch each after it."""
+
+    def __init__(self, every: int, frames: int = 0):
+        self.every = every
+        self.next = (frames // every + 1) * every
+
+    def reached(self, frames: int) -> bool:
+        """Whether ``frames`` reached the next point; if so, the point after it is next."""
+        if frames < self.next:
+            return False
+        self.next += self.every
+        return True

@@ -67,7 +67,7 @@ class SeededCollector(Collector):
 
 class SeededRayCollector(RayCollector):
     """``RayCollector`` with explicit per-worker seeds (:func:`worker_seed`) and a ``reset`` of every worker's env,
-    the two calls ``factories.restart_envs`` makes at the start and at every checkpoint."""
+    the two calls ``collection.restart_envs`` makes at the start and at every checkpoint."""
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         import ray

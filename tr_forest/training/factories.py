@@ -1,9 +1,10 @@
 """Factories the recipes call, one concern each (TorchRL sota-implementations style, but importable and tested).
 
 Each takes the matching block of ``configs/train_sac.yaml`` (an OmegaConf node or a plain dict) and returns one
-part: env, segmenter, policy pieces, SAC parts (critic, loss, optimiser, replay buffer), collector, logger,
-checkpoint I/O. A sub-block of keyword arguments is passed on as ``**kwargs`` unchanged; what a part needs from
-the env (LiDAR angles, the map, the action bounds) the factory adds itself.
+part: env, segmenter, policy pieces, SAC parts (critic, loss, optimiser, replay buffer) and the learner that
+updates them, logger, checkpoint I/O (the collector: ``tr_forest.training.collection``). A sub-block of keyword
+arguments is passed on as ``**kwargs`` unchanged; what a part needs from the env (LiDAR angles, the map, the
+action bounds) the factory adds itself.
 """
 
 from __future__ import annotations
@@ -23,14 +24,8 @@ from tr_forest.envs import ForestTrailEnv, base_env
 from tr_forest.io import load_torch, save_torch
 from tr_forest.modules import actor_runs_controller
 from tr_forest.training.checkpointing import check_frame_counts
-from tr_forest.training.collection import (  # noqa: F401 (the recipes' one import)
-    COLLECTOR_MODES,
-    TrainingBatches,
-    make_collector,
-    restart_envs,
-)
+from tr_forest.training.collection import COLLECTOR_MODES
 from tr_forest.training.distributed import check_backend
-from tr_forest.training.seeding import rng_states, set_rng_states  # noqa: F401 (the recipes' one import)
 
 
 def config_dir() -> Path:
@@ -357,6 +352,22 @@ def make_demonstrations(cfg, actor, loss):
     return rb
 
 
+def make_learner(cfg, env, actor):
+    """What SAC learns with (``tr_forest.training.learner.SACLearner``): :func:`make_sac_parts` of ``actor``, its
+    gradient steps on replay-buffer batches, or on batches mixed with :func:`make_demonstrations` (a
+    ``demonstrations.fraction`` of each, ``demonstrations.mixed_batch``), ``optim.utd_ratio`` steps per frame,
+    the actor's from ``optim.actor_delay_frames`` on."""
+    from tr_forest.training.demonstrations import mixed_batch
+    from tr_forest.training.learner import SACLearner
+
+    sac = make_sac_parts(cfg, env, actor)
+    demos = make_demonstrations(cfg, actor, sac.loss)  # None with demonstrations.frames 0
+    sample = None if demos is None else functools.partial(mixed_batch, sac.replay_buffer, demos,
+                                                          cfg.optim.batch_size, cfg.demonstrations.fraction)
+    return SACLearner(actor, sac, sample, utd_ratio=cfg.optim.utd_ratio,
+                      actor_delay_frames=cfg.optim.actor_delay_frames)
+
+
 # ------------------------------------------------------------------------------------------------- logging
 def make_logger(logger_cfg, exp_name: str, config: dict, run_id: str | None = None):
     """wandb (offline by default), CSV, or None (backend ""). ``run_id``: the wandb run's id, kept in the run
@@ -376,6 +387,12 @@ def make_logger(logger_cfg, exp_name: str, config: dict, run_id: str | None = No
                                         "group": logger_cfg.group, "config": config, "id": run_id,
                                         "resume": "allow"})
     raise ValueError(f"logger.backend must be 'wandb', 'csv' or '' (none), got {backend!r}")
+
+
+def finish_logger(logger) -> None:
+    """End the logger's run (wandb uploads or closes its offline run); nothing for the CSV logger or None."""
+    if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+        logger.experiment.finish()
 
 
 # ------------------------------------------------------------------------------------------------- checkpoints

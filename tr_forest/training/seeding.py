@@ -1,5 +1,6 @@
-"""The process's random streams (torch, numpy's global generator, Python's ``random``) as plain data: saved in
-every checkpoint and restored on resume, so that a resumed run draws exactly what the uninterrupted one draws."""
+"""The process's random streams (torch, numpy's global generator, Python's ``random``): seeded at the start of a
+run, and as plain data saved in every checkpoint and restored on resume, so that a resumed run draws exactly what
+the uninterrupted one draws."""
 
 from __future__ import annotations
 
@@ -7,6 +8,13 @@ import random
 
 import numpy as np
 import torch
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch, numpy's global generator and Python's ``random`` with ``seed``: the start of a run."""
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
 
 
 def rng_states() -> dict:
