@@ -1,5 +1,6 @@
-"""recipes/evaluate.py and its parts: the metrics on hand-made episodes, the seeding of every episode, the cheap
-rows on every map through the recipe, one worker against two, and the errors for missing files."""
+"""recipes/evaluate.py and its parts (tr_forest.evaluation: episodes, runs, rows): the metrics on hand-made
+episodes, the seeding of every episode, the cheap rows on every map through the recipe, one worker against two,
+resuming a row file, and the errors for missing files."""
 
 import csv
 import json
@@ -15,6 +16,14 @@ from tensordict.nn import TensorDictModule
 
 from tr_forest.evaluation.episodes import EpisodeRecord, records_to_json, run_episode, summarize
 from tr_forest.evaluation.nav_metrics import wilson_interval
+from tr_forest.evaluation.rows import (
+    check_targets,
+    command_line_overrides,
+    differing_keys,
+    resolve_path,
+    row_config,
+    validate_evaluate_config,
+)
 from tr_forest.evaluation.runs import episode_seed, make_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -154,7 +163,7 @@ def test_one_and_two_workers_give_identical_episodes(one_worker):
     from tr_forest.training.factories import compose_config
 
     cli = ["perception.segmenter=gt", "env.max_episode_s=1.5", f"evaluate.full_system_dir={STAND_IN}"]
-    spec = recipe().row_config(compose_config("evaluate", cli), "pure_pursuit", cli[:2])
+    spec = row_config(compose_config("evaluate", cli), "pure_pursuit", cli[:2])
     rows = {"pure_pursuit": {"config": spec["config"], "checkpoint": spec["checkpoint"]}}
     tasks = make_tasks(["pure_pursuit"], ["A"], 2, 400000, seed=0)
     one, two = ([strip_timing(d) for d in records_to_json([r.record for r in iter_results(tasks, rows, workers=w)],
@@ -165,40 +174,42 @@ def test_one_and_two_workers_give_identical_episodes(one_worker):
     assert {k: from_recipe[k] for k in one[0]} == one[0]
 
 
-def recipe():
-    """recipes/evaluate.py as a module (its functions, without running its Hydra main)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("evaluate_recipe", ROOT / "recipes/evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_existing_results_are_refused_and_a_missing_checkpoint_names_its_row(one_worker, tmp_path):
     from tr_forest.training.factories import compose_config
 
-    ev = recipe()
     with pytest.raises(FileExistsError, match=r"oracle_B.json.*evaluate.overwrite=true"):
-        ev.check_targets(one_worker / "w1", ["pure_pursuit", "oracle"], ["B"], overwrite=False)
-    assert len(ev.check_targets(one_worker / "w1", ["oracle"], ["A", "B"], overwrite=True)) == 2
+        check_targets(one_worker / "w1", ["pure_pursuit", "oracle"], ["B"], overwrite=False)
+    assert len(check_targets(one_worker / "w1", ["oracle"], ["A", "B"], overwrite=True)) == 2
     cfg = compose_config("evaluate", [f"evaluate.full_system_dir={tmp_path}"])
-    ev.validate_evaluate_config(cfg)
-    assert ev.row_config(cfg, "oracle", [])["checkpoint"] is None
+    validate_evaluate_config(cfg)
+    assert row_config(cfg, "oracle", [])["checkpoint"] is None
     for row, missing in [("sac_alone", "checkpoint"), ("full_system", "checkpoint"), ("no_sac", "config_from"),
                          ("pure_pursuit", "config_from")]:
         with pytest.raises(FileNotFoundError, match=f"row {row}: {missing} {tmp_path}/.* does not exist"):
-            ev.row_config(cfg, row, [])
+            row_config(cfg, row, [])
     (tmp_path / "actor.pt").write_bytes(b"")  # weights without the run's config.yaml beside them
     with pytest.raises(FileNotFoundError, match=f"row sac_alone: config_from {tmp_path / 'config.yaml'}"):
-        ev.row_config(cfg, "sac_alone", [])
+        row_config(cfg, "sac_alone", [])
     for key, value, match in [("evaluate.rows", ["nope"], "unknown row 'nope'"),
                               ("evaluate.maps", ["A", "A"], "distinct map names"),
                               ("evaluate.world_seed_first", 5, "evaluate.world_seed_first"),
                               ("evaluate.workers", 0, "evaluate.workers")]:
         bad = compose_config("evaluate", [f"{key}={value}".replace("'", "")])
         with pytest.raises(ValueError, match=match):
-            ev.validate_evaluate_config(bad)
+            validate_evaluate_config(bad)
+
+
+def test_row_paths_resume_keys_and_command_line_overrides(tmp_path):
+    assert resolve_path("runs/a/actor.pt", tmp_path) == tmp_path / "runs/a/actor.pt"
+    assert resolve_path(tmp_path / "x.pt", "/elsewhere") == tmp_path / "x.pt"  # absolute: as given
+    assert resolve_path("x.pt") == Path.cwd() / "x.pt"
+    a = {"env": {"map": "A", "max_episode_s": 1.5}, "seed": 0, "blend": {"mode": "static"}}
+    b = {"env": {"map": "A", "max_episode_s": 2.0}, "seed": 0, "extra": 1}
+    assert differing_keys(a, b, "config") == ["config.blend", "config.env.max_episode_s", "config.extra"]
+    assert differing_keys(a, a, "config") == []
+    task = ["perception.segmenter=gt", "+env.map_overrides={goal_distance_m:8.0}", "~logger", "evaluate.episodes=3",
+            "row_specs.oracle.doc=x", "seed=1"]
+    assert command_line_overrides(task) == ["perception.segmenter=gt", "seed=1"]
 
 
 def test_resume_extends_a_row_file_to_the_records_of_one_longer_run(one_worker, tmp_path):

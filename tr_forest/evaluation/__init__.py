@@ -1,2 +1,3 @@
 """Evaluation: one episode and its record (``episodes``), navigation metrics, the held-out episode tasks
-and their workers (``runs``), row files, and snapshot selection."""
+and their workers (``runs``), row files (``files``), the rows' configs, checks and resume (``rows``), and snapshot
+selection."""

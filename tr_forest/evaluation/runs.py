@@ -171,9 +171,3 @@ def iter_results(tasks: list[EpisodeTask], row_configs: dict, workers: int = 1, 
     finally:
         if bar is not None:
             bar.close()
-
-
-def run_tasks(tasks: list[EpisodeTask], row_configs: dict, workers: int = 1, deterministic: bool = True,
-              progress: bool = False) -> list[EpisodeResult]:
-    """All of :func:`iter_results` at once."""
-    return list(iter_results(tasks, row_configs, workers, deterministic, progress))
