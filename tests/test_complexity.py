@@ -1,4 +1,5 @@
-"""The complexity budget of the package and the recipes: no function over ``MAX_LINES`` lines, ruff's
+"""The complexity budget of the package and the recipes: no function body over ``MAX_LINES`` lines (its
+docstring not counted), ruff's
 cyclomatic complexity (C901) over ``MAX_COMPLEXITY`` or statement count (PLR0915) over ``MAX_STATEMENTS``,
 except the functions listed in ``EXCEPTIONS`` with the reason each is one piece. A listed function that is back
 within the budget must leave the list."""
@@ -22,12 +23,20 @@ def paths() -> list[Path]:
     return sorted([*(ROOT / "tr_forest").rglob("*.py"), *(ROOT / "recipes").glob("*.py")])
 
 
+def body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines of a function's body, its docstring left out (a parameter table is documentation, not code)."""
+    body = node.body
+    if len(body) > 1 and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        body = body[1:]
+    return node.end_lineno - body[0].lineno + 1
+
+
 def long_functions() -> set[str]:
     out = set()
     for path in paths():
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and \
-                    node.end_lineno - node.lineno + 1 > MAX_LINES:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and body_lines(node) > MAX_LINES:
                 out.add(f"{path.relative_to(ROOT)}::{node.name}")
     return out
 

@@ -8,6 +8,7 @@ So a default changes in one place, the class; the YAML shows it for ``--help`` a
 from __future__ import annotations
 
 import ast
+import dataclasses
 import inspect
 import re
 
@@ -68,10 +69,20 @@ RECIPE_OVERRIDES = {
 }
 
 
+def params_class(target):
+    """The frozen parameter dataclass of ``target`` (``PurePursuit`` -> ``PurePursuitParams``), or None."""
+    found = getattr(inspect.getmodule(target), f"{target.__name__}Params", None)
+    return found if dataclasses.is_dataclass(found) else None
+
+
 def defaults(target) -> dict:
+    """Every parameter of ``target`` with its default: its constructor's, and its parameter dataclass's fields."""
     params = inspect.signature(target if inspect.isfunction(target) else target.__init__).parameters
-    return {k: p.default for k, p in params.items()
-            if k != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+    out = {k: p.default for k, p in params.items()
+           if k not in ("self", "params") and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+    if (dc := params_class(target)) is not None:
+        out.update({f.name: f.default for f in dataclasses.fields(dc)})
+    return out
 
 
 def same(a, b) -> bool:
@@ -121,7 +132,8 @@ def table_defaults(target) -> dict:
     """``{parameter: default}`` of the rows of the docstring table whose default cell is a Python literal (a row
     of ``a`` / ``b`` with ``x / y``, or ``a``, ``b`` with ``x, y``, gives both)."""
     home = DOC_HOME.get(target, target)
-    doc = (home.__doc__ or "") + (inspect.getmodule(home).__doc__ or "")
+    doc = (home.__doc__ or "") + (inspect.getmodule(home).__doc__ or "") + (params_class(target).__doc__ or ""
+                                                                            if params_class(target) else "")
     out = {}
     for row in re.findall(r"^\s*\|(.*)\|\s*$", doc, re.M):
         cells = [c.strip() for c in row.split("|")]

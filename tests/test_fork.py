@@ -47,7 +47,9 @@ def drive(trails, goal_xy, steps, hide=None, hide_trail=None, unresolved=None, *
     """Closed loop; ``hide(t)`` True hides ``hide_trail`` from the mask at step t. ``unresolved``: a trail whose
     pixels are in the ``trail_mask`` ForkChoice reads but not in the one the centerline extractor reads, until a
     dead end is flagged (an arm seen but never resolved as a branch). Returns the poses and outputs."""
-    chain = [TrailCenterline(CAM), CenterlineCarryOver()]
+    # smoothing_gain 0.4: the carry-over follows each frame closely, so these drives test the decider alone (the
+    # trail memory of the recipes, 0.1, lags a turn-back by design: it is measured on the simulator's maps)
+    chain = [TrailCenterline(CAM), CenterlineCarryOver(smoothing_gain=0.4)]
     fork = ForkChoice(CAM, **fork_kwargs)
     pp = PurePursuit()
     pose = np.zeros(3)

@@ -219,6 +219,29 @@ def generate_world(spec: MapSpec, seed: int) -> World:
                     spec.corridor_half_width_m * 0.8, [])
     dirt_patches = np.array([(x, y, rng.uniform(0, np.pi), r) for x, y, r in dirt]).reshape(-1, 4)
 
+    rocks, trail_obstacle_s = _place_rocks(rng, spec, route, start_s, goal_s, start_xy)
+    logs = _place_logs(rng, spec, route, start_s, goal_s, trail_obstacle_s)
+    roots, low_branches = _place_roots_and_branches(rng, spec, route, start_s, goal_s)
+
+    trees_arr = np.array([(x, y, r, rng.uniform(4.0, 9.0)) for x, y, r in trees]).reshape(-1, 4)
+    world = World(
+        spec=spec, seed=int(seed), route=route, branches=branches,
+        start_pose=np.array([0.0, 0.0, 0.0]), goal_xy=goal_xy.copy(), start_s=start_s, goal_s=float(s[i_goal]),
+        terrain=terrain, trees=trees_arr, bushes=np.array(bushes).reshape(-1, 3), rocks=np.array(rocks).reshape(-1, 3),
+        logs=np.array(logs).reshape(-1, 5), roots=np.array(roots).reshape(-1, 5),
+        low_branches=np.array(low_branches).reshape(-1, 6), dirt_patches=dirt_patches, palette=_palette(rng),
+    )
+    # Logs and on-trail rocks (both only where logs_per_10m > 0) may together close the trail: reopen every gap to
+    # the robot's width plus a margin.
+    if spec.logs_per_10m > 0:
+        open_blocked_passages(world)
+    return world
+
+
+def _place_rocks(rng, spec: MapSpec, route: Trail, start_s: float, goal_s: float, start_xy: np.ndarray):
+    """Rocks along the route beside it and, on maps with logs, some against a trail edge; with the arc length of
+    each one placed in the trail."""
+    s = route.arc_length
     rocks = []
     trail_obstacle_s: list[float] = []  # arc length of every obstacle placed in the trail (on-trail rocks, logs)
     for i in _along_route(rng, route, 0.0, s[-1], spec.rocks_per_10m):
@@ -233,7 +256,13 @@ def generate_world(spec: MapSpec, seed: int) -> World:
             rocks.append((xy[0], xy[1], radius))
             if on_trail:
                 trail_obstacle_s.append(s[i])
+    return rocks, trail_obstacle_s
 
+
+def _place_logs(rng, spec: MapSpec, route: Trail, start_s: float, goal_s: float, trail_obstacle_s: list) -> list:
+    """Logs reaching into the trail from one edge, never within ``MIN_TRAIL_OBSTACLE_SPACING_M`` of another
+    obstacle in the trail (``trail_obstacle_s`` grows with each one placed)."""
+    s = route.arc_length
     logs = []
     for i in _along_route(rng, route, start_s + 3.0, goal_s - 2.0, spec.logs_per_10m):
         psi, hw = route.tangents[i], route.widths[i] / 2
@@ -253,7 +282,12 @@ def generate_world(spec: MapSpec, seed: int) -> World:
         if not crowded:
             logs.append((centre[0], centre[1], float(np.arctan2(axis[1], axis[0])), length, log_radius))
             trail_obstacle_s.append(s[i])
+    return logs
 
+
+def _place_roots_and_branches(rng, spec: MapSpec, route: Trail, start_s: float, goal_s: float):
+    """Roots across the trail (driven over) and low branches across it (driven under)."""
+    s = route.arc_length
     roots = []
     for i in _along_route(rng, route, start_s + 1.5, goal_s, spec.roots_per_10m):
         psi, w = route.tangents[i], route.widths[i]
@@ -266,20 +300,7 @@ def generate_world(spec: MapSpec, seed: int) -> World:
         psi, w = route.tangents[i], route.widths[i]
         low_branches.append((*route.points[i], psi + np.pi / 2 + rng.uniform(-0.6, 0.6), w + rng.uniform(0.8, 2.0),
                              rng.uniform(0.02, 0.05), rng.uniform(0.55, 1.1)))
-
-    trees_arr = np.array([(x, y, r, rng.uniform(4.0, 9.0)) for x, y, r in trees]).reshape(-1, 4)
-    world = World(
-        spec=spec, seed=int(seed), route=route, branches=branches,
-        start_pose=np.array([0.0, 0.0, 0.0]), goal_xy=goal_xy.copy(), start_s=start_s, goal_s=float(s[i_goal]),
-        terrain=terrain, trees=trees_arr, bushes=np.array(bushes).reshape(-1, 3), rocks=np.array(rocks).reshape(-1, 3),
-        logs=np.array(logs).reshape(-1, 5), roots=np.array(roots).reshape(-1, 5),
-        low_branches=np.array(low_branches).reshape(-1, 6), dirt_patches=dirt_patches, palette=_palette(rng),
-    )
-    # Logs and on-trail rocks (both only where logs_per_10m > 0) may together close the trail: reopen every gap to
-    # the robot's width plus a margin.
-    if spec.logs_per_10m > 0:
-        open_blocked_passages(world)
-    return world
+    return roots, low_branches
 
 
 def open_blocked_passages(world: World, max_removals: int = 50) -> int:

@@ -120,125 +120,150 @@ def train_segmenter(
         raise ValueError("train_ds is empty")
     if resume and checkpoint_dir is None:
         raise ValueError("resume=True needs a checkpoint_dir")
-    cfg = model_config(model)
-    device = next(model.parameters()).device
     ckpt_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
     optimizer = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: 1.0 if warmup_steps <= 0 else min(1.0, 1e-3 + (1 - 1e-3) * s / warmup_steps)
     )
-    history: dict[str, Any] = {
-        "epochs": [],
-        "best_epoch": None,
-        "best_val_iou": None,
-        "best_checkpoint": None,
-    }
-    start_epoch, step = 0, 0
+    run = _Run(model, optimizer, scheduler, {"epochs": [], "best_epoch": None, "best_val_iou": None,
+                                             "best_checkpoint": None})
     torch.manual_seed(seed)
-
     last_path = ckpt_dir / "last.pt" if ckpt_dir is not None else None
+    start_epoch = 0
     if resume and last_path.is_file():
+        start_epoch = run.resume(last_path, progress)
+    val_seg = MaskRCNNSegmenter(model, **dict(segmenter_kwargs or {})) if val_ds is not None else None
+    device = next(model.parameters()).device
+    batching = _Batching(train_ds, batch_size, seed, hflip, min_instance_area_px, device)
+    for epoch in range(start_epoch, epochs):
+        if max_steps is not None and run.step >= max_steps:
+            break
+        record = run.train_epoch(batching, epoch, epochs, grad_clip_norm, logger, log_every, max_steps, progress)
+        improved = run.end_epoch(record, val_seg, val_ds, val_batch_size, logger)
+        if progress:
+            shown = {k: round(v, 4) for k, v in record.items()
+                     if k in ("train_loss", "val_iou", "val_f1", "train_time_s")}
+            print(f"epoch {epoch + 1}/{epochs} step {run.step}: {shown}")
+        if ckpt_dir is not None:
+            run.save(ckpt_dir, last_path, record, improved, save_half, epoch, lr, batch_size, seed)
+    run.history.setdefault("steps", run.step)
+    return run.history
+
+
+class _Batching:
+    """The training set's batches of one epoch: a seeded shuffle and seeded left-right flips per epoch."""
+
+    def __init__(self, ds: Dataset, batch_size: int, seed: int, hflip: bool, min_area_px: int, device):
+        self.ds, self.batch_size, self.seed, self.hflip = ds, batch_size, seed, hflip
+        self.min_area_px, self.device = min_area_px, device
+        self.steps_per_epoch = math.ceil(len(ds) / batch_size)
+
+    def epoch(self, epoch: int):
+        """``(images, targets)`` of every batch of ``epoch``, in order."""
+        n = len(self.ds)
+        g = _epoch_generator(self.seed, epoch)
+        order = torch.randperm(n, generator=g).tolist()
+        flips = (torch.rand(n, generator=g) < 0.5) & self.hflip
+        for b in range(self.steps_per_epoch):
+            sl = slice(b * self.batch_size, (b + 1) * self.batch_size)
+            yield _make_batch(self.ds, order[sl], flips[sl], self.device, self.min_area_px)
+
+
+class _Run:
+    """The state of one segmenter training: model, optimiser, schedule, history and the optimiser step."""
+
+    def __init__(self, model, optimizer, scheduler, history: dict):
+        self.model, self.optimizer, self.scheduler, self.history = model, optimizer, scheduler, history
+        self.step = 0
+
+    def resume(self, last_path: Path, progress: bool) -> int:
+        """Load ``last.pt`` (its architecture must be the model's); returns the epoch to start at."""
+        cfg = model_config(self.model)
         state = read_checkpoint(last_path, expected_format=TRAIN_STATE_FORMAT)
         if state["model_kwargs"] != cfg.to_dict():
             raise CheckpointError(
                 f"checkpoint {str(last_path)!r} was trained with config {state['config_name']!r} "
                 f"{state['model_kwargs']}, which differs from the model's {cfg.to_dict()}"
             )
-        model.load_state_dict(state["state_dict"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
+        self.model.load_state_dict(state["state_dict"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
-        history, step, start_epoch = state["history"], state["step"], state["epoch"] + 1
+        self.history, self.step, start_epoch = state["history"], state["step"], state["epoch"] + 1
         if progress:
-            print(f"resuming from {last_path}: epoch {start_epoch}, step {step}")
+            print(f"resuming from {last_path}: epoch {start_epoch}, step {self.step}")
+        return start_epoch
 
-    val_seg = MaskRCNNSegmenter(model, **dict(segmenter_kwargs or {})) if val_ds is not None else None
-    n = len(train_ds)
-    steps_per_epoch = math.ceil(n / batch_size)
-    for epoch in range(start_epoch, epochs):
-        if max_steps is not None and step >= max_steps:
-            break
-        model.train()
-        g = _epoch_generator(seed, epoch)
-        order = torch.randperm(n, generator=g).tolist()
-        flips = (torch.rand(n, generator=g) < 0.5) & hflip
-        sums: dict[str, float] = {}
-        t0 = time.perf_counter()
-        bar = tqdm(
-            range(steps_per_epoch), desc=f"epoch {epoch + 1}/{epochs}", disable=not progress, leave=False
-        )
-        done_in_epoch = 0
-        for b in bar:
-            if max_steps is not None and step >= max_steps:
-                break
-            idx = order[b * batch_size : (b + 1) * batch_size]
-            images, targets = _make_batch(
-                train_ds, idx, flips[b * batch_size : (b + 1) * batch_size], device, min_instance_area_px
+    def _update(self, images, targets, epoch: int, grad_clip_norm: float | None) -> dict[str, float]:
+        losses = self.model(images, targets)
+        loss = sum(losses.values())
+        if not torch.isfinite(loss):
+            parts = {k: round(v.item(), 4) for k, v in losses.items()}
+            raise FloatingPointError(
+                f"loss is {loss.item()} at epoch {epoch} step {self.step} ({parts}); lower lr or raise warmup_steps"
             )
-            losses = model(images, targets)
-            loss = sum(losses.values())
-            if not torch.isfinite(loss):
-                parts = {k: round(v.item(), 4) for k, v in losses.items()}
-                raise FloatingPointError(
-                    f"loss is {loss.item()} at epoch {epoch} step {step} ({parts}); "
-                    "lower lr or raise warmup_steps"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if grad_clip_norm is not None:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip_norm)
-            optimizer.step()
-            scheduler.step()
-            step += 1
-            done_in_epoch += 1
-            values = {"loss": loss.item(), **{k: v.item() for k, v in losses.items()}}
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), grad_clip_norm)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        return {"loss": loss.item(), **{k: v.item() for k, v in losses.items()}}
+
+    def train_epoch(self, batching: _Batching, epoch: int, epochs: int, grad_clip_norm, logger, log_every: int,
+                    max_steps: int | None, progress: bool) -> dict[str, Any]:
+        """One epoch of updates (cut at ``max_steps``); returns the epoch's record of mean losses."""
+        self.model.train()
+        sums: dict[str, float] = {}
+        t0, done = time.perf_counter(), 0
+        bar = tqdm(total=batching.steps_per_epoch, desc=f"epoch {epoch + 1}/{epochs}", disable=not progress,
+                   leave=False)
+        for images, targets in batching.epoch(epoch):
+            if max_steps is not None and self.step >= max_steps:
+                break
+            values = self._update(images, targets, epoch, grad_clip_norm)
+            done += 1
             for k, v in values.items():
                 sums[k] = sums.get(k, 0.0) + v
+            bar.update(1)
             bar.set_postfix(loss=f"{values['loss']:.3f}")
-            if logger is not None and step % log_every == 0:
+            if logger is not None and self.step % log_every == 0:
                 for k, v in values.items():
-                    logger.log_scalar(f"train/{k}", v, step=step)
-                logger.log_scalar("train/lr", scheduler.get_last_lr()[0], step=step)
+                    logger.log_scalar(f"train/{k}", v, step=self.step)
+                logger.log_scalar("train/lr", self.scheduler.get_last_lr()[0], step=self.step)
         bar.close()
-        record: dict[str, Any] = {
-            "epoch": epoch,
-            "step": step,
-            "train_time_s": time.perf_counter() - t0,
-            **{f"train_{k}": v / max(1, done_in_epoch) for k, v in sums.items()},
-        }
+        return {"epoch": epoch, "step": self.step, "train_time_s": time.perf_counter() - t0,
+                **{f"train_{k}": v / max(1, done) for k, v in sums.items()}}
+
+    def end_epoch(self, record: dict, val_seg, val_ds, val_batch_size: int, logger) -> bool:
+        """Validate (when there is a validation set), log, and add ``record`` to the history; returns whether
+        the epoch is the best so far (without validation: always, best.pt follows the latest epoch)."""
         if val_seg is not None:
             val = evaluate_segmenter(val_seg, val_ds, batch_size=val_batch_size)
             record.update({f"val_{k}": v for k, v in val["overall"].items()})
-            improved = history["best_val_iou"] is None or record["val_iou"] > history["best_val_iou"]
+            improved = self.history["best_val_iou"] is None or record["val_iou"] > self.history["best_val_iou"]
         else:
-            improved = True  # without validation, best.pt follows the latest epoch
-        model.train()
+            improved = True
+        self.model.train()
         if logger is not None:  # epoch means under epoch/, apart from the per-step train/ values
             for k, v in record.items():
                 if k not in ("epoch", "step") and isinstance(v, (int, float)):
-                    logger.log_scalar(f"val/{k[4:]}" if k.startswith("val_") else f"epoch/{k}", v, step=step)
+                    logger.log_scalar(f"val/{k[4:]}" if k.startswith("val_") else f"epoch/{k}", v, step=self.step)
         if improved:
-            history["best_epoch"], history["best_val_iou"] = epoch, record.get("val_iou")
-        history["epochs"].append(record)
-        history["steps"] = step
-        if progress:
-            shown = {
-                k: round(v, 4)
-                for k, v in record.items()
-                if k in ("train_loss", "val_iou", "val_f1", "train_time_s")
-            }
-            print(f"epoch {epoch + 1}/{epochs} step {step}: {shown}")
-        if ckpt_dir is not None:
-            if improved:
-                metrics = {k: v for k, v in record.items() if isinstance(v, (int, float))}
-                history["best_checkpoint"] = str(
-                    save_maskrcnn_checkpoint(ckpt_dir / "best.pt", model, metrics=metrics, half=save_half)
-                )
-            _save_train_state(
-                last_path, model, optimizer, scheduler, epoch, step, history, lr, batch_size, seed
-            )
-    history.setdefault("steps", step)
-    return history
+            self.history["best_epoch"], self.history["best_val_iou"] = record["epoch"], record.get("val_iou")
+        self.history["epochs"].append(record)
+        self.history["steps"] = self.step
+        return improved
+
+    def save(self, ckpt_dir: Path, last_path: Path, record: dict, improved: bool, save_half: bool, epoch: int,
+             lr: float, batch_size: int, seed: int) -> None:
+        if improved:
+            metrics = {k: v for k, v in record.items() if isinstance(v, (int, float))}
+            self.history["best_checkpoint"] = str(
+                save_maskrcnn_checkpoint(ckpt_dir / "best.pt", self.model, metrics=metrics, half=save_half))
+        _save_train_state(last_path, self.model, self.optimizer, self.scheduler, epoch, self.step, self.history,
+                          lr, batch_size, seed)
 
 
 def _save_train_state(path, model, optimizer, scheduler, epoch, step, history, lr, batch_size, seed) -> None:

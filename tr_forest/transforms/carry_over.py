@@ -34,6 +34,32 @@ class _Memory:
     age: int = 0  # control steps since the measurement
 
 
+def _moved(memory: _Memory, pose: np.ndarray, num_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """The remembered branches moved by odometry to ``pose``, cut at the robot's foot and resampled; a branch
+    driven past its far end (nothing of it ahead any more) becomes invalid."""
+    moved = np.zeros_like(memory.branches)
+    moved_valid = memory.branches_valid.copy()
+    for b in np.nonzero(memory.branches_valid)[0]:
+        line = trim_to_foot(move_points(memory.branches[b].astype(np.float64), memory.pose, pose))
+        moved[b] = resample_polyline(line, num_points)
+        moved_valid[b] = np.linalg.norm(moved[b][-1] - moved[b][0]) > 1e-3
+    return moved, moved_valid
+
+
+def _write(td: TensorDictBase, batch_shape, device, branches, branches_valid, valid, half_width, age) -> None:
+    """The carried-over centerline keys, from flat per-env arrays back to the batch shape."""
+    num_branches, num_points = branches.shape[1], branches.shape[2]
+    branches_out = torch.as_tensor(branches, dtype=torch.float32, device=device)
+    td.set("centerline_branches", branches_out.reshape(*batch_shape, num_branches, num_points, 2))
+    td.set("centerline", branches_out[:, 0].reshape(*batch_shape, num_points, 2).clone())
+    td.set("centerline_branches_valid",
+           torch.as_tensor(branches_valid, dtype=torch.bool, device=device).reshape(*batch_shape, num_branches))
+    td.set("centerline_valid", torch.as_tensor(valid, dtype=torch.bool, device=device).reshape(*batch_shape, 1))
+    td.set("centerline_half_width",
+           torch.as_tensor(half_width, dtype=torch.float32, device=device).reshape(*batch_shape, 1))
+    td.set("centerline_age", torch.as_tensor(age, dtype=torch.float32, device=device).reshape(*batch_shape, 1))
+
+
 class CenterlineCarryOver(StatefulPerceptionTransform):
     """Bridge camera gaps and short trail losses with the last measured centerline, moved by odometry.
 
@@ -123,13 +149,7 @@ class CenterlineCarryOver(StatefulPerceptionTransform):
                 branches[k], branches_valid[k], valid[k], half_width[k] = 0.0, False, False, 0.0
                 age[k] = self._since_valid[k]
                 continue
-            moved = np.zeros_like(memory.branches)
-            moved_valid = memory.branches_valid.copy()
-            for b in np.nonzero(memory.branches_valid)[0]:
-                line = trim_to_foot(move_points(memory.branches[b].astype(np.float64), memory.pose, odom[k]))
-                moved[b] = resample_polyline(line, num_points)
-                # driven past its far end: nothing of this branch is ahead any more
-                moved_valid[b] = np.linalg.norm(moved[b][-1] - moved[b][0]) > 1e-3
+            moved, moved_valid = _moved(memory, odom[k], num_points)
             if not moved_valid[0]:
                 branches[k], branches_valid[k], valid[k], half_width[k] = 0.0, False, False, 0.0
                 age[k] = self._since_valid[k]
@@ -137,20 +157,7 @@ class CenterlineCarryOver(StatefulPerceptionTransform):
             branches[k], branches_valid[k] = np.where(moved_valid[:, None, None], moved, 0.0), moved_valid
             valid[k], half_width[k], age[k] = True, memory.half_width, memory.age
 
-        device = branches_t.device
-        branches_out = torch.as_tensor(branches, dtype=torch.float32, device=device)
-        td.set("centerline_branches", branches_out.reshape(*batch_shape, num_branches, num_points, 2))
-        td.set("centerline", branches_out[:, 0].reshape(*batch_shape, num_points, 2).clone())
-        td.set(
-            "centerline_branches_valid",
-            torch.as_tensor(branches_valid, dtype=torch.bool, device=device).reshape(*batch_shape, num_branches),
-        )
-        td.set("centerline_valid", torch.as_tensor(valid, dtype=torch.bool, device=device).reshape(*batch_shape, 1))
-        td.set(
-            "centerline_half_width",
-            torch.as_tensor(half_width, dtype=torch.float32, device=device).reshape(*batch_shape, 1),
-        )
-        td.set("centerline_age", torch.as_tensor(age, dtype=torch.float32, device=device).reshape(*batch_shape, 1))
+        _write(td, batch_shape, branches_t.device, branches, branches_valid, valid, half_width, age)
         return td
 
     def _smooth(self, branches: np.ndarray, branches_valid: np.ndarray, memory: _Memory, pose: np.ndarray):

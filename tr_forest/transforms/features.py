@@ -183,11 +183,10 @@ class TrailFeatures(PerceptionTransform):
             self._sector_index = torch.as_tensor(sector)
         return self._sector_index.to(device)
 
-    def _features(self, td: TensorDictBase) -> TensorDictBase:
+    def _geometry(self, td: TensorDictBase, n: int) -> tuple[torch.Tensor, np.ndarray]:
+        """``(geometry [n, 3 + len(lookahead_m)], valid [n])``: heading error, lateral offset, distance and the
+        curvatures of each env's centerline (zeros where it is not valid)."""
         centerline = td.get("centerline")
-        batch_shape = centerline.shape[:-2]
-        device = centerline.device
-        n = int(np.prod(tuple(batch_shape))) if len(batch_shape) else 1
         pts = torch.nan_to_num(centerline.detach().to(torch.float64), nan=0.0, posinf=0.0, neginf=0.0)
         pts = pts.reshape(n, *centerline.shape[-2:]).cpu().numpy()
         valid = td.get("centerline_valid").reshape(n, -1).any(-1).cpu().numpy()
@@ -196,7 +195,24 @@ class TrailFeatures(PerceptionTransform):
             if valid[k] and pts.shape[1] >= 2:
                 he, lat, dist, curv = trail_geometry(pts[k], self.lookahead_m, self.curvature_window_m)
                 geom[k] = [he, lat, dist, *curv]
-        geom = torch.as_tensor(geom, dtype=torch.float32, device=device)
+        return torch.as_tensor(geom, dtype=torch.float32, device=centerline.device), valid
+
+    def _lidar_sectors(self, td: TensorDictBase, n: int, device) -> torch.Tensor:
+        """The nearest LiDAR range per sector over ``lidar_max_range_m``, in [0, 1]."""
+        lidar = td.get("lidar").reshape(n, -1).to(torch.float32)
+        max_range = self.lidar_max_range_m
+        lidar = torch.nan_to_num(lidar, nan=max_range, posinf=max_range, neginf=0.0).clamp(0.0, max_range)
+        sector = self._sectors(lidar.shape[-1], device)
+        sectors = torch.full((n, self.lidar_sectors), max_range, dtype=torch.float32, device=device)
+        sectors = sectors.scatter_reduce(1, sector.expand(n, -1), lidar, reduce="amin", include_self=True)
+        return (sectors / max_range).clamp(0.0, 1.0)
+
+    def _features(self, td: TensorDictBase) -> TensorDictBase:
+        centerline = td.get("centerline")
+        batch_shape = centerline.shape[:-2]
+        device = centerline.device
+        n = int(np.prod(tuple(batch_shape))) if len(batch_shape) else 1
+        geom, valid = self._geometry(td, n)
         heading, lateral, distance, curvature = geom[:, 0:1], geom[:, 1:2], geom[:, 2:3], geom[:, 3:]
 
         def get(key, width):
@@ -211,13 +227,7 @@ class TrailFeatures(PerceptionTransform):
         half_width = get("centerline_half_width", 1) * visible
         confidence = get("trail_confidence", 1).clamp(0.0, 1.0)
 
-        lidar = td.get("lidar").reshape(n, -1).to(torch.float32)
-        max_range = self.lidar_max_range_m
-        lidar = torch.nan_to_num(lidar, nan=max_range, posinf=max_range, neginf=0.0).clamp(0.0, max_range)
-        sector = self._sectors(lidar.shape[-1], device)
-        sectors = torch.full((n, self.lidar_sectors), max_range, dtype=torch.float32, device=device)
-        sectors = sectors.scatter_reduce(1, sector.expand(n, -1), lidar, reduce="amin", include_self=True)
-        sectors = (sectors / max_range).clamp(0.0, 1.0)
+        sectors = self._lidar_sectors(td, n, device)
 
         theta = torch.remainder(odom[:, 2:3] + np.pi, 2 * np.pi) - np.pi
         obs = torch.cat(

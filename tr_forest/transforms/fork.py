@@ -39,7 +39,7 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 
 from tr_forest.trail.camera import CameraModel
 from tr_forest.trail.fork_decider import ForkDecider, ForkDeciderParams
-from tr_forest.transforms._common import PerceptionTransform, base_env_attribute, batch_reset_mask
+from tr_forest.transforms._common import StatefulPerceptionTransform, base_env_attribute
 
 __all__ = ["FORK_KEYS", "ForkChoice", "ForkDecider", "ForkDeciderParams"]
 
@@ -53,7 +53,7 @@ FORK_KEYS = (
 )
 
 
-class ForkChoice(PerceptionTransform):
+class ForkChoice(StatefulPerceptionTransform):
     """Choose the branch at forks, hold it through the fork, turn back from dead ends (see the module doc).
 
     Place it after :class:`~tr_forest.transforms.CenterlineCarryOver` (or ``TrailCenterline``) and before
@@ -146,12 +146,8 @@ class ForkChoice(PerceptionTransform):
         put("fork_known", known, torch.bool, (1,))
         return td
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._process(next_tensordict, reset=None)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        batch_shape = tensordict_reset.get("centerline_branches").shape[:-3]
-        return self._process(tensordict_reset, reset=batch_reset_mask(tensordict, batch_shape))
+    def _batch_shape(self, tensordict_reset: TensorDictBase) -> torch.Size:
+        return tensordict_reset.get("centerline_branches").shape[:-3]
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         need = ["centerline_branches", "centerline_branches_valid", "centerline_valid", self.odom_key, self.goal_key]
