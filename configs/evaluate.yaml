@@ -34,7 +34,8 @@ evaluate:
 
 # The rows. Per row: doc (what it is), checkpoint (actor weights, or null), config_from (a training run's
 # config.yaml whose policy blocks the row starts from; null: the checkpoint's own, or none) and overrides
-# (train_sac.yaml keys). A checkpoint or config_from that does not exist is an error naming the row.
+# (train_sac.yaml keys as dotted values, policy.name=rule_based rather than the group form policy=rule_based: a row
+# is merged onto the composed config). A checkpoint or config_from that does not exist is an error naming the row.
 # The segmenter is stated in each row: rows whose policy never reads the mask (oracle, gap follower, image
 # steering) use the free ground truth so they do not pay for Mask R-CNN frames nobody looks at.
 row_specs:

@@ -19,13 +19,16 @@
 #
 # The paper's ablations (Table 2) are overrides of this one file, never copied scripts:
 #   full model               (defaults)
-#   without SAC              policy.name=rule_based
+#   without SAC              policy=rule_based (config group configs/policy/; policy.name=rule_based works too)
 #   without Mask R-CNN       perception.segmenter=hsv (or maskrcnn: perception.segmenter=maskrcnn)
-#   without Pure Pursuit     controller.name=naive_waypoint
+#   without Pure Pursuit     controller=naive_waypoint
 #   SAC alone                network.controller_prior=false blend.mode=static blend.lambda_static=1.0
 #   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
   - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)
+  - policy: sac         # configs/policy/<name>.yaml: sac | rule_based | oracle | gap_follower | image_steering
+  - controller: pure_pursuit  # configs/controller/<name>.yaml: pure_pursuit | naive_waypoint
+  - collector: sync     # configs/collector/<name>.yaml: sync | async
   - _self_
 
 config_version: 5       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
@@ -92,43 +95,6 @@ reward:                 # tr_forest.transforms.TrailReward keyword arguments (pa
   d_max_m: 1.0          # maximum allowed deviation
   goal_absorbing_gamma: ${optim.gamma}   # null = paper-literal; see TrailReward: without it SAC learns to dawdle
 
-policy:
-  # sac | rule_based (the "without SAC" ablation: nothing is trained) | oracle (privileged planner: the upper bound)
-  # | gap_follower (LiDAR + goal direction only) | image_steering (camera classifier, Giusti et al. 2016); the last
-  # three drive alone (no controller, no blend)
-  name: sac
-  oracle: {}            # tr_forest.modules.OraclePlanner keyword arguments (map_spec and omega_limit_rps come from the env)
-  rule_based:           # tr_forest.modules.RuleBasedPolicy (lidar_angles_rad comes from the env)
-    cruise_speed_mps: 0.6
-    slow_speed_mps: 0.3
-    heading_gain: 1.5
-    offset_gain: 2.0
-    front_sector_rad: 0.35
-    side_sector_rad: 1.57
-    front_slow_m: 1.2
-    front_stop_m: 0.5
-    side_clearance_m: 0.35
-    avoid_turn_radps: 1.0
-    max_linear_speed_mps: 1.2
-    max_angular_speed_radps: 2.0
-  gap_follower:         # tr_forest.modules.GapFollower (lidar_angles_rad and the speed bounds come from the env)
-    fov_rad: 1.75       # rad, half-angle of the scan searched for gaps (+-100 deg)
-    clearance_m: 1.5    # m, rays beyond this are free; gaps are runs of free rays
-    bubble_radius_m: 0.45  # m, safety bubble around the nearest return
-    min_gap_width_m: 0.6   # m, narrowest gap (chord at clearance_m) the robot tries
-    obstacle_weight_m: 1.0 # m, alpha of the blend of gap centre and goal bearing (Sezer & Gokasan 2012)
-    heading_gain: 1.5   # 1/s, omega per rad of heading error
-    cruise_speed_mps: 0.6  # m/s, v with nothing ahead
-    front_sector_rad: 0.35 # rad, half-angle of the sector that sets the speed
-    slow_distance_m: 1.5   # m, start slowing for a return ahead nearer than this
-    stop_distance_m: 0.45  # m, v = 0 at this range ahead
-    turn_in_place_rad: 1.2 # rad, heading at which v reaches 0
-    blocked_turn_radps: 1.0  # rad/s, turn rate when no gap is found
-  image_steering:       # tr_forest.modules.ImageSteeringPolicy (the action bounds come from the env)
-    checkpoint: artifacts/image_steering/model.pt  # recipes/train_image_steering.py writes it (relative to the working directory)
-    speed_mps: 0.5      # m/s, constant forward speed (Giusti et al. fly at constant speed)
-    omega_gain_radps: 1.0  # rad/s, omega = gain * (p_left - p_right)
-
 network:                # tr_forest.modules.make_sac_actor / make_qvalue
   hidden: [256, 256, 256]   # paper: 3 fully connected layers of 256 ReLU (actor and both critics)
   scale_lb: 0.1         # lower bound of the actor's TanhNormal scale (keeps exploration alive)
@@ -136,46 +102,6 @@ network:                # tr_forest.modules.make_sac_actor / make_qvalue
   # (residual policy, zero-initialised last layer: at step 0 the deterministic action is Pure Pursuit's), and
   # the critics also read pp_action. false: the paper's actor, an MLP of the observation alone.
   controller_prior: true
-
-controller:
-  name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
-  pure_pursuit:         # tr_forest.modules.PurePursuit (the paper's eqs. 8-13; RPP options by name; obstacle avoidance on)
-    lookahead_m: 1.0    # L_d, the lookahead distance (paper)
-    desired_speed_mps: 0.8  # cruise speed on a straight trail
-    max_linear_speed_mps: 1.2  # v clip
-    max_angular_speed_radps: 2.0  # omega clip
-    use_velocity_scaled_lookahead: false  # RPP: L_d = clamp(|v| * lookahead_time_s, min, max)
-    lookahead_time_s: 1.25  # s, for the velocity-scaled lookahead
-    min_lookahead_m: 0.6  # floor of the scaled L_d
-    max_lookahead_m: 1.5  # cap of the scaled L_d
-    use_curvature_regulation: false  # RPP: slow down on tight curves
-    curvature_min_radius_m: 1.0  # below this turning radius the speed is regulated
-    regulated_min_speed_mps: 0.25  # speed floor of the regulation
-    use_proximity_regulation: false   # needs lidar_angles_rad from the env
-    proximity_slow_m: 1.0  # RPP proximity: start slowing at this LiDAR range ahead
-    proximity_stop_m: 0.3  # stop at this range
-    proximity_sector_rad: 0.35  # half-angle of the sector ahead that counts
-    use_obstacle_avoidance: true  # LiDAR: shift the path sideways around a return on it (rocks, log ends); false: the paper's
-    avoid_range_m: 3.0    # m of path (arc) checked for returns: the shift starts ~4 s before, time for Pure Pursuit to move over
-    avoid_clearance_m: 0.45  # m, a return nearer the path blocks it (0.28 m half width + 17 cm of tracking error)
-    avoid_max_shift_m: 0.7   # m, largest sideways shift tried (Map B trails are 1.4-2.2 m wide)
-    avoid_shift_step_m: 0.1  # m, shifts tried: +-step, +-2 step, ...
-    avoid_behind_m: 0.5   # m behind the robot's centre a return still counts: the shift holds until the chassis is past
-    avoid_best_effort: true  # no clear shift: the widest squeeze, not straight on into a log
-    avoid_speed_mps: 0.5  # v cap while the path is blocked: tracks the shifted path closely
-    use_arc_check: true   # the command's own arc swept with the robot's footprint against the LiDAR returns
-    invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
-    creep_speed_mps: 0.2  # v of the creep behaviours
-    goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s
-  naive_waypoint:       # tr_forest.modules.NaiveWaypointController
-    speed_mps: 0.8
-    heading_gain: 1.5
-    waypoint_reach_m: 0.3
-    max_linear_speed_mps: 1.2
-    max_angular_speed_radps: 2.0
-    invalid_behavior: creep_to_goal
-    creep_speed_mps: 0.2
-    goal_heading_gain: 1.0
 
 blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1 - lambda) * a_PP, eq. 13)
   mode: confidence      # static | confidence | curvature (confidence: lambda_min while the trail is seen clearly)
@@ -210,37 +136,6 @@ replay_buffer:          # tr_forest.modules.make_replay_buffer (batch_size: opti
 demonstrations:         # tr_forest.training.demonstrations: Pure Pursuit's transitions beside the online data (RLPD)
   frames: 0             # env steps of Pure Pursuit alone collected before training; 0: off
   fraction: 0.5         # share of every SAC batch drawn from them (RLPD's symmetric sampling)
-
-collector:
-  total_frames: 50000   # env steps of the whole run, a multiple of frames_per_batch (a resumed run continues up to this)
-  frames_per_batch: 1000  # env steps per collector batch (between update phases); fixed for the whole run
-  # Random warm-up frames bypass the policy chain: the collector's RandomPolicy writes `action` only, so
-  # `sac_action` is missing/zero and the buffer would teach SAC the wrong action. Keep 0: the blended policy
-  # (SAC's own exploration plus Pure Pursuit) collects from the first frame.
-  init_random_frames: 0
-  # sync: collect a batch, then update on it (one core busy at a time). async: a MultiAsyncCollector worker process
-  # collects the next batch while this process updates (both cores busy); the worker takes the learner's weights at
-  # each batch boundary, so every batch is collected with the weights of one update phase earlier. Bit-repeatable
-  # with num_workers 1; resume is exact in both modes (tr_forest.training.collection)
-  mode: sync
-  num_workers: 1        # env worker processes, one env each (sync: >1 is a MultiSyncCollector; async: its workers)
-  device: cpu           # device the collector writes batches to
-  # local: the collectors above, on this machine | ray: TorchRL's RayCollector over collector.ray.num_collectors
-  # Ray workers, each building its own env and perception chain (pip install -e '.[distributed]'; README,
-  # "Scaling out with Ray"); the learner stays here and extends its local replay buffer from their batches
-  backend: local
-  ray:                  # tr_forest.training.distributed.make_ray_collector (used with backend: ray only)
-    # null: start a private local cluster for this run (127.0.0.1 only, no dashboard), shut down at the end;
-    # a mapping: ray.init keyword arguments, e.g. {address: "ray://head:10001"} to join an existing cluster
-    ray_init_config: null
-    num_collectors: 2   # Ray workers (actors), one env each
-    remote_cpus: 1.0    # CPUs each worker reserves in Ray's scheduler (a reservation, not a core pinning)
-    remote_memory_gib: 2.0  # GiB of memory each worker reserves in Ray's scheduler
-    local_num_cpus: null  # logical CPUs of the local cluster; null: num_collectors * remote_cpus (rounded up)
-    # true: each batch is frames_per_batch split evenly over all workers (it must divide), workers wait for the
-    # learner: reproducible, and a resumed run continues exactly. false: each batch is one worker's
-    # frames_per_batch, the other workers keep collecting during the update (not bit-reproducible)
-    sync: false
 
 logger:
   backend: wandb        # wandb | csv | "" (none)

@@ -163,3 +163,18 @@ def test_docstring_tables_give_the_code_defaults(target):
     # the table was found and read: most parameters with a literal default are compared
     literal = [k for k, v in code.items() if isinstance(v, (bool, int, float, str, tuple)) or v is None]
     assert len(compared) >= 0.6 * len(literal), f"{target.__name__}: {len(compared)} of {len(literal)} compared"
+
+
+def test_policy_controller_and_collector_are_config_groups():
+    """``policy=rule_based`` composes the same config as ``policy.name=rule_based`` (each group option is the
+    base file with another name), and likewise for the controller and the collector."""
+    def composed(*overrides):
+        cfg = OmegaConf.to_container(compose_config("train_sac", list(overrides)), resolve=False)
+        cfg.pop("checkpoint")  # its run directory holds the time of composition
+        return cfg
+
+    for group, dotted in (("policy=rule_based", "policy.name=rule_based"), ("policy=oracle", "policy.name=oracle"),
+                          ("controller=naive_waypoint", "controller.name=naive_waypoint"),
+                          ("collector=async", "collector.mode=async")):
+        assert composed(group) == composed(dotted), group
+    assert composed()["policy"]["name"] == "sac" and composed()["collector"]["mode"] == "sync"

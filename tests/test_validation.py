@@ -6,7 +6,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from tr_forest import validation as V
 from tr_forest.envs import ForestTrailEnv
@@ -140,7 +139,9 @@ def test_nan_segmenter_confidence_becomes_zero():
 
 
 def train_cfg(*overrides):
-    cfg = OmegaConf.load(ROOT / "configs/train_sac.yaml")
+    from tr_forest.training.factories import compose_config
+
+    cfg = compose_config("train_sac")  # with its config groups (policy, controller, collector)
     cfg.merge_with_dotlist(list(overrides))
     return cfg
 
