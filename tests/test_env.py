@@ -215,11 +215,11 @@ def test_resets_keep_memory_flat():
     for _ in range(10):
         env.reset()
     rss0 = proc.memory_info().rss
-    for _ in range(200):  # alternating seeds: 200 world rebuilds, the worst case
+    for _ in range(50):  # alternating seeds: 50 world rebuilds, each in a new client (1000: tests/test_leaks.py, slow)
         env.reset()
     growth_mb = (proc.memory_info().rss - rss0) / 2**20
     env.close()
-    assert growth_mb < 40.0, growth_mb
+    assert growth_mb < 20.0, growth_mb
 
 
 def test_gymnasium_make_gives_a_working_env():

@@ -254,6 +254,7 @@ def test_faster_update_variants_compute_the_same_update(variant):
     assert _max_param_diff(actor, ref_actor) < 1e-4
 
 
+@pytest.mark.slow  # compile.autocast is off by default; 60 s of CPU updates
 def test_bfloat16_autocast_update_learns_like_float32():
     """bfloat16 matmuls round more (8 mantissa bits), so the numbers differ, but the critic still fits the
     fixed batch: after 200 updates its loss is below a tenth of the first, as in float32."""
