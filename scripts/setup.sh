@@ -6,7 +6,7 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-if ! .venv/bin/python -c "import tr_forest, torchrl, pytest, stable_baselines3, moviepy, psutil, onnxruntime, onnxscript" >/dev/null 2>&1; then
+if ! .venv/bin/python -c "import tr_forest, torchrl, pytest, xdist, stable_baselines3, moviepy, psutil, onnxruntime, onnxscript" >/dev/null 2>&1; then
   .venv/bin/pip install --upgrade pip >/dev/null
   .venv/bin/pip install -e '.[dev]'
 fi
