@@ -13,6 +13,7 @@ from tr_forest.io import load_torch, save_torch, save_yaml
 from tr_forest.modules.sac import load_replay_buffer_state, make_replay_buffer, replay_buffer_state
 from tr_forest.training import checkpointing as C
 from tr_forest.training.collection import finished_episodes
+from tr_forest.training.config_versions import CONFIG_VERSION
 from tr_forest.training.factories import compose_config, validate_run_config
 
 torch.set_num_threads(1)
@@ -157,6 +158,20 @@ def test_resume_config_reads_the_runs_config_yaml_and_never_writes_it(tmp_path):
     assert (run / "config.yaml").read_text() == before
     with pytest.raises(FileNotFoundError, match=r"has no config.yaml: a resumed run continues with the config"):
         C.resume_config(compose_config("train_sac", [f"checkpoint.dir={tmp_path}"]), [], compose_config("train_sac", []))
+
+
+def test_a_run_from_before_config_version_resumes_as_it_ran(tmp_path):
+    """Its config.yaml is migrated first: a key the run did not have takes the value the run drove with (the arc
+    check off), not today's default, and the resumed config is at today's version."""
+    run = tmp_path / "run"
+    saved = OmegaConf.create(OmegaConf.to_container(compose_config("train_sac", [f"checkpoint.dir={run}"])))
+    del saved["config_version"]
+    del saved.controller.pure_pursuit["use_arc_check"]
+    save_yaml(saved, run / "config.yaml")
+    overrides = ["checkpoint.resume=true", f"checkpoint.dir={run}"]
+    cfg, notes = C.resume_config(compose_config("train_sac", overrides), overrides, compose_config("train_sac", []))
+    assert cfg.controller.pure_pursuit.use_arc_check is False and cfg.config_version == CONFIG_VERSION
+    assert not any("use_arc_check" in note for note in notes)
 
 
 # ------------------------------------------------------------------------------------------------ frame counts

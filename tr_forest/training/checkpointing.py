@@ -29,6 +29,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from tr_forest.io import prepare_run_dir, save_text, save_yaml
+from tr_forest.training.config_versions import migrate
 
 # What a resumed run may change on its command line: how long it runs, what it logs, how often it checkpoints,
 # and CPU threads. Everything else (env, perception, reward, policy, network, optim, replay_buffer, collector
@@ -121,7 +122,8 @@ def resume_config(cfg: DictConfig, overrides: Iterable[str], defaults: DictConfi
     if not config_file.is_file():
         raise FileNotFoundError(f"checkpoint.dir={str(cfg.checkpoint.dir)!r} has no config.yaml: a resumed run "
                                 "continues with the config its run saved there")
-    saved = OmegaConf.to_container(OmegaConf.load(config_file), resolve=True)
+    # a run from before a key changed continues as it ran, not with today's defaults (config_versions)
+    saved = OmegaConf.to_container(migrate(OmegaConf.load(config_file)), resolve=True)
     requested = OmegaConf.to_container(cfg, resolve=True)
     defaults = OmegaConf.to_container(defaults, resolve=True)
     req_flat, def_flat = _flatten(requested), _flatten(defaults)
