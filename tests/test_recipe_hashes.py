@@ -29,24 +29,12 @@ TIMING_KEYS = ("wall_s", "cpu_s")
 
 
 def _row_config(row: str) -> dict:
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+    """The row as ``recipes/evaluate.py`` builds it (``tr_forest.evaluation.rows``), with short episodes."""
+    from tr_forest.evaluation.rows import episode_row_configs, row_config
+    from tr_forest.training.factories import compose_config
 
-    from tr_forest.training.trained_policy import with_training_config
-
-    with initialize_config_dir(str(ROOT / "configs"), version_base=None):
-        cfg = compose("evaluate", overrides=[f"env.max_episode_s={EPISODE_S}"])
-    spec = cfg.row_specs[row]
-    checkpoint = None if spec.checkpoint is None else ROOT / spec.checkpoint
-    if checkpoint is not None:
-        cfg = with_training_config(cfg, checkpoint.parent / "config.yaml", list(spec.overrides),
-                                   blocks=tuple(cfg.evaluate.trained_blocks))
-    else:
-        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(spec.overrides)))
-    plain = OmegaConf.to_container(cfg, resolve=True)
-    for block in ("evaluate", "row_specs"):
-        plain.pop(block)
-    return {"config": plain, "checkpoint": None if checkpoint is None else str(checkpoint)}
+    cfg = compose_config("evaluate", [f"env.max_episode_s={EPISODE_S}"])
+    return episode_row_configs({row: row_config(cfg, row, [], base_dir=ROOT)})[row]
 
 
 def _digest(tensors) -> str:

@@ -228,11 +228,10 @@ class Scene:
             # Overlap covers the wedge a bend opens at the outer edge: (w / 2) * kappa_max * chord, shared by two pieces.
             length = float(np.linalg.norm(b - a)) + 0.06 + 0.06 * width
             length = _q(length, 0.02)
-            # Overlapping pieces must never be coplanar: TinyRenderer draws a depth tie in body-id order, and
-            # pooled body ids depend on the worlds built before, so the same world would render differently
-            # alone and after another (seen as a few pixels of trail texture at 3-4 m, enough to change a Mask
-            # R-CNN drive). Consecutive pieces alternate between two heights, and each trail has its own pair
-            # (route and branch overlap at a junction), TRAIL_LAYER_M apart.
+            # Overlapping pieces must never be coplanar: TinyRenderer draws a depth tie in body-id order, so the
+            # pixels would hang on the order bodies were created in (a few pixels of trail texture at 3-4 m are
+            # enough to change a Mask R-CNN drive). Consecutive pieces alternate between two heights, and each
+            # trail has its own pair (route and branch overlap at a junction), TRAIL_LAYER_M apart.
             z = world.terrain.height(centre) + lift + TRAIL_LAYER_M * (2 * layer + (i // stride) % 2)
             roll, pitch = self._terrain_tilt(world, centre, yaw)
             orn = p.getQuaternionFromEuler([roll, pitch, yaw])

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from tr_forest.envs.maps import MapSpec
 
 TRAIL_STEP_M = 0.1  # spacing of the trail polylines; nearest-point queries are exact to ~5 mm
-TRAIL_WIDTH_STEP_M = 0.05  # widths are quantised so the rendered surface pieces (pooled by size) match exactly
+TRAIL_WIDTH_STEP_M = 0.05  # widths are quantised so the rendered surface pieces (one shape per size) match exactly
 MIN_TRAIL_OBSTACLE_SPACING_M = 3.5  # along the route, between obstacles that reach into the trail (map B)
 TERRAIN_VARIANTS = 16  # map B draws its heightfield from this many variants: pybullet cannot free a mesh, so the
 # simulator keeps one ground mesh per variant; the trail, obstacles and lighting still vary with every seed.

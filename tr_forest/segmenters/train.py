@@ -158,13 +158,13 @@ class _Batching:
         self.min_area_px, self.device = min_area_px, device
         self.steps_per_epoch = math.ceil(len(ds) / batch_size)
 
-    def epoch(self, epoch: int):
-        """``(images, targets)`` of every batch of ``epoch``, in order."""
+    def epoch(self, epoch: int, limit: int | None = None):
+        """``(images, targets)`` of the batches of ``epoch`` in order, the first ``limit`` of them (None: all)."""
         n = len(self.ds)
         g = _epoch_generator(self.seed, epoch)
         order = torch.randperm(n, generator=g).tolist()
         flips = (torch.rand(n, generator=g) < 0.5) & self.hflip
-        for b in range(self.steps_per_epoch):
+        for b in range(self.steps_per_epoch if limit is None else min(limit, self.steps_per_epoch)):
             sl = slice(b * self.batch_size, (b + 1) * self.batch_size)
             yield _make_batch(self.ds, order[sl], flips[sl], self.device, self.min_area_px)
 
@@ -219,9 +219,7 @@ class _Run:
         t0, done = time.perf_counter(), 0
         bar = tqdm(total=batching.steps_per_epoch, desc=f"epoch {epoch + 1}/{epochs}", disable=not progress,
                    leave=False)
-        for images, targets in batching.epoch(epoch):
-            if max_steps is not None and self.step >= max_steps:
-                break
+        for images, targets in batching.epoch(epoch, None if max_steps is None else max_steps - self.step):
             values = self._update(images, targets, epoch, grad_clip_norm)
             done += 1
             for k, v in values.items():

@@ -22,7 +22,6 @@ branch, stitching, the dead-end probe), and a reader follows one fork through th
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import ClassVar
@@ -122,16 +121,12 @@ class ForkDeciderParams:
             self._set(name, check(name, getattr(self, name), **kwargs))
         if not isinstance(self.trail_map, bool):
             raise ValueError(f"trail_map must be a bool, got {self.trail_map!r}")  # noqa: TRY004
-        # not range-checked, only brought to their type
-        for name, kind in (("dead_end_goal_margin_m", float), ("dead_end_border_px", float), ("stitch_m", float),
-                           ("max_turn_back_steps", int)):
-            self._set(name, kind(getattr(self, name)))
+        V.canonical_fields(self)  # every field to its declared type, those not range-checked above included
 
     def _set(self, name: str, value) -> None:
         object.__setattr__(self, name, value)  # frozen: only __post_init__ normalises a field
 
 
-_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ForkDeciderParams))
 _POSITIVE = {"low": 0, "low_open": True}
 # (field, check, its range), in the order the errors are reported
 _CHECKS_BEFORE_WINDOW = (
@@ -247,14 +242,7 @@ class ForkDecider:
     """
 
     def __init__(self, camera: CameraModel | None = None, params: ForkDeciderParams | None = None, **overrides):
-        if params is None:
-            params = ForkDeciderParams()
-        elif not isinstance(params, ForkDeciderParams):
-            raise ValueError(f"params must be a ForkDeciderParams, got {params!r}")
-        unknown = [name for name in overrides if name not in _PARAM_NAMES]
-        if unknown:
-            raise ValueError(f"{unknown[0]} is not a ForkDecider parameter; allowed: {', '.join(_PARAM_NAMES)}")
-        self.params = dataclasses.replace(params, **overrides) if overrides else params
+        self.params = V.with_overrides(ForkDeciderParams, params, overrides, "ForkDecider")
         self.camera = camera
         self.trail_map = TrailMap(camera) if self.params.trail_map and camera is not None else None
         self.state = _State()
