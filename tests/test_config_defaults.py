@@ -50,7 +50,7 @@ BLOCKS = {
 }
 # (block, key): why the recipes set another value than the class default
 RECIPE_OVERRIDES = {
-    ("env", "lidar_beams_deg"): "three beams: the 2-D plane at 0.22 m misses the rocks under it (Map B)",
+    ("env", "lidar_beams_deg"): "four beams: the 2-D plane at 0.22 m misses the rocks under it (Map B)",
     ("env", "lidar_ground_clearance_m"): "the lower beams see the ground: returns under 10 cm are ground",
     ("perception.centerline", "max_range_m"): "beyond ~3.5 m the flat-ground view of B's slopes bends the fit",
     ("perception.centerline", "half_width_range_m"): "the map family's known trail width",
@@ -65,6 +65,8 @@ RECIPE_OVERRIDES = {
     ("controller.pure_pursuit", "avoid_best_effort"): "the widest squeeze, not straight on into a log",
     ("controller.pure_pursuit", "avoid_speed_mps"): "slow while the path is blocked",
     ("controller.pure_pursuit", "use_arc_check"): "the robot's own arc swept against the LiDAR",
+    ("controller.pure_pursuit", "arc_best_effort"): "beside a rock, hold the gap rather than turn the rear into it",
+    ("controller.pure_pursuit", "arc_margin_m"): "the scan sees a rock narrower than it is at wheel height",
     ("blend", "mode"): "the confidence blend (class: the paper's static blend)",
 }
 

@@ -25,7 +25,7 @@ def test_an_unversioned_config_is_migrated_to_how_its_run_drove():
     assert OmegaConf.to_container(cfg.perception) == {"carry_over": {"max_age_steps": 5, "smoothing_gain": 0.4}}
     assert OmegaConf.to_container(cfg.controller.pure_pursuit) == {
         "lookahead_m": 1.2, "use_obstacle_avoidance": False, "avoid_behind_m": 0.3, "avoid_best_effort": False,
-        "avoid_speed_mps": None, "use_arc_check": False}
+        "avoid_speed_mps": None, "use_arc_check": False, "arc_best_effort": False, "arc_margin_m": 0.05}
 
 
 def test_each_migration_changes_only_what_its_version_lacks():

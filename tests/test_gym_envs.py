@@ -152,7 +152,7 @@ def test_perception_cfg_picks_the_segmenter_and_the_fork_keys_reach_info():
     env.close()
     env = gymnasium.make(PERCEPTION_GYM_IDS["C"], **SHORT)  # default: the recipes' chain, ground truth, fork rule
     base = env.unwrapped.base_env
-    assert np.allclose(np.rad2deg(base.sim.lidar_sensor.beams_rad), [0, -4, -8])  # the recipes' env block
+    assert np.allclose(np.rad2deg(base.sim.lidar_sensor.beams_rad), [0, -4, -8, -15])  # the recipes' env block
     _, info = env.reset(seed=1)
     assert set(FORK_KEYS) <= set(info) and "trail_visible" in info
     env.close()

@@ -12,7 +12,7 @@ def test_make_recipe_env_is_the_recipes_stack():
     transforms = list(env.transform)
     carry = next(t for t in transforms if isinstance(t, CenterlineCarryOver))
     assert carry.smoothing_gain == 0.1 and any(isinstance(t, ForkChoice) for t in transforms)
-    assert np.allclose(np.rad2deg(env.base_env.sim.lidar_sensor.beams_rad), [0, -4, -8])
+    assert np.allclose(np.rad2deg(env.base_env.sim.lidar_sensor.beams_rad), [0, -4, -8, -15])
     assert env.base_env.world is None or env.base_env.map_spec.name.startswith("C")
     td = env.reset()
     assert td["observation"].shape == (33,) and td["fork_choice"].shape == (1,)

@@ -62,9 +62,12 @@ def lookahead_point(centerline: torch.Tensor, lookahead_m: torch.Tensor) -> torc
       direction until the circle. A forward camera sees a short trail in tight curves and occlusions;
       extrapolating keeps the distance at L_d (so eq. 8's kappa stays consistent) rather than steering at a
       point that gets ever closer. A degenerate last segment (zero length, or K = 1) gives the last vertex.
-    * Trail starting beyond L_d (first vertex already outside: the robot is more than L_d off the trail, or
-      a centerline that starts ahead of the robot): g is the first vertex itself, the nearest trail point;
-      the caller uses its real distance.
+    * Trail starting beyond L_d (the vertex nearest the robot already outside: the robot is more than L_d off
+      the trail, or a centerline that starts ahead of the robot): g is that vertex itself, the nearest trail
+      point; the caller uses its real distance.
+    * Searched from the vertex nearest the robot, not the first: a line carried over by odometry or extended to
+      the robot may begin behind it (Map B world 500038, ground truth: the first vertex 1.1 m behind was steered
+      at until the robot left the trail), and the part behind is not where the robot is going.
 
     Parameters:
 
@@ -78,12 +81,16 @@ def lookahead_point(centerline: torch.Tensor, lookahead_m: torch.Tensor) -> torc
     """
     num_points = centerline.shape[-2]
     dist = centerline.norm(dim=-1)
-    outside = dist >= lookahead_m
+    # the search starts at the vertex nearest the robot (its foot on the path): a carried-over or extrapolated line
+    # may begin behind the robot, and its first vertex, more than L_d back, would be steered at
+    nearest = dist.argmin(dim=-1, keepdim=True)
+    ahead = torch.arange(num_points, device=centerline.device) >= nearest
+    outside = (dist >= lookahead_m) & ahead
     any_outside = outside.any(dim=-1, keepdim=True)
     # argmax returns the first maximum, i.e. the first vertex outside the circle.
     first_out = outside.to(torch.uint8).argmax(dim=-1, keepdim=True)
     end = torch.where(any_outside, first_out, torch.full_like(first_out, num_points - 1))
-    start = (end - 1).clamp_min(0)
+    start = torch.maximum(end - 1, nearest)
     a = gather_point(centerline, start)
     b = gather_point(centerline, end)
     direction = b - a
@@ -98,8 +105,8 @@ def lookahead_point(centerline: torch.Tensor, lookahead_m: torch.Tensor) -> torc
     on_circle = origin + t * direction
     degenerate = dd < _EPS
     goal = torch.where(degenerate, b, on_circle)
-    starts_outside = any_outside & (first_out == 0)
-    return torch.where(starts_outside, centerline[..., 0, :], goal)
+    starts_outside = any_outside & (first_out == nearest)
+    return torch.where(starts_outside, gather_point(centerline, nearest), goal)
 
 
 def fallback_command(
@@ -202,6 +209,7 @@ class PurePursuitParams:
     | ``arc_margin_m`` | 0.05 | m | added to the footprint on every side (LiDAR noise, the time to the next command). |
     | ``arc_evade_speed_mps`` | 0.3 | m/s | speed while the commanded arc is blocked: a tight evasive arc the robot can follow, a soft touch when none is clear. |
     | ``arc_max_curvature`` / ``arc_curvature_samples`` | 2.5 / 11 | 1/m / - | curvatures tried when the commanded arc is blocked: evenly spaced in +-max (2.5 1/m at 0.3 m/s is 0.75 rad/s). |
+    | ``arc_best_effort`` | False | - | when no arc is clear, drive (at ``arc_evade_speed_mps``) the one whose swept footprint stays farthest from the returns instead of the commanded one: beside a rock, the commanded slow turn back to the trail swings the rear corner into it (Map B, ground truth: the robot scraped along rocks for 1-2 s before the contact), where the straight arc holds the gap. |
     | ``invalid_behavior`` | "creep_to_goal" | - | when ``centerline_valid`` is False: one of "stop", "creep", "creep_to_goal", "rotate_to_goal" (see ``fallback_command``). Default: occlusions (logs, branches) are short, so keep moving slowly toward the odometry goal; stopping would stall episodes. |
     | ``creep_speed_mps`` | 0.2 | m/s | v of the creep behaviours. |
     | ``goal_heading_gain`` | 1.0 | 1/s | omega = gain * goal bearing (rad) in the "*_to_goal" behaviours, clipped. |
@@ -238,6 +246,7 @@ class PurePursuitParams:
     arc_evade_speed_mps: float = 0.3
     arc_max_curvature: float = 2.5
     arc_curvature_samples: int = 11
+    arc_best_effort: bool = False
     invalid_behavior: str = "creep_to_goal"
     creep_speed_mps: float = 0.2
     goal_heading_gain: float = 1.0
@@ -274,6 +283,7 @@ class PurePursuitParams:
 
     def _check_arc_check(self) -> None:
         V.check_bool("use_arc_check", self.use_arc_check)
+        V.check_bool("arc_best_effort", self.arc_best_effort)
         V.check_float("arc_margin_m", self.arc_margin_m, 0.0, 0.5)
         if self.arc_evade_speed_mps > self.max_linear_speed_mps:
             raise V.ConfigError(f"arc_evade_speed_mps must be in (0, max_linear_speed_mps="
@@ -421,7 +431,7 @@ class PurePursuit(TensorDictModuleBase):
         v, omega, _ = safe_command(
             v, omega, self._return_points(ranges, reach), ranges <= reach, half_length_m=FOOTPRINT_HALF_LENGTH_M + p.arc_margin_m,
             half_width_m=FOOTPRINT_HALF_WIDTH_M + p.arc_margin_m, check_m=p.arc_check_m,
-            curvatures=self.arc_curvatures, evade_speed_mps=p.arc_evade_speed_mps)
+            curvatures=self.arc_curvatures, evade_speed_mps=p.arc_evade_speed_mps, best_effort=p.arc_best_effort)
         return v, omega.clamp(-p.max_angular_speed_radps, p.max_angular_speed_radps)
 
     def avoidance_shift(self, points: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:

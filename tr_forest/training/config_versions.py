@@ -13,6 +13,7 @@ lacks, so a config whose version is unknown (0) but that already has some newer 
 | 3 | ``perception.carry_over`` a block of keyword arguments (was true/false plus ``carry_over_kwargs``) | the block, or null for false; without ``smoothing_gain``, the class default then, 0.4 |
 | 4 | Pure Pursuit's LiDAR obstacle avoidance (``use_obstacle_avoidance``, ``avoid_behind_m``, ``avoid_best_effort``, ``avoid_speed_mps``) | avoidance off, and the class defaults of then: 0.3, false, null |
 | 5 | Pure Pursuit's arc check (``use_arc_check``) | off |
+| 6 | the arc check's best effort (``arc_best_effort``) and its margin in the YAML (``arc_margin_m``) | off: with no arc clear, the commanded one; the class default of then, 0.05 m |
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest.validation import ConfigError
 
-CONFIG_VERSION = 5
+CONFIG_VERSION = 6
 
 
 def _v0_controller_prior(cfg: DictConfig) -> None:
@@ -68,9 +69,19 @@ def _v4_arc_check(cfg: DictConfig) -> None:
         pure_pursuit.use_arc_check = False
 
 
+def _v5_arc_best_effort(cfg: DictConfig) -> None:
+    pure_pursuit = _pure_pursuit(cfg)
+    if pure_pursuit is None:
+        return
+    for key, ran_with in (("arc_best_effort", False), ("arc_margin_m", 0.05)):
+        if key not in pure_pursuit:
+            pure_pursuit[key] = ran_with
+
+
 # MIGRATIONS[n] turns a version-n config into a version n + 1 one
 MIGRATIONS: tuple[Callable[[DictConfig], None], ...] = (
     _v0_controller_prior, _v1_drop_blend_clip, _v2_carry_over_block, _v3_obstacle_avoidance, _v4_arc_check,
+    _v5_arc_best_effort,
 )
 assert len(MIGRATIONS) == CONFIG_VERSION
 
