@@ -9,6 +9,7 @@ from tr_forest.modules.arc_check import (
     FOOTPRINT_HALF_LENGTH_M,
     FOOTPRINT_HALF_WIDTH_M,
     arc_poses,
+    footprint_clearance,
     footprint_hits,
     safe_command,
 )
@@ -19,11 +20,11 @@ HALF_L, HALF_W = FOOTPRINT_HALF_LENGTH_M + 0.05, FOOTPRINT_HALF_WIDTH_M + 0.05
 CURVATURES = torch.linspace(-2.5, 2.5, 11)
 
 
-def check(v, omega, points):
+def check(v, omega, points, best_effort=False):
     pts = torch.tensor(points, dtype=torch.float32).reshape(-1, 2)
     return safe_command(torch.tensor([v]), torch.tensor([omega]), pts, torch.ones(len(pts), dtype=torch.bool),
                         half_length_m=HALF_L, half_width_m=HALF_W, check_m=0.6, curvatures=CURVATURES,
-                        evade_speed_mps=0.3)
+                        evade_speed_mps=0.3, best_effort=best_effort)
 
 
 def test_the_footprint_is_the_robot_of_the_simulator():
@@ -119,3 +120,42 @@ def test_pure_pursuit_with_the_arc_check_turns_away_from_a_return_its_path_misse
 def test_bad_arc_check_parameters_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         PurePursuit(**kwargs)
+
+
+def test_footprint_clearance_is_the_distance_outside_and_minus_the_depth_inside():
+    poses = torch.tensor([[[0.0, 0.0, 0.0]], [[0.0, 0.0, math.pi / 2]]])  # [C=2, T=1, 3]
+    yes = torch.tensor([True])
+    ahead = footprint_clearance(torch.tensor([[0.5, 0.0]]), yes, poses, 0.27, 0.28)
+    assert ahead.tolist() == pytest.approx([0.23, 0.22], abs=1e-6)  # 0.5 - 0.27; turned: 0.5 - 0.28
+    corner = footprint_clearance(torch.tensor([[0.3, 0.32]]), yes, poses[:1], 0.27, 0.28)
+    assert corner.item() == pytest.approx(math.hypot(0.03, 0.04), abs=1e-6)
+    inside = footprint_clearance(torch.tensor([[0.1, 0.0]]), yes, poses[:1], 0.27, 0.28)
+    assert inside.item() == pytest.approx(-0.17, abs=1e-6)  # 17 cm to the front edge
+    assert footprint_clearance(torch.tensor([[0.1, 0.0]]), torch.tensor([False]), poses, 0.27, 0.28).isinf().all()
+    # > 0 exactly where footprint_hits finds nothing inside
+    pts = torch.tensor([[0.3, 0.0], [0.0, 0.3], [0.36, 0.0]])
+    for k in range(3):
+        assert (footprint_clearance(pts[k:k + 1], yes, poses, HALF_L, HALF_W) > 0).tolist() == \
+            (~footprint_hits(pts[k:k + 1], yes, poses, HALF_L, HALF_W)).tolist()
+
+
+def test_with_no_arc_clear_best_effort_holds_the_gap_beside_a_rock_rather_than_turn_the_rear_into_it():
+    """A rock's surface 2 cm off the right side of the robot, beside its rear axle (Map B world 500012): every arc
+    sweeps the margin-grown footprint over it. The commanded slow left turn back to the trail swings the rear
+    corner right, into the rock; the best effort drives the arc that stays farthest from it."""
+    rock = [[-0.1, -(HALF_W - 0.03)], [-0.2, -(HALF_W - 0.03)], [0.0, -(HALF_W - 0.03)]]
+    v_cmd, omega_cmd = 0.3, 0.15  # kappa 0.5, to the left
+    v, omega, blocked = check(v_cmd, omega_cmd, rock)
+    assert blocked.item() and omega.item() == pytest.approx(omega_cmd)  # none clear: the commanded arc
+    v, omega, blocked = check(v_cmd, omega_cmd, rock, best_effort=True)
+    assert blocked.item() and v.item() == pytest.approx(0.3)
+    pts, yes = torch.tensor(rock), torch.ones(3, dtype=torch.bool)
+    taken = footprint_clearance(pts, yes, arc_poses(omega / v, 0.6, 16), HALF_L, HALF_W).item()
+    commanded = footprint_clearance(pts, yes, arc_poses(torch.tensor([0.5]), 0.6, 16), HALF_L, HALF_W).item()
+    assert taken > commanded + 0.01  # the rear corner of the left turn digs in deeper
+    assert omega.item() / v.item() <= 0.0  # straight on or away to the right: the rear swings left, off the rock
+
+
+def test_best_effort_changes_nothing_when_an_arc_is_clear():
+    for points in ([[0.6, 0.15]], [[2.0, 0.0], [0.0, 0.5]]):
+        assert [t.item() for t in check(0.8, 0.0, points)] == [t.item() for t in check(0.8, 0.0, points, True)]

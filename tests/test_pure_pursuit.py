@@ -70,6 +70,23 @@ def test_trail_starting_beyond_lookahead_targets_first_point_at_its_distance():
     assert out["pp_curvature"].item() == pytest.approx(2 * 1.0 / 10.0, abs=1e-6)
 
 
+def test_a_line_beginning_behind_the_robot_is_pursued_ahead_of_it():
+    """A carried-over line from 1.1 m behind the robot, passing 0.1 m to its right, on to 2 m ahead (Map B world
+    500038): the goal point is on it 1 m ahead, not its first vertex 1.1 m back."""
+    x = torch.linspace(-1.1, 2.0, 32)
+    line = torch.stack([x, torch.full_like(x, -0.1)], dim=-1)
+    goal = lookahead_point(line, torch.tensor([1.0]))
+    torch.testing.assert_close(goal, torch.tensor([math.sqrt(1.0 - 0.01), -0.1]), atol=1e-5, rtol=0)
+    # the first vertex (1.1 m back, beyond L_d) would give kappa = 2 * (-0.1) / 1.22 = -0.16: a turn towards it
+    assert run(PurePursuit(lookahead_m=1.0), line)["pp_curvature"].item() == pytest.approx(-0.2, abs=1e-4)
+
+
+def test_the_nearest_vertex_beyond_lookahead_is_the_goal_when_the_robot_is_far_off_the_line():
+    # every vertex is more than L_d away; the one nearest the robot (the second) is the goal, at its distance
+    line = torch.tensor([[-2.0, 1.5], [0.5, 1.5], [3.0, 1.5]])
+    torch.testing.assert_close(lookahead_point(line, torch.tensor([1.0])), torch.tensor([0.5, 1.5]))
+
+
 @pytest.mark.parametrize(
     ("speed_mps", "expected_m"), [(0.0, 0.6), (0.4, 0.6), (0.8, 1.0), (-0.8, 1.0), (1.0, 1.25), (5.0, 1.5)]
 )
