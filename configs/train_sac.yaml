@@ -44,7 +44,7 @@ env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
   camera_period: 1      # render every n-th control tick (2 = 5 Hz camera, the paper's policy rate)
   v_limits_mps: [-0.3, 1.2]  # linear speed command bounds (action_spec), m/s
   omega_limit_rps: 2.0  # angular speed command bound, rad/s
-  lidar_beams_deg: [0, -4, -8, -15]  # LiDAR beam elevations, deg (negative down): the 2D plane at 0.22 m misses rocks under it, and sees a rock 7 cm narrower than at wheel height (-15 deg reaches 0.1 m at 0.45 m); [0] is the 2D scanner
+  lidar_beams_deg: [0, -4, -8, -15]  # LiDAR beam elevations, deg (negative down): the 2D plane at 0.22 m misses rocks under it; -15 deg reads a rock beside the robot at its widest (tests/test_lidar_beams.py); [0] is the 2D scanner
   lidar_ground_clearance_m: 0.10  # returns under this height over the ground are ground (roots: <= 8 cm; smallest rock: 13 cm); null keeps all
   action_out_of_range: raise  # raise | clip: what the env does with an action outside action_spec
   start_noise: true     # start pose jitter: ±0.1 m lateral, ±0.15 rad heading

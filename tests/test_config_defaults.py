@@ -66,7 +66,7 @@ RECIPE_OVERRIDES = {
     ("controller.pure_pursuit", "avoid_speed_mps"): "slow while the path is blocked",
     ("controller.pure_pursuit", "use_arc_check"): "the robot's own arc swept against the LiDAR",
     ("controller.pure_pursuit", "arc_best_effort"): "beside a rock, hold the gap rather than turn the rear into it",
-    ("controller.pure_pursuit", "arc_margin_m"): "the scan sees a rock narrower than it is at wheel height",
+    ("controller.pure_pursuit", "arc_margin_m"): "at 0.05 m the robot scraped along rocks it saw",
     ("blend", "mode"): "the confidence blend (class: the paper's static blend)",
 }
 

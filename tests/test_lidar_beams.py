@@ -10,7 +10,8 @@ from tr_forest.envs.robot import Lidar
 SLOPE_DEG = 8.0  # Map B's largest ground gradient (MapSpec.terrain_max_slope_deg)
 # the recipes' LiDAR: returns under 0.10 m are ground (a root on a hollow stands up to ~8 cm; the robot climbs an
 # 11 cm step), Map B's smallest rock stands 0.13 m
-MULTI = dict(beams_deg=(0.0, -4.0, -8.0), ground_clearance_m=0.10)
+MULTI = dict(beams_deg=(0.0, -4.0, -8.0, -15.0), ground_clearance_m=0.10)
+THREE = dict(beams_deg=(0.0, -4.0, -8.0), ground_clearance_m=0.10)  # the recipes' LiDAR before the -15 deg beam
 PLANE = dict(beams_deg=(0.0,), ground_clearance_m=None)
 
 
@@ -105,3 +106,19 @@ def test_root_lying_across_the_trail_is_ground(client):
     p.createMultiBody(0, col, -1, [1.2, 0.0, 0.069], p.getQuaternionFromEuler([np.pi / 2, 0, 0]), physicsClientId=client)
     multi, _, lidar = scan(client, height, **MULTI)
     assert np.all(multi == 12.0) and np.all(lidar.last_hit_ids == -1)
+
+
+def test_the_lowest_beam_reads_a_rock_beside_the_robot_at_its_widest(client):
+    """A rock as Map B lays it (radius 0.2 m, centre 0.06 m over the ground: 0.6 of its 0.1 m visual half
+    height) beside the robot, its widest face 0.40 m from the LiDAR: the arc check tests the footprint against
+    that face. The 2D plane reads its section at 0.22 m, 8 cm too far; three beams 2-3 cm; with -15 deg, which
+    reaches 0.11 m over the ground at 0.4 m, within 1 cm."""
+    height = ground_plane(client)
+    sphere(client, [0.0, 0.6, 0.06], 0.2)
+    readings = {}
+    for name, kw in (("plane", PLANE), ("three", THREE), ("four", MULTI)):
+        ranges, _, lidar = scan(client, height, **kw)
+        readings[name] = float(ranges[int(np.argmin(np.abs(lidar.angles_rad - np.pi / 2)))])
+    assert readings["plane"] - 0.40 == pytest.approx(0.079, abs=0.005)
+    assert readings["three"] - 0.40 == pytest.approx(0.024, abs=0.005)
+    assert abs(readings["four"] - 0.40) < 0.01

@@ -27,7 +27,7 @@ pure_pursuit:         # tr_forest.modules.PurePursuit (the paper's eqs. 8-13; RP
   avoid_speed_mps: 0.5  # v cap while the path is blocked: tracks the shifted path closely
   use_arc_check: true   # the command's own arc swept with the robot's footprint against the LiDAR returns
   arc_best_effort: true  # no arc clear: the one whose footprint stays farthest from the returns, not the commanded one
-  arc_margin_m: 0.10    # m added to the footprint on every side: the LiDAR sees a rock 5-7 cm narrower than it is at wheel height
+  arc_margin_m: 0.10    # m added to the footprint on every side: at 0.05 the robot scraped along rocks it saw (Map B replays)
   invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
   creep_speed_mps: 0.2  # v of the creep behaviours
   goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s
