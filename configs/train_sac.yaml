@@ -119,7 +119,7 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   utd_ratio: 1.0        # gradient updates per collected frame
   actor_delay_frames: 5000  # critic warm-up: until this many frames, only the critics learn (actor, alpha frozen)
   tau: 0.005            # Polyak rate of the target critics
-  alpha_init: 1.0       # entropy temperature, tuned automatically (paper)
+  alpha_init: 1.0       # initial entropy temperature (ours; the paper tunes it automatically and gives no start)
   target_entropy: auto  # -action_dim
   loss_function: l2     # paper's squared soft Bellman residual
   # Speed of one update on 1 CPU thread (benchmarks/sac_speed.py, table in benchmarks/README.md); both change

@@ -2,7 +2,7 @@
 # "without Pure Pursuit" ablation). Each option is this file with another `name`.
 name: pure_pursuit    # pure_pursuit | naive_waypoint (the "without Pure Pursuit" ablation)
 pure_pursuit:         # tr_forest.modules.PurePursuit (the paper's eqs. 8-13; RPP options by name; obstacle avoidance on)
-  lookahead_m: 1.0    # L_d, the lookahead distance (paper)
+  lookahead_m: 1.0    # L_d, the lookahead distance (the paper gives none; why 1 m: PurePursuitParams)
   desired_speed_mps: 0.8  # cruise speed on a straight trail
   max_linear_speed_mps: 1.2  # v clip
   max_angular_speed_radps: 2.0  # omega clip
