@@ -56,7 +56,8 @@ def footprint_clearance(points: torch.Tensor, counted: torch.Tensor, poses: torc
     c, s = torch.cos(poses[..., 2]).unsqueeze(-1), torch.sin(poses[..., 2]).unsqueeze(-1)  # [..., C, T, 1]
     along = (rel[..., 0] * c + rel[..., 1] * s).abs() - half_length_m
     across = (-rel[..., 0] * s + rel[..., 1] * c).abs() - half_width_m
-    outside = torch.hypot(along.clamp_min(0.0), across.clamp_min(0.0))
+    dx, dy = along.clamp_min(0.0), across.clamp_min(0.0)
+    outside = (dx * dx + dy * dy).sqrt()  # not torch.hypot: the exported ONNX policy runs this check
     inside = (along <= 0.0) & (across <= 0.0)
     distance = torch.where(inside, torch.maximum(along, across), outside)
     distance = torch.where(counted[..., None, None, :], distance, torch.full_like(distance, math.inf))
