@@ -33,7 +33,6 @@ from tr_forest.envs import ForestTrailEnv
 from tr_forest.envs.audit import trail_obstacles_in_view
 from tr_forest.modules import PurePursuit
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_sac.yaml"
 
 
 def _cpu_ms(fn, repeats: int) -> float:
@@ -94,7 +93,9 @@ def main() -> None:
     parser.add_argument("--map", default="B", help="map family of the env steps")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg = OmegaConf.load(CONFIG)
+    from tr_forest.training.factories import compose_config
+
+    cfg = compose_config("train_sac")  # the composed recipe: the controller block lives in its config group
     recipe_env = {k: OmegaConf.to_container(cfg.env)[k] for k in ("lidar_beams_deg", "lidar_ground_clearance_m")}
     recipe_pp = {k: v for k, v in OmegaConf.to_container(cfg.controller.pure_pursuit).items()
                  if k.startswith(("avoid", "arc")) or k in ("use_obstacle_avoidance", "use_arc_check")} | {
