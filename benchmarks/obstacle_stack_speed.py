@@ -23,7 +23,6 @@ import json
 import os
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -32,7 +31,6 @@ from omegaconf import OmegaConf
 from tr_forest.envs import ForestTrailEnv
 from tr_forest.envs.audit import trail_obstacles_in_view
 from tr_forest.modules import PurePursuit
-
 
 
 def _cpu_ms(fn, repeats: int) -> float:

@@ -13,8 +13,8 @@ speed ``evade_speed_mps``, and takes the first clear one. If none is clear, it d
 speed: the robot touches softly and does not stall in front of a bush it merely brushes. With ``best_effort`` it
 drives instead the arc that keeps its footprint farthest from the returns: beside a rock with no arc clear, the
 commanded arc (a slow turn back to the trail) swings the rear corner into it, where the straight arc holds the gap.
-A rotation in place (a turn-back) is not checked. The rear swings out in a turn: checking the whole rectangle, not a point or a circle,
-catches the rear corner cutting into a rock beside the robot as it steers back to the trail.
+A rotation in place (a turn-back) is not checked. The rear swings out in a turn: checking the whole rectangle, not
+a point or a circle, catches the rear corner cutting into a rock beside the robot as it steers back to the trail.
 """
 
 from __future__ import annotations
@@ -68,12 +68,7 @@ def footprint_hits(points: torch.Tensor, counted: torch.Tensor, poses: torch.Ten
                    half_width_m: float) -> torch.Tensor:
     """Whether any counted point [..., N, 2] (robot frame; ``counted`` [..., N] bool) lies inside the rectangle
     footprint at any of ``poses`` [..., C, T, 3] (robot frame). Returns [..., C] bool."""
-    rel = points[..., None, None, :, :] - poses[..., :, :, None, :2]  # [..., C, T, N, 2]
-    c, s = torch.cos(poses[..., 2]).unsqueeze(-1), torch.sin(poses[..., 2]).unsqueeze(-1)  # [..., C, T, 1]
-    along = rel[..., 0] * c + rel[..., 1] * s
-    across = -rel[..., 0] * s + rel[..., 1] * c
-    inside = (along.abs() <= half_length_m) & (across.abs() <= half_width_m) & counted[..., None, None, :]
-    return inside.flatten(-2).any(-1)
+    return footprint_clearance(points, counted, poses, half_length_m, half_width_m) <= 0.0
 
 
 def safe_command(v: torch.Tensor, omega: torch.Tensor, points: torch.Tensor, counted: torch.Tensor, *,
@@ -87,19 +82,16 @@ def safe_command(v: torch.Tensor, omega: torch.Tensor, points: torch.Tensor, cou
     ``curvatures`` [M] (1/m) are tried nearest the commanded one first, at ``min(v, evade_speed_mps)``, and the
     first clear one is taken; with none clear, the commanded arc at that speed, or with ``best_effort`` the arc
     whose footprint stays farthest from the returns (of those within ``tie_m`` of the farthest, the one nearest the
-    commanded curvature). A command that does not drive
-    (v = 0: stopped, or rotating in place at a turn-back) passes unchanged. The footprint is placed every
+    commanded curvature). A command that does not drive (v = 0: stopped, or rotating in place at a turn-back)
+    passes unchanged. The footprint is placed every
     ``spacing_m`` of arc (at most 0.1 rad of turn at 2.5 1/m): coarser, a tight arc steps over a rock."""
     samples = max(2, math.ceil(check_m / spacing_m) + 1)
     driving = v > _EPS
     kappa = torch.where(driving, omega / v.clamp_min(_EPS), torch.zeros_like(v))  # [..., 1]
     cands = torch.cat([kappa, curvatures.to(kappa).expand(*kappa.shape[:-1], -1)], dim=-1)  # [..., 1 + M]
-    poses = arc_poses(cands, check_m, samples)
-    if best_effort:
-        clearance = footprint_clearance(points, counted, poses, half_length_m, half_width_m)  # [..., 1 + M]
-        clear = clearance > 0.0
-    else:
-        clear = ~footprint_hits(points, counted, poses, half_length_m, half_width_m)
+    clearance = footprint_clearance(points, counted, arc_poses(cands, check_m, samples), half_length_m,
+                                    half_width_m)  # [..., 1 + M]
+    clear = clearance > 0.0
     blocked = driving & ~clear[..., :1]
     # the clear arc nearest the commanded one (the commanded arc itself first); an argmin, not a sort, so the
     # exported ONNX policy has it: 0 (the commanded arc) when none is clear

@@ -53,29 +53,27 @@ def _pure_pursuit(cfg: DictConfig) -> DictConfig | None:
     return cfg.get("controller", {}).get("pure_pursuit")
 
 
-def _v3_obstacle_avoidance(cfg: DictConfig) -> None:
+def _pure_pursuit_ran_with(cfg: DictConfig, **ran_with) -> None:
+    """Pure Pursuit's keys the run's config lacks, at the values the run drove with."""
     pure_pursuit = _pure_pursuit(cfg)
     if pure_pursuit is None:
         return
-    for key, ran_with in (("use_obstacle_avoidance", False), ("avoid_behind_m", 0.3), ("avoid_best_effort", False),
-                          ("avoid_speed_mps", None)):
+    for key, value in ran_with.items():
         if key not in pure_pursuit:
-            pure_pursuit[key] = ran_with
+            pure_pursuit[key] = value
+
+
+def _v3_obstacle_avoidance(cfg: DictConfig) -> None:
+    _pure_pursuit_ran_with(cfg, use_obstacle_avoidance=False, avoid_behind_m=0.3, avoid_best_effort=False,
+                           avoid_speed_mps=None)
 
 
 def _v4_arc_check(cfg: DictConfig) -> None:
-    pure_pursuit = _pure_pursuit(cfg)
-    if pure_pursuit is not None and "use_arc_check" not in pure_pursuit:
-        pure_pursuit.use_arc_check = False
+    _pure_pursuit_ran_with(cfg, use_arc_check=False)
 
 
 def _v5_arc_best_effort(cfg: DictConfig) -> None:
-    pure_pursuit = _pure_pursuit(cfg)
-    if pure_pursuit is None:
-        return
-    for key, ran_with in (("arc_best_effort", False), ("arc_margin_m", 0.05)):
-        if key not in pure_pursuit:
-            pure_pursuit[key] = ran_with
+    _pure_pursuit_ran_with(cfg, arc_best_effort=False, arc_margin_m=0.05)
 
 
 # MIGRATIONS[n] turns a version-n config into a version n + 1 one
