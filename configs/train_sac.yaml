@@ -31,7 +31,7 @@ defaults:
   - collector: sync     # configs/collector/<name>.yaml: sync | async
   - _self_
 
-config_version: 6       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
+config_version: 7       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
 threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy); everything runs on the CPU
 
@@ -82,6 +82,10 @@ perception:
   # through forks, turn-back from dead ends; null leaves it out (the extractor's per-frame goal choice). A
   # training run's checkpoint keeps the blocks it was trained with (its config.yaml), whatever this default says
   fork: {}
+  # tr_forest.transforms.StuckRecovery keyword arguments: the LiDAR scan against the wheel odometry; wheels that
+  # slip on the spot (a robot hung on a Map B root) start a back-off that Pure Pursuit drives
+  # (controller.pure_pursuit.recovery_speed_mps); null leaves it out
+  recovery: {}
   features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
 
 reward:                 # tr_forest.transforms.TrailReward keyword arguments (paper weights w1..w5)

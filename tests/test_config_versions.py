@@ -22,7 +22,8 @@ def test_an_unversioned_config_is_migrated_to_how_its_run_drove():
     assert cfg.config_version == CONFIG_VERSION == len(MIGRATIONS)
     assert cfg.network.controller_prior is False
     assert "clip_to_action_spec" not in cfg.blend
-    assert OmegaConf.to_container(cfg.perception) == {"carry_over": {"max_age_steps": 5, "smoothing_gain": 0.4}}
+    assert OmegaConf.to_container(cfg.perception) == {"carry_over": {"max_age_steps": 5, "smoothing_gain": 0.4},
+                                                      "recovery": None}
     assert OmegaConf.to_container(cfg.controller.pure_pursuit) == {
         "lookahead_m": 1.2, "use_obstacle_avoidance": False, "avoid_behind_m": 0.3, "avoid_best_effort": False,
         "avoid_speed_mps": None, "use_arc_check": False, "arc_best_effort": False, "arc_margin_m": 0.05}
@@ -36,6 +37,9 @@ def test_each_migration_changes_only_what_its_version_lacks():
     assert cfg.perception.carry_over is None  # migration 2: false became null
     pp = cfg.controller.pure_pursuit
     assert pp.use_obstacle_avoidance is True and pp.avoid_behind_m == 0.3 and pp.use_arc_check is False
+    assert cfg.perception.recovery is None  # migration 6: the run drove without the stuck recovery
+    v6 = OmegaConf.create({"config_version": 6, "perception": {"recovery": {"backoff_steps": 8}}})
+    assert migrate(v6).perception.recovery.backoff_steps == 8  # a block it already has is kept
     current = OmegaConf.create({"config_version": CONFIG_VERSION, "controller": {"pure_pursuit": {}}})
     assert OmegaConf.to_container(migrate(current)) == {"config_version": CONFIG_VERSION,
                                                         "controller": {"pure_pursuit": {}}}

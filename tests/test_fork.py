@@ -466,3 +466,34 @@ def test_fork_choice_reads_the_imu_tilt():
     assert flagged([0.0, 0.0, 0.5])
     assert not flagged([0.0, -0.1, 0.0])
     assert not flagged([0.1, 0.0, 0.0])
+
+
+def test_a_turn_back_is_not_at_the_fork_where_the_other_arm_only_passes_the_robot():
+    """The other arm of a turn-back (a missed branch is a chord from the junction to its farthest cell, and an
+    arm is extended straight) may pass right beside where the robot turns back, 8 m from the fork: that is no
+    arrival. Near the fork point the arm counts (the way back may cut the corner onto it)."""
+    from tr_forest.trail import turn_back
+
+    robot = np.array([8.0, 4.0, np.pi / 4])
+    back = np.linspace(robot[:2], [0.0, 0.0], 40)
+    other = np.linspace([0.0, 0.0], [12.0, 6.2], 30)  # passes 0.07 m from the robot
+    plan = turn_back.plan(back, other, robot, 20)
+    assert plan.advance(robot, max_steps=300, reached_m=0.6) is turn_back.Progress.DRIVING
+    beside_the_arm_near_the_fork = np.array([1.5, 1.0, 0.0])  # 0.3 m off the arm, 1.8 m from the fork point
+    assert plan.advance(beside_the_arm_near_the_fork, 300, 0.6) is turn_back.Progress.AT_FORK
+
+
+def test_a_dead_end_whose_missed_branch_starts_on_a_rejected_stretch_is_only_flagged(monkeypatch):
+    """The trail map's arm seen but not driven may start beside a dead end driven and rejected before: turning
+    back to it leads into that dead end again (a robot shuttling between two dead ends until the time limit).
+    The world of the trail-map turn-back test above, with its junction taken as lying on a rejected stretch."""
+    from tr_forest.trail.fork_decider import ForkDecider
+
+    decider = ForkDecider()
+    decider.state.rejected.append(np.array([[0.0, 0.0], [4.0, 0.0]]))
+    assert decider._on_rejected(np.array([2.0, 0.3])) and not decider._on_rejected(np.array([2.0, 0.8]))
+    monkeypatch.setattr(ForkDecider, "_on_rejected", lambda self, point: True)
+    stem, dead, route, goal = unresolved_arm_world(40)
+    _, outs = drive([stem, dead, route], goal, 200, unresolved=route)
+    assert any(o["fork_dead_end"].item() for o in outs)
+    assert not any(o["fork_turn_back"].item() for o in outs)

@@ -415,3 +415,20 @@ def test_avoid_behind_holds_the_shift_until_the_obstacle_is_past():
     assert short.avoidance_shift(line, beside_rear).item() == 0.0  # behind -0.3 m: not counted
     long = PurePursuit(**kw, avoid_behind_m=0.6)
     assert long.avoidance_shift(line, beside_rear).item() < 0.0
+
+
+def test_the_turn_back_rotation_aims_at_the_unshifted_path():
+    """Rotating in place onto a path straight behind, the LiDAR returns swing from side to side and with them the
+    avoidance shift; a goal point on the shifted path flipped the turn's direction (a robot rotating back and
+    forth beside a tree). The rotation aims at the path itself: the same direction with a return beside it."""
+    pp = PurePursuit(use_obstacle_avoidance=True, lidar_angles_rad=LIDAR_ANGLES)
+    behind = torch.stack([torch.linspace(0.0, -3.0, 21), torch.linspace(0.0, 0.05, 21)], -1)  # bearing ~ +179°
+    free = torch.full((72,), 12.0)
+    near_left = disc_scan((0.0, 0.0, 0.0), (0.0, 0.5), 0.15)  # a trunk beside the robot, by the path's start
+    turn = {"fork_turn_back": torch.tensor([True])}
+    shifted = run(pp, behind, lidar=near_left, **turn)
+    # the return shifts the path, and the goal point on it lies right of straight behind (bearing ~ -175°)
+    assert shifted["pp_avoid_shift"].item() == pytest.approx(0.1) and shifted["pp_goal_point"][1].item() < -0.05
+    for lidar in (free, near_left):
+        v, omega = run(pp, behind, lidar=lidar, **turn)["pp_action"].tolist()
+        assert v == 0.0 and omega > 1.0  # rotating left in place, towards the path's side of straight behind

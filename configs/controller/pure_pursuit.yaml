@@ -31,6 +31,7 @@ pure_pursuit:         # tr_forest.modules.PurePursuit (the paper's eqs. 8-13; RP
   invalid_behavior: creep_to_goal   # stop | creep | creep_to_goal | rotate_to_goal
   creep_speed_mps: 0.2  # v of the creep behaviours
   goal_heading_gain: 1.0  # omega = gain * goal bearing in the *_to_goal behaviours, 1/s
+  recovery_speed_mps: -0.25  # v of a back-off (perception.recovery's stuck_recovery), m/s; the env allows -0.3
 naive_waypoint:       # tr_forest.modules.NaiveWaypointController
   speed_mps: 0.8
   heading_gain: 1.5

@@ -49,6 +49,7 @@ class EpisodeRecord:
     trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y after each step
     contacts: list = field(default_factory=list)  # ContactEvent dicts (tr_forest.envs.audit), with path checks
     failure: str = ""  # failure class (``failure_class``): "" for a success
+    backoffs: int = 0  # back-offs from wheel slip (``stuck_recovery`` rising edges; 0 without StuckRecovery)
 
     @property
     def first_contact(self) -> dict | None:
@@ -64,7 +65,7 @@ class EpisodeRecord:
     @classmethod
     def from_json(cls, d: dict) -> EpisodeRecord:
         """The record of one of :func:`records_to_json`'s dicts (its trajectory, if it kept one)."""
-        optional = {"contacts": [], "failure": ""}  # absent from files written before contacts were recorded
+        optional = {"contacts": [], "failure": "", "backoffs": 0}  # absent from files written before them
         names = [f for f in cls.__dataclass_fields__ if f not in ("trajectory", *optional)]
         xy = np.asarray(d.get("trajectory_xy", np.zeros((0, 2))), dtype=np.float64).reshape(-1, 2)
         return cls(**{f: d[f] for f in names}, **{k: d.get(k, v) for k, v in optional.items()}, trajectory=xy)
@@ -146,6 +147,7 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
         c["shown_m"] = None if shown is None else round(shown, 3)
         contacts.append(c)
     success = bool(is_success(status, collisions))
+    backing = td["stuck_recovery"].reshape(-1).numpy() if "stuck_recovery" in td.keys() else np.zeros(0, bool)
     record = EpisodeRecord(
         map_seed=int(priv["map_seed"][-1].item()),
         status=STATUS_NAMES[status],
@@ -160,6 +162,7 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
         trajectory=xy,
         contacts=contacts,
         failure=failure_class(STATUS_NAMES[status], success, contacts, steps, base.control_dt_s),
+        backoffs=int(np.count_nonzero(backing[1:] & ~backing[:-1]) + (len(backing) > 0 and backing[0])),
     )
     return record, td
 

@@ -215,6 +215,7 @@ class PurePursuitParams:
     | ``goal_heading_gain`` | 1.0 | 1/s | omega = gain * goal bearing (rad) in the "*_to_goal" behaviours, clipped. |
     | ``turn_back_rotate_rad`` | 0.6 | rad | dead-end fallback (``fork_turn_back`` True, written by ``ForkChoice``): rotate in place while the goal point's bearing is larger, then follow the path back to the fork. |
     | ``rotate_gain`` | 1.5 | 1/s | omega = gain * bearing while rotating. |
+    | ``recovery_speed_mps`` | -0.25 | m/s | v while ``stuck_recovery`` is True (written by ``StuckRecovery`` when the wheels slip on the spot: a back-off), omega 0; read when the key is present. Negative: backwards, within the env's reverse limit (-0.3 m/s in the recipes). |
     """
 
     lookahead_m: float = 1.0
@@ -252,6 +253,7 @@ class PurePursuitParams:
     goal_heading_gain: float = 1.0
     turn_back_rotate_rad: float = 0.6
     rotate_gain: float = 1.5
+    recovery_speed_mps: float = -0.25
 
     def __post_init__(self) -> None:
         V.check_positive(**{name: getattr(self, name) for name in _POSITIVE_PARAMS})
@@ -277,6 +279,9 @@ class PurePursuitParams:
         if self.avoid_shift_step_m > self.avoid_max_shift_m:
             raise V.ConfigError(f"avoid_shift_step_m ({self.avoid_shift_step_m}) must be <= avoid_max_shift_m "
                                 f"({self.avoid_max_shift_m})")
+        if not -v_max <= self.recovery_speed_mps < 0.0:
+            raise V.ConfigError(f"recovery_speed_mps must be in [-max_linear_speed_mps={-v_max}, 0), "
+                                f"got {self.recovery_speed_mps}")
         if self.avoid_speed_mps is not None and not 0.0 < self.avoid_speed_mps <= v_max:
             raise V.ConfigError(f"avoid_speed_mps must be None or in (0, max_linear_speed_mps={v_max}], "
                                 f"got {self.avoid_speed_mps}")
@@ -326,7 +331,9 @@ class PurePursuit(TensorDictModuleBase):
     ordered from the robot outward), ``centerline_valid`` [..., 1] bool, ``velocity`` [..., 2] (with
     velocity-scaled lookahead), ``lidar`` [..., N] (with proximity regulation, obstacle avoidance or the arc
     check), ``goal_rel`` [..., 2] (with the "*_to_goal" behaviours), ``fork_turn_back`` [..., 1] (optional, read
-    when present: the dead-end fallback; not in ``in_keys``, so envs without ``ForkChoice`` need not have it).
+    when present: the dead-end fallback; not in ``in_keys``, so envs without ``ForkChoice`` need not have it),
+    ``stuck_recovery`` [..., 1] (optional the same way, written by ``StuckRecovery``: a back-off at
+    ``recovery_speed_mps``).
     Keys written: ``out_key`` [..., 2], ``pp_curvature`` [..., 1] (kappa of the trail, 1/m, left positive, 0 when
     the centerline is invalid; read by ``ActionBlend(mode="curvature")``), ``pp_lookahead_m`` [..., 1] (L_d, for
     logging), ``pp_goal_point`` [..., 2] and ``pp_avoid_shift`` [..., 1] (below). Any leading batch dims;
@@ -337,8 +344,8 @@ class PurePursuit(TensorDictModuleBase):
     tracked, i.e. the centerline moved by ``pp_avoid_shift`` along its normals (``_normals``) when obstacle
     avoidance shifts it, the centerline itself otherwise; the point at distance L_d, or the path's first point
     when the path starts beyond L_d (``lookahead_point``). kappa (``pp_curvature``) is the arc through it. It is
-    the point of the Pure Pursuit law: the turn-back rotation aims at it too, the arc check may then drive
-    another arc. ``pp_avoid_shift`` (m, left positive) is the shift chosen by ``avoidance``: 0 without obstacle
+    the point of the Pure Pursuit law (the arc check may then drive another arc); the turn-back rotation aims at
+    the point on the unshifted path. ``pp_avoid_shift`` (m, left positive) is the shift chosen by ``avoidance``: 0 without obstacle
     avoidance, with nothing on the path, with no clear shift (unless ``avoid_best_effort``), and on a centerline
     of fewer than 2 points. Both are 0 when ``centerline_valid`` is False (or the centerline has no points).
     """
@@ -541,13 +548,16 @@ class PurePursuit(TensorDictModuleBase):
         lidar: torch.Tensor | None = None,
         goal_rel: torch.Tensor | None = None,
         turn_back: torch.Tensor | None = None,
+        recovery: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """The control law on tensors: returns (action [..., 2], kappa [..., 1], L_d [..., 1], the goal point g
         [..., 2] it steered at (``pp_goal_point``), the avoidance shift [..., 1] (``pp_avoid_shift``)).
 
         ``turn_back`` [..., 1] bool (``fork_turn_back``): the centerline is a path back to the last fork (it starts
         behind the robot); while the goal point's bearing exceeds ``turn_back_rotate_rad`` the robot rotates in
-        place towards it (v = 0, omega = ``rotate_gain`` * bearing, clipped), then Pure Pursuit follows the path."""
+        place towards it (v = 0, omega = ``rotate_gain`` * bearing, clipped), then Pure Pursuit follows the path.
+        ``recovery`` [..., 1] bool (``stuck_recovery``): back off, (``recovery_speed_mps``, 0), whatever else
+        holds."""
         p = self.params
         points, valid = clean_centerline(centerline, centerline_valid)
         like = valid.to(points.dtype)
@@ -566,10 +576,18 @@ class PurePursuit(TensorDictModuleBase):
         v = torch.where(valid, speed, v_fb).clamp(0.0, p.max_linear_speed_mps)
         omega = torch.where(valid, omega, omega_fb)
         if turn_back is not None:
-            v, omega = self._turned_back(v, omega, goal, valid, turn_back)
+            # the rotation aims at the unshifted path: turning in place swings the LiDAR returns from one side to
+            # the other, and so the avoidance shift, and a goal point on the shifted path flipped the turn's
+            # direction every few steps (a robot rotating back and forth beside a tree until "stuck")
+            plain = lookahead_point(points, lookahead) if points.shape[-2] > 0 else goal
+            v, omega = self._turned_back(v, omega, plain, valid, turn_back)
         omega = omega.clamp(-p.max_angular_speed_radps, p.max_angular_speed_radps)
         if p.use_arc_check:
             v, omega = self._arc_checked(v, omega, lidar, like)
+        if recovery is not None:
+            back = recovery.to(torch.bool).reshape(v.shape)
+            v = torch.where(back, torch.full_like(v, p.recovery_speed_mps), v)
+            omega = torch.where(back, torch.zeros_like(omega), omega)
         kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
         goal = torch.where(valid, goal, torch.zeros_like(goal))
         return torch.cat([v, omega], dim=-1), kappa, lookahead, goal, torch.where(valid, shift, torch.zeros_like(shift))
@@ -582,6 +600,7 @@ class PurePursuit(TensorDictModuleBase):
             lidar=tensordict.get("lidar", None),
             goal_rel=tensordict.get("goal_rel", None),
             turn_back=tensordict.get("fork_turn_back", None),
+            recovery=tensordict.get("stuck_recovery", None),
         )
         for key, value in zip(self.out_keys, (action, kappa, lookahead, goal, shift)):
             tensordict.set(key, value)

@@ -402,14 +402,16 @@ class ForkDecider:
         branch may have moved onto an arm remembered as not taken), drive back to the fork and onto the best-scoring
         of them. Without one, the arm not taken may still have been seen, as trail, in the map
         (:func:`~tr_forest.trail.turn_back.missed_branch`): back along the robot's path to where it leaves it and
-        onto it. With neither the dead end is only flagged. The dead end is rejected whenever the robot turns back."""
+        onto it, unless that junction lies on a stretch rejected before. With neither the dead end is only
+        flagged. The dead end is rejected whenever the robot turns back."""
         st, p = self.state, self.params
         others = [o for o in st.others if len(o) >= 2 and _overlap_distance(o, dead_line) > p.match_max_m]
         if st.fork_point is None or not others:
             st.fork_point, st.others = None, []
             missed = turn_back.missed_branch(self.trail_map, st.track, dead_line, reach_m=p.missed_branch_m,
                                              area_m2=p.missed_branch_area_m2)
-            if missed is None:
+            if missed is None or self._on_rejected(np.asarray(st.track[missed[0]])):
+                # a junction on a stretch already rejected (beside a dead end driven before) leads back into it
                 return ForkState.FOLLOW
             st.rejected.append(dead_line)
             plan = turn_back.along_track(st.track, *missed, frame.odom, frame.k, extension_m=p.extension_m)
@@ -619,6 +621,11 @@ class ForkDecider:
         far = line[len(line) // 2 :]
         return any(float(polyline_distance(far, extend_straight(rej, 1.0)).mean()) < 0.5
                    for rej in self.state.rejected)
+
+    def _on_rejected(self, point: np.ndarray) -> bool:
+        """``point`` (odometry frame) lies within ``match_max_m`` of a rejected stretch."""
+        return any(float(polyline_distance(point[None], rej)[0]) < self.params.match_max_m
+                   for rej in self.state.rejected if len(rej) >= 2)
 
     def _record_track(self, odom: np.ndarray) -> None:
         """Append the robot's position to its remembered path (every ``TRACK_STEP_M``, the last ``track_m``)."""

@@ -49,6 +49,10 @@ __all__ = [
 TRACK_STEP_M = 0.1  # spacing of the remembered robot path
 STEM_M = 5.0  # how much of the path before a junction is rejected after a turn-back to it
 GIVE_UP_M = 1.0  # a turn-back that gets this much farther from the fork point than it has been is abandoned
+# the other branch counts as reached only this near the fork point, where the way back cuts the corner onto it;
+# farther out, the arm's straight continuation or a missed branch's chord (junction to its farthest cell) can
+# pass right beside the robot, and a turn-back "reached" where it starts is a turn-back never driven
+ARM_NEAR_M = 2.0
 
 
 class Progress(Enum):
@@ -73,8 +77,8 @@ class TurnBack:
 
     def advance(self, odom: np.ndarray, max_steps: int, reached_m: float) -> Progress:
         """Count one control step at pose ``odom`` and say where the turn-back stands. At the fork means within
-        ``reached_m`` of the fork point or of the other branch, or that far past the fork point along the path (a
-        way back that loops past the arm is not circled)."""
+        ``reached_m`` of the fork point, or of the other branch within ``ARM_NEAR_M`` of the fork point, or that far
+        past the fork point along the path (a way back that loops past the arm is not circled)."""
         self.steps += 1
         gap = float(np.linalg.norm(odom[:2] - self.fork_point))
         self.best = min(self.best, gap)
@@ -84,7 +88,7 @@ class TurnBack:
         foot = nearest_on_polyline(path)
         s_path = arc_length(path)
         s_foot = s_path[foot[0]] + foot[1] * (s_path[foot[0] + 1] - s_path[foot[0]]) if foot else 0.0
-        on_arm = float(polyline_distance(odom[:2][None], self.branch)[0]) < reached_m
+        on_arm = gap < ARM_NEAR_M and float(polyline_distance(odom[:2][None], self.branch)[0]) < reached_m
         if s_foot > self.fork_s + reached_m or gap < reached_m or on_arm:
             return Progress.AT_FORK
         return Progress.DRIVING

@@ -122,14 +122,15 @@ def make_perception(perception_cfg: Mapping, camera=None, reward_cfg: Mapping | 
     features) and the ``reward`` block (``TrailReward``), as a ``Compose``.
 
     ``perception_cfg``: ``segmenter`` ("gt" | "hsv" | "maskrcnn") with its options under the block of that
-    name; ``centerline`` and ``features`` blocks of keyword arguments of the matching transforms; ``carry_over``
-    and ``fork`` blocks of keyword arguments, or null to leave the transform out (carry-over is on and the
-    fork choice off when the block is missing)."""
+    name; ``centerline`` and ``features`` blocks of keyword arguments of the matching transforms; ``carry_over``,
+    ``fork`` and ``recovery`` blocks of keyword arguments, or null to leave the transform out (carry-over is on,
+    the fork choice and the stuck recovery off when the block is missing)."""
     from tr_forest.transforms import make_perception_chain
 
     pcfg = _plain(perception_cfg)
     carry_over = _optional_block(pcfg, "carry_over", {})
     fork = _optional_block(pcfg, "fork", None)
+    recovery = _optional_block(pcfg, "recovery", None)
     segmenter = make_segmenter(pcfg)
     reward = _plain(reward_cfg)
     # a parameter named in an error is looked up in both blocks (perception.centerline.<key>, reward.<key>)
@@ -142,6 +143,8 @@ def make_perception(perception_cfg: Mapping, camera=None, reward_cfg: Mapping | 
             carry_over_kwargs=carry_over,
             fork=fork is not None,
             fork_kwargs=fork,
+            recovery=recovery is not None,
+            recovery_kwargs=recovery,
             features_kwargs=pcfg.get("features", {}),
             reward_kwargs=reward,
         )

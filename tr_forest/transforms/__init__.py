@@ -2,7 +2,8 @@
 
 ``TrailSegmentation`` (pixels → ``trail_mask``) → ``TrailCenterline`` (mask → ``centerline`` + fork branches, robot
 frame) → ``CenterlineCarryOver`` (bridges camera gaps and short trail losses with odometry) → ``ForkChoice`` (the
-branch toward the goal, held through forks; turn-back from dead ends) → ``TrailFeatures``
+branch toward the goal, held through forks; turn-back from dead ends) → ``StuckRecovery`` (LiDAR against
+odometry: wheels that slip on the spot ask for a back-off; optional) → ``TrailFeatures``
 (→ ``observation``, paper eq. 3 plus goal, speed, visibility) → ``TrailReward`` (the paper's five terms → ``reward``).
 
 :func:`make_perception_chain` builds them in that order from plain config values.
@@ -21,6 +22,7 @@ from tr_forest.transforms.carry_over import CenterlineCarryOver
 from tr_forest.transforms.centerline import TrailCenterline
 from tr_forest.transforms.features import TrailFeatures
 from tr_forest.transforms.fork import ForkChoice
+from tr_forest.transforms.recovery import StuckRecovery
 from tr_forest.transforms.reward import TrailReward
 from tr_forest.transforms.segmentation import TrailSegmentation
 
@@ -28,6 +30,7 @@ __all__ = [
     "CenterlineCarryOver",
     "ForkChoice",
     "PerceptionTransform",
+    "StuckRecovery",
     "TrailCenterline",
     "TrailFeatures",
     "TrailReward",
@@ -46,6 +49,8 @@ def make_perception_chain(
     carry_over_kwargs: Mapping | None = None,
     fork: bool = True,
     fork_kwargs: Mapping | None = None,
+    recovery: bool = False,
+    recovery_kwargs: Mapping | None = None,
     features_kwargs: Mapping | None = None,
     reward: bool = True,
     reward_kwargs: Mapping | None = None,
@@ -64,6 +69,8 @@ def make_perception_chain(
     | ``carry_over_kwargs`` | None | - | ``CenterlineCarryOver`` keyword arguments (``max_age_steps``). |
     | ``fork`` | True | - | ``ForkChoice``: the branch toward the goal held through forks, turn-back from dead ends, as in the recipes. False leaves it out (the extractor's per-frame goal choice, no hysteresis, no turn-back). |
     | ``fork_kwargs`` | None | - | ``ForkChoice`` keyword arguments (``switch_margin``, ``dead_end_range_m``, ...). |
+    | ``recovery`` | False | - | ``StuckRecovery``: LiDAR scans against wheel odometry; wheels slipping on the spot (hung on a root) ask Pure Pursuit for a back-off (``stuck_recovery``). On in the recipes. |
+    | ``recovery_kwargs`` | None | - | ``StuckRecovery`` keyword arguments (``window_steps``, ``backoff_steps``, ...). |
     | ``features_kwargs`` | None | - | ``TrailFeatures`` keyword arguments. Its ``max_age_steps`` defaults to the carry-over's. |
     | ``reward`` | True | - | False leaves ``TrailReward`` out (the env's reward stays 0). |
     | ``reward_kwargs`` | None | - | ``TrailReward`` keyword arguments (weights ``w_*``, ``source``, ``d_min_m``, ...). |
@@ -82,6 +89,8 @@ def make_perception_chain(
         fork_kw = dict(fork_kwargs or {})
         fork_kw.setdefault("max_range_m", dict(centerline_kwargs or {}).get("max_range_m", 5.0))
         transforms.append(ForkChoice(camera, **fork_kw))
+    if recovery:
+        transforms.append(StuckRecovery(**dict(recovery_kwargs or {})))
     transforms.append(TrailFeatures(**features_kw))
     if reward:
         transforms.append(TrailReward(**dict(reward_kwargs or {})))
