@@ -12,6 +12,7 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
 from tr_forest.modules.baselines import NaiveWaypointController, RuleBasedPolicy
 from tr_forest.modules.blend import BLEND_MODES, ActionBlend
+from tr_forest.modules.control_loop import HOLD_MODES, ControlLoop, decision_period_of
 from tr_forest.modules.gap_follower import GapFollower
 from tr_forest.modules.image_steering import ImageSteeringNet, ImageSteeringPolicy
 from tr_forest.modules.oracle import OraclePlanner
@@ -73,8 +74,10 @@ def make_policy(
 
 __all__ = [
     "BLEND_MODES",
+    "HOLD_MODES",
     "INVALID_BEHAVIORS",
     "ActionBlend",
+    "ControlLoop",
     "ControllerPriorNet",
     "GapFollower",
     "ImageSteeringNet",
@@ -86,6 +89,7 @@ __all__ = [
     "RuleBasedPolicy",
     "StoredCommandController",
     "actor_runs_controller",
+    "decision_period_of",
     "fallback_command",
     "lookahead_point",
     "make_policy",
