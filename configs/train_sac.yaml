@@ -31,7 +31,7 @@ defaults:
   - collector: sync     # configs/collector/<name>.yaml: sync | async
   - _self_
 
-config_version: 6       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
+config_version: 7       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
 threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy); everything runs on the CPU
 
@@ -40,8 +40,8 @@ env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
   map_seeds: null       # null: a fresh map per episode from the training pool; int or list: fixed worlds
   seed_mode: random     # random | cycle (for a list of map_seeds)
   max_episode_s: 60.0   # truncation; = 600 control steps at control_hz
-  control_hz: 10.0      # control ticks per second (policy rate)
-  camera_period: 1      # render every n-th control tick (2 = 5 Hz camera, the paper's policy rate)
+  control_hz: 10.0      # control ticks per second (Pure Pursuit's rate; SAC decides every policy.decision_period ticks)
+  camera_period: 1      # render every n-th control tick; with SAC, policy.camera_at_decisions sets it to policy.decision_period
   v_limits_mps: [-0.3, 1.2]  # linear speed command bounds (action_spec), m/s
   omega_limit_rps: 2.0  # angular speed command bound, rad/s
   lidar_beams_deg: [0, -4, -8, -15]  # LiDAR beam elevations, deg (negative down): the 2D plane at 0.22 m misses rocks under it; -15 deg reads a rock beside the robot at its widest (tests/test_lidar_beams.py); [0] is the 2D scanner

@@ -23,7 +23,7 @@ from tr_forest import validation as V
 from tr_forest.evaluation.episodes import evaluate, records_to_json
 from tr_forest.io import check_run_dir, dumps_json, prepare_run_dir, save_json
 from tr_forest.reporting.contact_figures import contact_figure
-from tr_forest.reporting.media import episode_video, log_image, log_video, require_video_support
+from tr_forest.reporting.media import episode_video, log_image, log_video, require_video_support, rollout_fps
 from tr_forest.reporting.viz import trajectory_figure
 from tr_forest.training import factories as F
 from tr_forest.training.trained_policy import POLICY_BLOCKS, build_policy, with_training_config
@@ -69,13 +69,13 @@ def main(cfg: DictConfig) -> None:
     r = cfg.rollout
     seeds = list(range(r.map_seeds_first, r.map_seeds_first + r.episodes))
     env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map_seeds": seeds, "seed_mode": "cycle"}
-    env = F.make_env(env_cfg, cfg.perception, cfg.reward)
+    env = F.make_env(*F.env_blocks(cfg, env_cfg))  # at the decision rate of the checkpoint's policy block
     env.set_seed(cfg.seed)
     ckpt = Path(hydra.utils.to_absolute_path(r.checkpoint)) if r.checkpoint else None
     _, policy, notes = build_policy(cfg, env, ckpt, what="rollout.checkpoint")
 
     prepare_run_dir(out, overwrite=cfg.rollout.get("overwrite", False), what="rollout.out_dir")
-    fps = round(1.0 / env.base_env.control_dt_s)
+    fps = rollout_fps(env)  # a row per SAC decision
     videos = []
 
     def keep_video(i, record, td):  # while the episode's world is loaded; frames are not kept for the others

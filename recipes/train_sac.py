@@ -79,8 +79,9 @@ def main(cfg: DictConfig) -> None:
     history.note(*config_notes(cfg, trainable))
 
     # ---- parts
-    make_train_env = F.env_factory(cfg.env, cfg.perception, cfg.reward)
-    eval_env = F.make_env({**config["env"], **config["eval_env"]}, cfg.perception, cfg.reward)
+    # one env step = one SAC decision of policy.decision_period control ticks (F.env_blocks: ControlLoop)
+    make_train_env = F.env_factory(*F.env_blocks(cfg))
+    eval_env = F.make_env(*F.env_blocks(cfg, {**config["env"], **config["eval_env"]}))
     eval_env.set_seed(cfg.seed + 1)
     actor, policy = F.make_policy_parts(cfg, eval_env)
     policy(eval_env.fake_tensordict())  # initialise shapes

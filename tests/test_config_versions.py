@@ -50,3 +50,33 @@ def test_a_newer_or_malformed_version_is_refused():
 
 def test_the_recipe_config_is_at_the_current_version():
     assert compose_config("train_sac").config_version == CONFIG_VERSION
+
+
+def test_a_run_from_before_the_decision_rate_decided_every_tick():
+    """Migration 6: a version-6 run trained with SAC deciding on every control tick; merged onto today's policy
+    block (decision_period 2) it must still read 1, and a checkpoint then evaluates at the rate it trained at."""
+    from tr_forest.training.factories import decision_period
+
+    v6 = OmegaConf.create({"config_version": 6, "policy": {"name": "sac"}})
+    assert migrate(v6).policy.decision_period == 1
+    assert OmegaConf.to_container(migrate(OmegaConf.create({"config_version": 6}))) == {
+        "config_version": CONFIG_VERSION, "policy": {"decision_period": 1}}  # no policy block: one is made
+    kept = OmegaConf.create({"config_version": 6, "policy": {"decision_period": 3}})
+    assert migrate(kept).policy.decision_period == 3  # only what the version lacks
+    today = compose_config("train_sac")
+    assert today.policy.decision_period == 2 and decision_period(today) == 2
+    assert migrate(OmegaConf.create({"config_version": CONFIG_VERSION, "policy": {}})).policy == {}
+
+
+def test_a_version_6_checkpoint_evaluates_at_10_hz(tmp_path):
+    from tr_forest.training.factories import decision_period, env_blocks
+    from tr_forest.training.trained_policy import with_training_config
+
+    old = OmegaConf.to_container(compose_config("train_sac"), resolve=False)
+    old["config_version"] = 6
+    del old["policy"]["decision_period"], old["policy"]["camera_at_decisions"]
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(old)))
+    cfg = with_training_config(compose_config("train_sac"), tmp_path / "config.yaml")
+    assert decision_period(cfg) == 1
+    env, _, _, loop = env_blocks(cfg)
+    assert loop is None and env["camera_period"] == 1

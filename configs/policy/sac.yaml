@@ -4,6 +4,16 @@
 # | gap_follower (LiDAR + goal direction only) | image_steering (camera classifier, Giusti et al. 2016); the last
 # three drive alone (no controller, no blend)
 name: sac
+# Rates (tr_forest.modules.ControlLoop, built by tr_forest.training.factories.env_blocks). SAC decides every
+# decision_period control ticks (2 = 5 Hz at env.control_hz 10, the paper's SAC rate; 1 = every tick); on the ticks
+# in between Pure Pursuit runs on the fresh observation and SAC's decision is held as an offset to its command. One
+# collector frame is one decision. A policy with no SAC in the action (rule_based, oracle, gap_follower,
+# image_steering, a static blend at lambda 0) always runs at 1. A checkpoint evaluates at its run's rate (these keys
+# come from its config.yaml); runs from before config_version 7 trained at 1
+decision_period: 2
+# true: env.camera_period becomes decision_period (the camera renders and the segmenter runs only on the ticks whose
+# observation a decision reads; in between the carry-over moves the last centerline by odometry, LiDAR is fresh)
+camera_at_decisions: true
 oracle: {}            # tr_forest.modules.OraclePlanner keyword arguments (map_spec and omega_limit_rps come from the env)
 rule_based:           # tr_forest.modules.RuleBasedPolicy (lidar_angles_rad comes from the env)
   cruise_speed_mps: 0.6

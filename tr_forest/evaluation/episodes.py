@@ -38,7 +38,7 @@ from tr_forest.evaluation.nav_metrics import barn_time_score, path_length, spl, 
 class EpisodeRecord:
     map_seed: int
     status: str
-    steps: int
+    steps: int  # control ticks
     duration_s: float
     collisions: int
     reward: float
@@ -46,7 +46,7 @@ class EpisodeRecord:
     success: bool
     route_length_m: float  # ℓ: the true route from the start to the goal
     path_length_m: float  # p: the path driven, from the start pose
-    trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y after each step
+    trajectory: np.ndarray = field(repr=False)  # (T, 2) true x, y after each env step (a decision of 1+ ticks)
     contacts: list = field(default_factory=list)  # ContactEvent dicts (tr_forest.envs.audit), with path checks
     failure: str = ""  # failure class (``failure_class``): "" for a success
 
@@ -94,12 +94,23 @@ def planned_path_world(td: TensorDictBase, k: int) -> np.ndarray | None:
     return np.stack([x + c * path[:, 0] - s_ * path[:, 1], y + s_ * path[:, 0] + c * path[:, 1]], -1)
 
 
+def row_of_tick(td: TensorDictBase, tick: int) -> int:
+    """The rollout row whose observation the action of control tick ``tick`` (counted from 1, as the contact
+    onsets are) came from. Row k holds the observation after ``step_count[k]`` ticks, so with one SAC decision
+    every n ticks (``tr_forest.modules.ControlLoop``) ticks k n + 1 .. k n + n are row k's; without
+    ``step_count``, one row per tick."""
+    if "step_count" not in td:
+        return tick - 1
+    counts = td["step_count"].reshape(-1).numpy()
+    return int(np.searchsorted(counts, tick - 1, side="right")) - 1
+
+
 def contact_path_gap(td: TensorDictBase, step: int, obstacle) -> float | None:
     """Distance (m) between ``obstacle``'s footprint and the path the controller followed one step before the
     contact onset ``step`` (``planned_path_world``) over its first ``PATH_CHECK_RANGE_M`` of arc. Below
     ``ROBOT_HALF_WIDTH_M`` the plan itself went through the obstacle; above it the robot touched it while off
     its plan (cutting a corner, the rear swinging round in a turn). None when that step had no valid centerline."""
-    world = planned_path_world(td, step - 1)  # row k holds the observation the action of step k + 1 came from
+    world = planned_path_world(td, row_of_tick(td, step))  # with a row per tick: row step - 1
     if world is None:
         return None
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(world, axis=0), axis=-1))])
@@ -132,7 +143,8 @@ def run_episode(env, policy, max_steps: int | None = None) -> tuple[EpisodeRecor
     priv = nxt["privileged"]
     status = int(priv["status"][-1].item())
     collisions = int(priv["collision_count"][-1].item())
-    steps = td.shape[-1]
+    # control ticks: a row per tick, or per SAC decision of several (ControlLoop); StepCounter counts ticks
+    steps = int(nxt["step_count"][-1].item()) if "step_count" in nxt else td.shape[-1]
     lateral = priv["lateral_offset"].abs().squeeze(-1)
     xy = priv["pose"][:, :2].numpy().copy()
     start_xy = td["privileged", "pose"][:1, :2].numpy()

@@ -80,7 +80,7 @@ class EpisodeRunner:
         cfg = OmegaConf.create(spec["config"])
         env_cfg = {**OmegaConf.to_container(cfg.env, resolve=True), "map": map_name, "map_seeds": [world_seed],
                    "seed_mode": "cycle"}
-        self._env = F.make_env(env_cfg, cfg.perception, cfg.reward)
+        self._env = F.make_env(*F.env_blocks(cfg, env_cfg))  # at the rate of the row's policy block
         _, self._policy, notes = build_policy(cfg, self._env, spec["checkpoint"], what=f"row {row}'s checkpoint")
         self._notes = tuple(notes)
         self._key = (row, map_name)

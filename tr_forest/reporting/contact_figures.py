@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from tr_forest.evaluation.episodes import EpisodeRecord, planned_path_world
+from tr_forest.evaluation.episodes import EpisodeRecord, planned_path_world, row_of_tick
 from tr_forest.io import save_figure
 from tr_forest.reporting.viz import draw_map, mask_overlay
 
@@ -24,8 +24,8 @@ def contact_figure(world, record: EpisodeRecord, td, path: str, frames_before: i
     contact = record.first_contact
     if contact is None:
         return False
-    k_plan = max(0, contact["step"] - 1)
-    k_cam = max(0, contact["step"] - 1 - frames_before)
+    k_plan = max(0, row_of_tick(td, contact["step"]))
+    k_cam = max(0, k_plan - frames_before)
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.2))
     ax = axes[0]
     draw_map(ax, world, [record.trajectory])

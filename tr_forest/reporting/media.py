@@ -53,6 +53,15 @@ def is_wandb(logger) -> bool:
     return isinstance(logger, WandbLogger)
 
 
+def rollout_fps(env) -> int:
+    """Frames per second of ``env``'s rollouts: one row per SAC decision, ``env.control_hz`` /
+    ``policy.decision_period`` (``tr_forest.modules.decision_period_of``)."""
+    from tr_forest.envs import base_env
+    from tr_forest.modules import decision_period_of
+
+    return max(1, round(1.0 / (base_env(env).control_dt_s * decision_period_of(env))))
+
+
 def episode_video(env, td, path: str | Path | None = None, fps: int | None = None) -> list[np.ndarray]:
     """Overlay frames of one episode of ``env`` (``tr_forest.reporting.viz.episode_frames``: camera with mask,
     centerline, fork branches, Pure Pursuit lookahead, lambda and (v, omega); top-down inset with the path),
@@ -64,7 +73,7 @@ def episode_video(env, td, path: str | Path | None = None, fps: int | None = Non
     base = base_env(env)
     frames = episode_frames(td, base.camera, base.world)
     if path is not None:
-        write_mp4(frames, path, fps or round(1.0 / base.control_dt_s))
+        write_mp4(frames, path, fps or rollout_fps(env))
     return frames
 
 

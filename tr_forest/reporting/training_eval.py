@@ -9,9 +9,8 @@ from pathlib import Path
 
 from torchrl._utils import timeit
 
-from tr_forest.envs import base_env
 from tr_forest.evaluation.episodes import evaluate
-from tr_forest.reporting.media import episode_video, log_video
+from tr_forest.reporting.media import episode_video, log_video, rollout_fps
 from tr_forest.training.checkpointing import Cadence
 
 
@@ -31,7 +30,7 @@ class EvalDuringTraining:
 
     | parameter | default | unit | effect |
     |---|---|---|---|
-    | ``eval_env`` | (required) | - | the evaluation env (``eval_env`` block over ``env``): the videos' fps is its control rate. |
+    | ``eval_env`` | (required) | - | the evaluation env (``eval_env`` block over ``env``): the videos' fps is its decision rate (``media.rollout_fps``). |
     | ``policy`` | (required) | - | the policy chain the collectors run. |
     | ``logger_cfg`` | (required) | - | the ``logger`` block: ``eval_every_frames``, ``eval_episodes``, ``video``. |
     | ``run_dir`` | (required) | - | where ``eval_<frames>.mp4`` go. |
@@ -42,7 +41,7 @@ class EvalDuringTraining:
         self.env, self.policy, self.run_dir = eval_env, policy, Path(run_dir)
         self.episodes, self.video = logger_cfg.eval_episodes, logger_cfg.video
         self.cadence = Cadence(logger_cfg.eval_every_frames, frames)
-        self.fps = round(1.0 / base_env(eval_env).control_dt_s)
+        self.fps = rollout_fps(eval_env)  # a row per decision
 
     def due(self, frames: int) -> bool:
         """Whether the run at ``frames`` evaluates now; checked once per batch (a True moves the cadence on)."""

@@ -14,6 +14,7 @@ lacks, so a config whose version is unknown (0) but that already has some newer 
 | 4 | Pure Pursuit's LiDAR obstacle avoidance (``use_obstacle_avoidance``, ``avoid_behind_m``, ``avoid_best_effort``, ``avoid_speed_mps``) | avoidance off, and the class defaults of then: 0.3, false, null |
 | 5 | Pure Pursuit's arc check (``use_arc_check``) | off |
 | 6 | the arc check's best effort (``arc_best_effort``) and its margin in the YAML (``arc_margin_m``) | off: with no arc clear, the commanded one; the class default of then, 0.05 m |
+| 7 | SAC's decision rate (``policy.decision_period``, ``tr_forest.modules.ControlLoop``; default 2) | 1: SAC decided on every control tick |
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest.validation import ConfigError
 
-CONFIG_VERSION = 6
+CONFIG_VERSION = 7
 
 
 def _v0_controller_prior(cfg: DictConfig) -> None:
@@ -76,10 +77,16 @@ def _v5_arc_best_effort(cfg: DictConfig) -> None:
     _pure_pursuit_ran_with(cfg, arc_best_effort=False, arc_margin_m=0.05)
 
 
+def _v6_decision_period(cfg: DictConfig) -> None:
+    # the run decided every tick; merged onto today's policy block, a missing key would read today's 2
+    if "decision_period" not in cfg.get("policy", {}):
+        OmegaConf.update(cfg, "policy.decision_period", 1, force_add=True)
+
+
 # MIGRATIONS[n] turns a version-n config into a version n + 1 one
 MIGRATIONS: tuple[Callable[[DictConfig], None], ...] = (
     _v0_controller_prior, _v1_drop_blend_clip, _v2_carry_over_block, _v3_obstacle_avoidance, _v4_arc_check,
-    _v5_arc_best_effort,
+    _v5_arc_best_effort, _v6_decision_period,
 )
 assert len(MIGRATIONS) == CONFIG_VERSION
 

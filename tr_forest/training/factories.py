@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, Transform, TransformedEnv
 
 from tr_forest import validation as V
 from tr_forest.envs import ForestTrailEnv, base_env
@@ -147,20 +147,76 @@ def make_perception(perception_cfg: Mapping, camera=None, reward_cfg: Mapping | 
         )
 
 
-def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None) -> TransformedEnv:
+def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None,
+             control_loop: Mapping | None = None) -> TransformedEnv:
     """ForestTrailEnv + the perception chain of :func:`make_perception` + episode bookkeeping (InitTracker,
-    StepCounter → ``step_count`` (no limit: the env truncates itself), RewardSum → ``episode_reward``)."""
+    StepCounter → ``step_count`` (no limit: the env truncates itself; it counts control ticks), RewardSum →
+    ``episode_reward``), and with a ``control_loop`` block (:func:`env_blocks`) ``tr_forest.modules.ControlLoop``
+    last: one env step is then one SAC decision of ``decision_period`` ticks."""
     torch.set_num_threads(1)
     env_kw = _plain(env_cfg)
     with V.config_block("env", env_kw):  # errors name env.<key>, the key the user typed
         base = ForestTrailEnv(**env_kw)
     chain = make_perception(perception_cfg, base.camera, reward_cfg)
-    return TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum()))
+    env = TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum()))
+    if control_loop is not None:
+        env.append_transform(make_control_loop(control_loop, env))
+    return env
 
 
-def env_factory(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None):
+def env_factory(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None,
+                control_loop: Mapping | None = None):
     """A picklable zero-argument constructor, for collector workers (spawn start method)."""
-    return functools.partial(make_env, _plain(env_cfg), _plain(perception_cfg), _plain(reward_cfg))
+    return functools.partial(make_env, _plain(env_cfg), _plain(perception_cfg), _plain(reward_cfg),
+                             None if control_loop is None else _plain(control_loop))
+
+
+def sac_has_no_say(cfg) -> bool:
+    """True when no SAC output reaches the action: a policy that is not trained (rule-based, oracle, the
+    baselines) or a static blend at lambda 0 (Pure Pursuit alone)."""
+    return not policy_is_trained(cfg) or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
+
+
+def decision_period(cfg) -> int:
+    """Control ticks per SAC decision: ``policy.decision_period`` (checked: an int >= 1; 1 for a config from
+    before it existed) where SAC has a say in the action, 1 where it has none (:func:`sac_has_no_say`: those rows
+    drive every tick, as they always did)."""
+    period = V.check_int("policy.decision_period", cfg.policy.get("decision_period", 1), low=1)
+    return 1 if sac_has_no_say(cfg) else period
+
+
+def env_blocks(cfg, env_cfg: Mapping | None = None) -> tuple:
+    """``(env, perception, reward, control_loop)`` of ``cfg`` for :func:`make_env` / :func:`env_factory`, the rates
+    of the ``policy`` block applied: with a :func:`decision_period` n > 1, ``control_loop`` is the block of
+    :func:`make_control_loop` (n, ``controller``, ``blend``), and with ``policy.camera_at_decisions`` the env's
+    ``camera_period`` becomes n (the camera renders, and the segmenter runs, only on the ticks a decision reads;
+    the carry-over moves the centerline by odometry in between). ``env_cfg``: the env block (default ``cfg.env``),
+    e.g. the eval env's. With n = 1 both come out unchanged and ``control_loop`` is None."""
+    env = _plain(cfg.env if env_cfg is None else env_cfg)
+    period = decision_period(cfg)
+    at_decisions = V.check_bool("policy.camera_at_decisions", cfg.policy.get("camera_at_decisions", False))
+    loop = None
+    if period > 1:
+        loop = {"decision_period": period, "controller": _plain(cfg.controller), "blend": _plain(cfg.blend)}
+        if at_decisions:
+            camera = env.get("camera_period", 1)
+            if camera not in (1, period):
+                raise V.ConfigError(f"env.camera_period={camera!r} with policy.camera_at_decisions=true: the camera "
+                                    f"runs at the decisions (every {period} ticks, policy.decision_period); set "
+                                    "policy.camera_at_decisions=false to keep env.camera_period")
+            env["camera_period"] = period
+    return env, _plain(cfg.perception), _plain(cfg.get("reward")), loop
+
+
+def make_control_loop(block: Mapping, env) -> Transform:
+    """``tr_forest.modules.ControlLoop`` of a ``control_loop`` block of :func:`env_blocks`: the controller and the
+    blend of the policy's own ``controller`` and ``blend`` blocks, every ``decision_period`` ticks a decision."""
+    from tr_forest.modules import ControlLoop
+
+    block = _plain(block)
+    controller, blend = make_controller(block["controller"], env), make_blend(block["blend"])
+    with V.config_block("policy", block):  # "policy.decision_period must be ..."
+        return ControlLoop(controller, blend, block["decision_period"])
 
 
 # ------------------------------------------------------------------------------------------------- policy
@@ -342,7 +398,7 @@ def make_demonstrations(cfg, actor, loss):
     frames, _ = check_demonstrations(block.get("frames", 0), block.get("fraction", 0.5))
     if frames == 0:
         return None
-    env = make_env(cfg.env, cfg.perception, cfg.reward)
+    env = make_env(*env_blocks(cfg))  # at the decision rate SAC trains at
     try:
         data = collect_demonstrations(env, make_controller(cfg.controller, env), frames, cfg.seed + DEMO_SEED_OFFSET)
     finally:

@@ -22,15 +22,17 @@ from tr_forest.training import factories as F
 from tr_forest.training.config_versions import migrate
 
 # The blocks that shape the policy a checkpoint was trained with, and what it saw (segmenter, centerline,
-# carry-over, fork choice, features); they come from the run's config.yaml. The env block does not: where it
+# carry-over, fork choice, features); they come from the run's config.yaml, the rate it decided at too
+# (policy.decision_period, policy.camera_at_decisions: factories.env_blocks). The env block does not: where it
 # drives is the caller's choice (held-out worlds, one map).
 POLICY_BLOCKS = ("policy", "network", "controller", "blend", "perception")
 
 
 def sac_has_no_say(cfg) -> bool:
     """True when no SAC output reaches the action: a policy that is not trained (rule-based, oracle, the
-    baselines) or a static blend at lambda 0 (Pure Pursuit alone)."""
-    return not F.policy_is_trained(cfg) or (cfg.blend.mode == "static" and cfg.blend.lambda_static == 0.0)
+    baselines) or a static blend at lambda 0 (Pure Pursuit alone). Such a policy also drives every control tick
+    (``factories.decision_period``)."""
+    return F.sac_has_no_say(cfg)
 
 
 def with_training_config(cfg: DictConfig, config_file: str | Path, overrides: Sequence[str] = (),
