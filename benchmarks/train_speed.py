@@ -1,6 +1,7 @@
 """Training speed of ``recipes/train_sac.py``: frames and updates per second of its loop, and where the time goes.
 
-Runs the recipe as a user does (a subprocess, ``--frames`` frames, UTD 1, full SAC updates from the first frame:
+A frame is one SAC decision (``policy.decision_period`` control ticks, 2 by default); compare runs at
+other rates per control tick. Runs the recipe as a user does (a subprocess, ``--frames`` frames, UTD 1, full SAC updates from the first frame:
 ``optim.actor_delay_frames=0``), once per ``--modes`` entry (``collector.mode``), and prints one JSON line:
 
 | field | unit | meaning |
@@ -11,6 +12,7 @@ Runs the recipe as a user does (a subprocess, ``--frames`` frames, UTD 1, full S
 | ``s_per_frame.update`` | s | SAC updates (+ replay sampling and extend), per frame |
 | ``s_per_frame.eval`` | s | evaluation episodes, per frame (0 unless ``--eval-every`` is within ``--frames``) |
 | ``perception_ms_per_frame`` | ms | what the perception chain (segmenter, centerline, carry-over, features, reward) adds to one env step, measured in this process: transformed env step minus bare env step over the same actions |
+| ``cpu_s`` | s | CPU seconds (user + system) of the whole train_sac.py process, start-up included: unlike the wall times, barely moved by other loads on the box |
 | ``load_1min`` | – | ``os.getloadavg()[0]`` at the start and the end: the box is shared, read the numbers with it |
 
     python benchmarks/train_speed.py [--frames 3000] [--modes sync,async] [--segmenter gt] [--set key=value ...]
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -36,11 +39,15 @@ def run_train_sac(overrides: list[str], ckpt: Path, label: str) -> dict:
     """Run ``recipes/train_sac.py`` with ``overrides`` (its ``checkpoint.dir`` is ``ckpt``), 1 thread, wandb
     offline; return its ``history.json``."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([sys.executable, str(ROOT / "recipes/train_sac.py"), *overrides], cwd=ROOT, env=env,
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"train_sac.py ({label}) failed:\n{proc.stderr[-3000:]}")
-    return json.loads((ckpt / "history.json").read_text())
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    history = json.loads((ckpt / "history.json").read_text())
+    history["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return history
 
 
 def train(mode: str, args, out_dir: Path) -> dict:
@@ -56,7 +63,7 @@ def train(mode: str, args, out_dir: Path) -> dict:
     frames, loop_s = history["frames_total"], t["loop_s"]
     updates = sum(e["updates"] for e in history["train"])
     update_s = t.get("update", 0.0) + t.get("rb_sample", 0.0) + t.get("rb_extend", 0.0)
-    return {"frames": frames, "updates": updates, "loop_s": round(loop_s, 1),
+    return {"frames": frames, "updates": updates, "loop_s": round(loop_s, 1), "cpu_s": round(history["cpu_s"], 1),
             "frames_per_s": round(frames / loop_s, 2), "updates_per_s": round(updates / loop_s, 2),
             "s_per_frame": {"collect": round(t.get("collect", 0.0) / frames, 4), "update": round(update_s / frames, 4),
                             "eval": round(t.get("eval", 0.0) / frames, 4)}}
