@@ -79,8 +79,9 @@ def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config
     assert "resumed with command-line changes: collector.total_frames 300 -> 400" in history["notes"]
     assert "stopped by Ctrl-C at 200 frames and resumed (at a checkpoint: exactly)" in history["notes"]
     assert history["frames_total"] == 400 and "timings_s" in history
-    # each episode at the frame it ended (5 s episodes: 50 steps), not at the end of its 100-frame batch
-    assert history["frames"][:2] == [50, 100] and history["episode_length"][0] == 50
+    # each episode at the frame it ended, not at the end of its 100-frame batch (5 s episodes: 50 control ticks,
+    # episode_length's unit, in 25 frames: a frame is one SAC decision of policy.decision_period=2 ticks)
+    assert history["frames"][:2] == [25, 50] and history["episode_length"][0] == 50
 
 
 def test_a_total_that_is_not_whole_batches_is_refused_before_anything_runs(tmp_path):

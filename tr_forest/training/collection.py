@@ -168,7 +168,8 @@ def finished_episodes(batch: TensorDictBase, frames_before: int) -> dict:
     """The episodes that end in ``batch`` (as the collector gives it: ``[T]`` for one env, ``[n_envs, T]`` for
     several stepping together), in the order they end, as lists: ``frames`` (the run's frame counter at the step
     the episode ended: ``frames_before`` + (t + 1) x the envs stepping together), ``episode_reward``,
-    ``success``, ``map_index`` and ``episode_length`` (when the batch has ``step_count``)."""
+    ``success``, ``map_index`` and ``episode_length`` (control ticks, from ``step_count`` when the batch has it: a
+    frame is one SAC decision of ``policy.decision_period`` ticks)."""
     from tr_forest.envs.forest_env import is_success
 
     done = batch["next", "done"].squeeze(-1)
