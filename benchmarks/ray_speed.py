@@ -34,7 +34,7 @@ def run(workers: int, args) -> dict:
         f"replay_buffer.size={args.frames}", *args.set])
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    make_train_env = F.env_factory(cfg.env, cfg.perception, cfg.reward)
+    make_train_env = F.env_factory(*F.env_blocks(cfg))  # as train_sac.py: SAC at policy.decision_period
     env = make_train_env()
     actor, policy = F.make_policy_parts(cfg, env)
     policy(env.fake_tensordict())
