@@ -20,21 +20,29 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 HASHES = Path(__file__).parent / "recipe_hashes.json"
-# (row of configs/evaluate.yaml, map): the recipes' own stack (Mask R-CNN, fork rule, LiDAR avoidance, arc
-# check) on every map, and the committed full system (SAC blended with Pure Pursuit) on one
-CASES = [("pp_defaults", "A"), ("pp_defaults", "B"), ("pp_defaults", "C"), ("full_system", "B")]
+# (row of configs/evaluate.yaml, map[, command-line overrides]): the recipes' own stack (Mask R-CNN, fork rule,
+# LiDAR avoidance, arc check) on every map, and the committed full system (SAC blended with Pure Pursuit) on one,
+# as it trained (every tick: its config is from before policy.decision_period) and deciding at 5 Hz (ControlLoop)
+CASES = [("pp_defaults", "A"), ("pp_defaults", "B"), ("pp_defaults", "C"), ("full_system", "B"),
+         ("full_system", "B", ("policy.decision_period=2",))]
 EPISODE_S = 3.0  # 30 control steps: enough for the fork rule, the obstacle stack and the actor to act
 WORLD_SEED_FIRST = 500000
 TIMING_KEYS = ("wall_s", "cpu_s")
 
 
-def _row_config(row: str) -> dict:
-    """The row as ``recipes/evaluate.py`` builds it (``tr_forest.evaluation.rows``), with short episodes."""
+def _row_config(row: str, cli: tuple = ()) -> dict:
+    """The row as ``recipes/evaluate.py`` builds it (``tr_forest.evaluation.rows``), with short episodes and the
+    command line's ``cli`` overrides."""
     from tr_forest.evaluation.rows import episode_row_configs, row_config
     from tr_forest.training.factories import compose_config
 
     cfg = compose_config("evaluate", [f"env.max_episode_s={EPISODE_S}"])
-    return episode_row_configs({row: row_config(cfg, row, [], base_dir=ROOT)})[row]
+    return episode_row_configs({row: row_config(cfg, row, list(cli), base_dir=ROOT)})[row]
+
+
+def case_name(row: str, map_name: str, cli: tuple = ()) -> str:
+    """The case's key in ``recipe_hashes.json``: ``row/map``, the overrides in brackets after the row."""
+    return f"{row}[{','.join(cli)}]/{map_name}" if cli else f"{row}/{map_name}"
 
 
 def _digest(tensors) -> str:
@@ -46,14 +54,15 @@ def _digest(tensors) -> str:
     return h.hexdigest()[:16]
 
 
-def episode_hashes(row: str, map_name: str) -> dict:
-    """Hashes of one episode of ``row`` on ``map_name`` (world 500000, episode 0, evaluation seed 0)."""
+def episode_hashes(row: str, map_name: str, cli: tuple = ()) -> dict:
+    """Hashes of one episode of ``row`` (with the overrides ``cli``) on ``map_name`` (world 500000, episode 0,
+    evaluation seed 0)."""
     from tr_forest.evaluation.episodes import records_to_json
     from tr_forest.evaluation.runs import EpisodeRunner, make_tasks
 
     torch.set_num_threads(1)
     task = make_tasks([row], [map_name], 1, WORLD_SEED_FIRST, seed=0)[0]
-    runner = EpisodeRunner({row: _row_config(row)}, keep_rollout=True)
+    runner = EpisodeRunner({row: _row_config(row, cli)}, keep_rollout=True)
     try:
         result = runner(task)
         td = runner.last_rollout
@@ -77,16 +86,16 @@ def compare(expected: dict, got: dict) -> list[str]:
     return changed
 
 
-@pytest.mark.parametrize(("row", "map_name"), CASES)
-def test_recipe_episode_is_bit_identical_to_the_stored_one(row, map_name):
-    expected = json.loads(HASHES.read_text())[f"{row}/{map_name}"]
-    changed = compare(expected, episode_hashes(row, map_name))
-    assert not changed, f"{row} on map {map_name}: changed {changed}"
+@pytest.mark.parametrize("case", CASES, ids=lambda c: case_name(*c))
+def test_recipe_episode_is_bit_identical_to_the_stored_one(case):
+    expected = json.loads(HASHES.read_text())[case_name(*case)]
+    changed = compare(expected, episode_hashes(*case))
+    assert not changed, f"{case_name(*case)}: changed {changed}"
 
 
 if __name__ == "__main__":
     if sys.argv[1:] != ["--write"]:
         raise SystemExit("usage: python tests/test_recipe_hashes.py --write")
-    hashes = {f"{row}/{m}": episode_hashes(row, m) for row, m in CASES}
+    hashes = {case_name(*case): episode_hashes(*case) for case in CASES}
     HASHES.write_text(json.dumps(hashes, indent=1) + "\n")
     print(json.dumps(hashes))
