@@ -23,6 +23,7 @@
 #   without Mask R-CNN       perception.segmenter=hsv (or maskrcnn: perception.segmenter=maskrcnn)
 #   without Pure Pursuit     controller=naive_waypoint
 #   SAC alone                network.controller_prior=false blend.mode=static blend.lambda_static=1.0
+#                            policy.decision_hold=action (SAC's action held between its 5 Hz decisions)
 #   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
   - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)

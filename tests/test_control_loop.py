@@ -143,6 +143,8 @@ def test_bad_values_are_refused_naming_the_parameter():
         ControlLoop(F.make_blend({}))
     with pytest.raises(ConfigError, match=r"^policy\.decision_period must be an int >= 1, got 0"):
         F.env_blocks(recipe("policy.decision_period=0"))
+    with pytest.raises(ConfigError, match=r"^policy\.decision_hold must be one of"):
+        F.env_blocks(recipe("policy.decision_hold=both"))
     with pytest.raises(ConfigError, match=r"^env\.camera_period=3 with policy\.camera_at_decisions=true"):
         F.env_blocks(recipe("env.camera_period=3"))
     with pytest.raises(RuntimeError, match="stored data"):
@@ -168,12 +170,15 @@ def test_the_recipes_decide_at_5_hz_with_sac_and_every_tick_without():
     assert loop["decision_period"] == 2 and env_cfg["camera_period"] == 2  # the camera at the decisions
     assert F.env_blocks(recipe("policy.camera_at_decisions=false"))[0]["camera_period"] == 1
     assert F.env_blocks(recipe("policy.decision_period=1"))[3] is None
+    assert loop["decision_hold"] == "residual" and ControlLoop.__init__.__defaults__[2] == "residual"
     for no_sac in (["policy=rule_based"], ["policy=oracle"], ["blend.mode=static", "blend.lambda_static=0.0"]):
         env_cfg, _, _, loop = F.env_blocks(recipe(*no_sac))
         assert loop is None and env_cfg["camera_period"] == 1, no_sac
     env = F.make_env(*F.env_blocks(cfg))
     try:
         assert isinstance(env.transform[-1], ControlLoop) and decision_period_of(env) == 2
+        assert env.transform[-1].hold == "residual"
+        assert F.make_control_loop(F.env_blocks(recipe("policy.decision_hold=action"))[3], env).hold == "action"
         assert env.base_env.camera_period == 2
         env.set_seed(0)
         td = env.rollout(3, chain(cfg, env))

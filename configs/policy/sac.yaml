@@ -11,6 +11,10 @@ name: sac
 # image_steering, a static blend at lambda 0) always runs at 1. A checkpoint evaluates at its run's rate (these keys
 # come from its config.yaml); runs from before config_version 7 trained at 1
 decision_period: 2
+# what the ticks after the first keep of a decision: residual (Pure Pursuit's fresh command + SAC's offset from
+# Pure Pursuit at the decision) | action (the decision's action itself, TorchRL's frame skip: e.g. for SAC
+# strictly alone, where the residual would still pass on Pure Pursuit's change over the decision)
+decision_hold: residual
 # true: env.camera_period becomes decision_period (the camera renders and the segmenter runs only on the ticks whose
 # observation a decision reads; in between the carry-over moves the last centerline by odometry, LiDAR is fresh)
 camera_at_decisions: true

@@ -23,7 +23,7 @@ from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, Transform
 from tr_forest import validation as V
 from tr_forest.envs import ForestTrailEnv, base_env
 from tr_forest.io import load_torch, save_torch
-from tr_forest.modules import actor_runs_controller
+from tr_forest.modules import HOLD_MODES, actor_runs_controller
 from tr_forest.training.checkpointing import check_frame_counts
 from tr_forest.training.collection import COLLECTOR_MODES
 from tr_forest.training.distributed import check_backend
@@ -188,16 +188,19 @@ def decision_period(cfg) -> int:
 def env_blocks(cfg, env_cfg: Mapping | None = None) -> tuple:
     """``(env, perception, reward, control_loop)`` of ``cfg`` for :func:`make_env` / :func:`env_factory`, the rates
     of the ``policy`` block applied: with a :func:`decision_period` n > 1, ``control_loop`` is the block of
-    :func:`make_control_loop` (n, ``controller``, ``blend``), and with ``policy.camera_at_decisions`` the env's
-    ``camera_period`` becomes n (the camera renders, and the segmenter runs, only on the ticks a decision reads;
-    the carry-over moves the centerline by odometry in between). ``env_cfg``: the env block (default ``cfg.env``),
-    e.g. the eval env's. With n = 1 both come out unchanged and ``control_loop`` is None."""
+    :func:`make_control_loop` (n, ``policy.decision_hold``, ``controller``, ``blend``), and with
+    ``policy.camera_at_decisions`` the env's ``camera_period`` becomes n (the camera renders, and the segmenter
+    runs, only on the ticks a decision reads; the carry-over moves the centerline by odometry in between).
+    ``env_cfg``: the env block (default ``cfg.env``), e.g. the eval env's. With n = 1 both come out unchanged and
+    ``control_loop`` is None."""
     env = _plain(cfg.env if env_cfg is None else env_cfg)
     period = decision_period(cfg)
     at_decisions = V.check_bool("policy.camera_at_decisions", cfg.policy.get("camera_at_decisions", False))
     loop = None
     if period > 1:
-        loop = {"decision_period": period, "controller": _plain(cfg.controller), "blend": _plain(cfg.blend)}
+        hold = V.check_choice("policy.decision_hold", cfg.policy.get("decision_hold", "residual"), HOLD_MODES)
+        loop = {"decision_period": period, "decision_hold": hold, "controller": _plain(cfg.controller),
+                "blend": _plain(cfg.blend)}
         if at_decisions:
             camera = env.get("camera_period", 1)
             if camera not in (1, period):
@@ -216,7 +219,7 @@ def make_control_loop(block: Mapping, env) -> Transform:
     block = _plain(block)
     controller, blend = make_controller(block["controller"], env), make_blend(block["blend"])
     with V.config_block("policy", block):  # "policy.decision_period must be ..."
-        return ControlLoop(controller, blend, block["decision_period"])
+        return ControlLoop(controller, blend, block["decision_period"], hold=block.get("decision_hold", "residual"))
 
 
 # ------------------------------------------------------------------------------------------------- policy
