@@ -155,7 +155,8 @@ logger:
 checkpoint:
   dir: runs/sac/${logger.exp_name}/${now:%Y-%m-%d_%H-%M-%S}   # a new directory per run
   # also where the training envs are reseeded and reset (so a resumed run continues exactly): shorter than an
-  # episode (env.max_episode_s * env.control_hz steps per env) cuts every long episode, and a warning says so
+  # episode (env.max_episode_s * env.control_hz / policy.decision_period frames per env) cuts every long
+  # episode, and a warning says so
   every_frames: 10000
   # true: continue from ${checkpoint.dir}/last.pt (pass checkpoint.dir=<that run's directory>) with that run's own
   # config.yaml; the command line may change only collector.total_frames, logger.*, checkpoint.every_frames,

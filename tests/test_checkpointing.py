@@ -194,6 +194,12 @@ def test_checkpoints_shorter_than_an_episode_warn():
         "env.control_hz, 2 training env(s)): every checkpoint resets the training envs, so an episode longer than "
         "500 steps is cut there and never recorded in history.json (no training curve). Use "
         "checkpoint.every_frames >= 1200")]
+    assert C.cadence_warnings(600, 600, 2, decision_period=2) == []  # 300 decisions per episode
+    assert C.cadence_warnings(500, 601, 2, decision_period=2) == [(
+        "checkpoint.every_frames=500 is shorter than an episode (301 frames per env = env.max_episode_s * "
+        "env.control_hz / policy.decision_period, 2 training env(s)): every checkpoint resets the training envs, "
+        "so an episode longer than 250 frames is cut there and never recorded in history.json (no training "
+        "curve). Use checkpoint.every_frames >= 602")]
 
 
 # ------------------------------------------------------------------------------------------------ episodes

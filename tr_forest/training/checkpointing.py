@@ -153,18 +153,21 @@ def check_frame_counts(total_frames: int, frames_per_batch: int) -> None:
             f"collector.total_frames={nearest}, or a collector.frames_per_batch that divides {total_frames}")
 
 
-def cadence_warnings(every_frames: int, episode_steps: int, num_envs: int) -> list[str]:
+def cadence_warnings(every_frames: int, episode_steps: int, num_envs: int, decision_period: int = 1) -> list[str]:
     """Why a run's history may stay empty: every checkpoint reseeds and resets the training envs (so a resumed
     run continues exactly), which cuts the episodes in flight; with checkpoints more often than an episode lasts
-    (``episode_steps`` per env, ``num_envs`` envs stepping together) a long episode never ends and is never
-    recorded."""
+    (``episode_steps`` control ticks per env, one frame every ``decision_period`` of them, ``num_envs`` envs
+    stepping together) a long episode never ends and is never recorded."""
     per_env = every_frames / num_envs
-    if per_env >= episode_steps:
+    episode_frames = -(-episode_steps // decision_period)
+    if per_env >= episode_frames:
         return []
-    message = (f"checkpoint.every_frames={every_frames} is shorter than an episode ({episode_steps} steps per env = "
-               f"env.max_episode_s * env.control_hz, {num_envs} training env(s)): every checkpoint resets the "
-               f"training envs, so an episode longer than {per_env:g} steps is cut there and never recorded in "
-               f"history.json (no training curve). Use checkpoint.every_frames >= {episode_steps * num_envs}")
+    length = ("steps per env = env.max_episode_s * env.control_hz" if decision_period == 1 else
+              "frames per env = env.max_episode_s * env.control_hz / policy.decision_period")
+    message = (f"checkpoint.every_frames={every_frames} is shorter than an episode ({episode_frames} {length}, "
+               f"{num_envs} training env(s)): every checkpoint resets the training envs, so an episode longer than "
+               f"{per_env:g} {'steps' if decision_period == 1 else 'frames'} is cut there and never recorded in "
+               f"history.json (no training curve). Use checkpoint.every_frames >= {episode_frames * num_envs}")
     return [message]
 
 

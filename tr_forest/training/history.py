@@ -40,10 +40,15 @@ def untrained_note(cfg) -> str:
 def config_notes(cfg, trainable: bool) -> list[str]:
     """The notes of the run's config: checkpoints shorter than an episode (``checkpoint.cadence_warnings``, for
     every training env stepping together: ``collector.ray.num_collectors`` with the ray backend, else
-    ``collector.num_workers``) and a trainable actor whose critic warm-up outlasts the run."""
+    ``collector.num_workers``; an episode in frames, ``policy.decision_period`` ticks each) and a trainable actor
+    whose critic warm-up outlasts the run."""
     c = cfg.collector
     num_envs = c.ray.num_collectors if c.get("backend", "local") == "ray" else c.num_workers
-    notes = cadence_warnings(cfg.checkpoint.every_frames, round(cfg.env.max_episode_s * cfg.env.control_hz), num_envs)
+    from tr_forest.training.factories import decision_period
+
+    period = decision_period(cfg) if "policy" in cfg else 1  # a frame is one SAC decision of `period` ticks
+    notes = cadence_warnings(cfg.checkpoint.every_frames, round(cfg.env.max_episode_s * cfg.env.control_hz), num_envs,
+                             period)
     if trainable and c.total_frames <= cfg.optim.actor_delay_frames:
         notes.append(untrained_note(cfg))
     return notes
