@@ -201,3 +201,21 @@ def test_an_episode_record_counts_control_ticks():
     assert record.steps == 15 and td.shape == (8,) and record.duration_s == pytest.approx(1.5)
     assert record.trajectory.shape == (8, 2)
     assert [row_of_tick(td, tick) for tick in (1, 2, 3, 4, 15)] == [0, 0, 1, 1, 7]
+
+
+def test_a_decision_at_the_action_bounds_stays_within_them():
+    """SAC alone (static lambda 1) commanding the bounds: on the ticks after the first, the bound plus Pure
+    Pursuit's change would leave them (the env refuses such an action: env.action_out_of_range=raise)."""
+    cfg = recipe("blend.mode=static", "blend.lambda_static=1.0")
+    env = env_with_loop(cfg, 2)
+    high = env.action_spec.space.high
+    at_bound = TensorDictModule(lambda pp: pp * 0 + high,
+                                in_keys=["pp_action"], out_keys=["sac_action"])
+    policy = TensorDictSequential(F.make_controller(cfg.controller, env), at_bound, F.make_blend(cfg.blend))
+    try:
+        env.set_seed(0)
+        td = env.rollout(8, policy)
+    finally:
+        env.close()
+    assert td.shape == (8,) and env.base_env._step_count == 16
+    assert torch.equal(td["action"], high.expand(8, 2))

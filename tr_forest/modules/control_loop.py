@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Bounded
 from torchrl.envs import Compose, EnvBase, Transform
 
 from tr_forest import validation as V
@@ -22,8 +23,8 @@ class ControlLoop(Transform):
 
     Tick 0 executes the ``action`` the policy chain wrote (actor -> controller -> ``ActionBlend``). Before each
     further tick the loop runs ``controller`` (Pure Pursuit) on the observation of the tick before, so it has a
-    fresh ``pp_action``, adds the SAC decision of tick 0 held as a residual, ``sac_action - pp_action`` of tick 0,
-    and blends again with ``blend`` (the same ``ActionBlend`` as the chain's, so the confidence or curvature blend
+    fresh ``pp_action``, adds the SAC decision of tick 0 held as a residual, ``sac_action - pp_action`` of tick 0
+    (the sum clipped to the env's action bounds), and blends again with ``blend`` (the same ``ActionBlend`` as the chain's, so the confidence or curvature blend
     reads this tick's ``trail_confidence`` / ``pp_curvature``):
     ``action = lam (pp_new + residual) + (1 - lam) pp_new``. The ticks' rewards (and the leaves under
     ``summed_keys``) are summed, the flags of ``any_keys`` or-ed; the loop stops early on the first tick that is
@@ -105,20 +106,31 @@ class ControlLoop(Transform):
             return "residual", sac - tensordict.get("pp_action").to(sac)
         return "action", tensordict.get("action").clone()
 
-    def _command(self, observation: TensorDictBase, held: tuple[str, torch.Tensor]) -> TensorDictBase:
-        """The input of the next tick: the last tick's observation with this tick's ``action``."""
+    def _command(self, observation: TensorDictBase, held: tuple[str, torch.Tensor], bounds: tuple | None
+                 ) -> TensorDictBase:
+        """The input of the next tick: the last tick's observation with this tick's ``action``. ``bounds``: the
+        env's action bounds ``(low, high)``, which the shifted SAC command is clipped to (SAC's decision at a bound
+        plus Pure Pursuit's change would leave them), or None."""
         kind, value = held
         if kind == "action":
             observation.set("action", value)
             return observation
         self.controller(observation)
         pp = observation.get("pp_action").to(value)
-        observation.set("sac_action", pp + value)
+        sac = pp + value
+        if bounds is not None:
+            sac = torch.maximum(torch.minimum(sac, bounds[1].to(sac)), bounds[0].to(sac))
+        observation.set("sac_action", sac)
         if self.blend is None:
-            observation.set("action", pp + value)
+            observation.set("action", sac)
         else:
-            self.blend(observation)
+            self.blend(observation)  # a convex blend of two in-bounds commands is in bounds
         return observation
+
+    @staticmethod
+    def _bounds(env: EnvBase) -> tuple | None:
+        spec = env.action_spec
+        return (spec.space.low, spec.space.high) if isinstance(spec, Bounded) else None
 
     def _leaves(self, tensordict: TensorDictBase) -> list:
         """The keys of ``summed_keys`` present in ``tensordict``, a nested one as its leaves."""
@@ -138,7 +150,7 @@ class ControlLoop(Transform):
             return next_tensordict
         env, before = self._env_and_before()
         reward_key, done_keys = env.reward_key, env.done_keys
-        held = self._held(tensordict)
+        held, bounds = self._held(tensordict), self._bounds(env)
         summed = [reward_key, *self._leaves(next_tensordict)]
         any_keys = [k for k in self.any_keys if next_tensordict.get(k, None) is not None]
         totals = {k: next_tensordict.get(k).clone() for k in summed}
@@ -147,7 +159,7 @@ class ControlLoop(Transform):
             if any(bool(next_tensordict.get(k).any()) for k in done_keys):
                 break
             observation = next_tensordict.exclude(reward_key)  # as step_mdp leaves it
-            next_tensordict = self._tick(env, before, self._command(observation, held))
+            next_tensordict = self._tick(env, before, self._command(observation, held, bounds))
             for k in summed:
                 totals[k] = totals[k] + next_tensordict.get(k)
             for k in any_keys:
