@@ -24,16 +24,16 @@ class ControlLoop(Transform):
     Tick 0 executes the ``action`` the policy chain wrote (actor -> controller -> ``ActionBlend``). Before each
     further tick the loop runs ``controller`` (Pure Pursuit) on the observation of the tick before, so it has a
     fresh ``pp_action``, adds the SAC decision of tick 0 held as a residual, ``sac_action - pp_action`` of tick 0
-    (the sum clipped to the env's action bounds), and blends again with ``blend`` (the same ``ActionBlend`` as the chain's, so the confidence or curvature blend
-    reads this tick's ``trail_confidence`` / ``pp_curvature``):
+    (the sum clipped to the env's action bounds), and blends again with ``blend`` (the same ``ActionBlend`` as the
+    chain's, so the confidence or curvature blend reads this tick's ``trail_confidence`` / ``pp_curvature``):
     ``action = lam (pp_new + residual) + (1 - lam) pp_new``. The ticks' rewards (and the leaves under
     ``summed_keys``) are summed, the flags of ``any_keys`` or-ed; the loop stops early on the first tick that is
     done (terminated or truncated); the step returns the last tick's observation.
 
     Why a residual, not the held action: a held action ignores the trail estimate of the ticks in between (100 ms
     at 10 Hz) and drives open loop; the residual keeps Pure Pursuit's feedback at the control rate, which is what
-    the paper's "Pure Pursuit runs at the control rate (10-20 Hz), SAC at 5 Hz" means: SAC's decision shifts the
-    controller's command, it does not replace it. Why in the env and not in the policy: a policy that held its
+    the paper's split of the rates (SAC at 5 Hz, Pure Pursuit at the 10-20 Hz control rate) asks for: SAC's
+    decision shifts the controller's command, it does not replace it. Why in the env and not in the policy: a policy that held its
     output every other step would hand the collector 10 Hz transitions whose actions SAC never sampled (the held
     ones); here every transition in the replay buffer is one decision, its summed reward and the observation the
     next decision sees, the semi-MDP SAC is trained on (``optim.gamma`` discounts per decision).
