@@ -60,6 +60,7 @@ DOCUMENTED = [
     ("tr_forest.trail.centerline_extractor", "CenterlineExtractor"),
     ("tr_forest.trail.centerline_extractor", "CenterlineExtractorParams"),
     ("tr_forest.modules.blend", "ActionBlend"),
+    ("tr_forest.modules.control_loop", "ControlLoop"),
     ("tr_forest.transforms.centerline", "TrailCenterline"),
     ("tr_forest.transforms.carry_over", "CenterlineCarryOver"),
     ("tr_forest.transforms.fork", "ForkChoice"),
