@@ -15,6 +15,7 @@ lacks, so a config whose version is unknown (0) but that already has some newer 
 | 5 | Pure Pursuit's arc check (``use_arc_check``) | off |
 | 6 | the arc check's best effort (``arc_best_effort``) and its margin in the YAML (``arc_margin_m``) | off: with no arc clear, the commanded one; the class default of then, 0.05 m |
 | 7 | the stuck recovery (``perception.recovery``: back off when the wheels slip on the spot) | null: no recovery |
+| 8 | SAC's decision rate (``policy.decision_period``, ``tr_forest.modules.ControlLoop``; default 2) | 1: SAC decided on every control tick |
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest.validation import ConfigError
 
-CONFIG_VERSION = 7
+CONFIG_VERSION = 8
 
 
 def _v0_controller_prior(cfg: DictConfig) -> None:
@@ -83,10 +84,16 @@ def _v6_stuck_recovery(cfg: DictConfig) -> None:
         perception.recovery = None  # merged onto today's recipe, a missing block would read as today's {} (on)
 
 
+def _v7_decision_period(cfg: DictConfig) -> None:
+    # the run decided every tick; merged onto today's policy block, a missing key would read today's 2
+    if "decision_period" not in cfg.get("policy", {}):
+        OmegaConf.update(cfg, "policy.decision_period", 1, force_add=True)
+
+
 # MIGRATIONS[n] turns a version-n config into a version n + 1 one
 MIGRATIONS: tuple[Callable[[DictConfig], None], ...] = (
     _v0_controller_prior, _v1_drop_blend_clip, _v2_carry_over_block, _v3_obstacle_avoidance, _v4_arc_check,
-    _v5_arc_best_effort, _v6_stuck_recovery,
+    _v5_arc_best_effort, _v6_stuck_recovery, _v7_decision_period,
 )
 assert len(MIGRATIONS) == CONFIG_VERSION
 
