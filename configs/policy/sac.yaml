@@ -9,7 +9,7 @@ name: sac
 # in between Pure Pursuit runs on the fresh observation and SAC's decision is held as an offset to its command. One
 # collector frame is one decision. A policy with no SAC in the action (rule_based, oracle, gap_follower,
 # image_steering, a static blend at lambda 0) always runs at 1. A checkpoint evaluates at its run's rate (these keys
-# come from its config.yaml); runs from before config_version 7 trained at 1
+# come from its config.yaml); runs from before config_version 8 trained at 1
 decision_period: 2
 # what the ticks after the first keep of a decision: residual (Pure Pursuit's fresh command + SAC's offset from
 # Pure Pursuit at the decision) | action (the decision's action itself, TorchRL's frame skip: e.g. for SAC
