@@ -8,6 +8,8 @@ Map B defaults; ONE JSON line.
   the robot driving Pure Pursuit on the ground-truth trail;
 * ``lidar``: the scan alone, both ways;
 * ``audit``: the camera half of the contact audit (`trail_obstacles_in_view`) on one frame;
+* ``stuck_recovery``: one step of the wheel-slip check (`tr_forest.transforms.recovery.SlipMonitor`: the scan of
+  1 s ago matched to this one, as moved by the odometry and unmoved), on the drive's own scans;
 * ``pure_pursuit_b1`` / ``pure_pursuit_b128``: `PurePursuit` on one observation (the control loop) and on a batch
   of 128 (what the residual actor's SAC update runs twice per step), with the avoidance of the class defaults and
   with the recipes' avoidance block (obstacle avoidance and the arc check, `tr_forest.modules.arc_check`).
@@ -31,6 +33,7 @@ from omegaconf import OmegaConf
 from tr_forest.envs import ForestTrailEnv
 from tr_forest.envs.audit import trail_obstacles_in_view
 from tr_forest.modules import PurePursuit
+from tr_forest.transforms.recovery import SlipMonitor
 
 
 def _cpu_ms(fn, repeats: int) -> float:
@@ -46,7 +49,8 @@ def _env_numbers(map_name: str, steps: int, env_kw: dict, pp_kw: dict) -> dict:
     env = ForestTrailEnv(map=map_name, map_seeds=[300000], **env_kw)
     pp = PurePursuit(**pp_kw, lidar_angles_rad=env.lidar_angles_rad)
     td = env.reset()
-    step_ms, lidar_ms, audit_ms = [], [], []
+    step_ms, lidar_ms, audit_ms, slip_ms = [], [], [], []
+    slip = SlipMonitor(env.lidar_angles_rad)
     for _ in range(steps):
         # the ground-truth centerline of the route, as the controller would get it from perfect perception
         xy, yaw = td["privileged", "pose"][:2].double().numpy(), float(td["privileged", "pose"][2])
@@ -66,11 +70,13 @@ def _env_numbers(map_name: str, steps: int, env_kw: dict, pp_kw: dict) -> dict:
         seg, mask = env.sim.camera_sensor.last_segmentation, env._mask
         audit_ms.append(_cpu_ms(lambda: trail_obstacles_in_view(seg, mask, env.sim.scene.obstacle_ids, 12), 1))
         td = out["next"]
+        lidar, odom = td["lidar"].numpy(), td["odom"].double().numpy()
+        slip_ms.append(_cpu_ms(lambda: slip.step(lidar, odom), 1))
         if bool(td["done"]):
             td = env.reset()
     env.close()
     return {"env_step": statistics.median(step_ms), "lidar": statistics.median(lidar_ms),
-            "audit": statistics.median(audit_ms)}
+            "audit": statistics.median(audit_ms), "stuck_recovery": statistics.median(slip_ms)}
 
 
 def _pp_numbers(pp_kw: dict, batch: int, repeats: int) -> float:
