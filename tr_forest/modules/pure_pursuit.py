@@ -579,7 +579,8 @@ class PurePursuit(TensorDictModuleBase):
             # the rotation aims at the unshifted path: turning in place swings the LiDAR returns from one side to
             # the other, and so the avoidance shift, and a goal point on the shifted path flipped the turn's
             # direction every few steps (a robot rotating back and forth beside a tree until "stuck")
-            plain = lookahead_point(points, lookahead) if points.shape[-2] > 0 else goal
+            shifted = p.use_obstacle_avoidance and points.shape[-2] > 0  # else the goal is on the path already
+            plain = lookahead_point(points, lookahead) if shifted else goal
             v, omega = self._turned_back(v, omega, plain, valid, turn_back)
         omega = omega.clamp(-p.max_angular_speed_radps, p.max_angular_speed_radps)
         if p.use_arc_check:

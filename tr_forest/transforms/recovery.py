@@ -36,6 +36,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite
 
 from tr_forest import validation as V
+from tr_forest.trail.geometry import move_points
 from tr_forest.transforms._common import StatefulPerceptionTransform, base_env_attribute
 
 __all__ = ["SlipMonitor", "SlipMonitorParams", "StuckRecovery"]
@@ -83,14 +84,6 @@ def _points(ranges: np.ndarray, angles: np.ndarray, max_range_m: float) -> np.nd
     return np.stack([ranges[hit] * np.cos(angles[hit]), ranges[hit] * np.sin(angles[hit])], axis=-1)
 
 
-def _moved(points: np.ndarray, odom_then: np.ndarray, odom_now: np.ndarray) -> np.ndarray:
-    """Points of the robot frame at ``odom_then`` in the robot frame at ``odom_now`` (both x, y, yaw)."""
-    c, s = np.cos(odom_then[2]), np.sin(odom_then[2])
-    world = points @ np.array([[c, s], [-s, c]]) + odom_then[:2]
-    c, s = np.cos(odom_now[2]), np.sin(odom_now[2])
-    return (world - odom_now[:2]) @ np.array([[c, -s], [s, c]])
-
-
 class SlipMonitor:
     """One env's slip check and back-off timer (plain numpy; see the module doc). :meth:`step` takes one control
     step's LiDAR ranges and odometry and says whether this step is a back-off step."""
@@ -117,7 +110,7 @@ class SlipMonitor:
             return None
         tree = cKDTree(now)
         static = float(np.median(tree.query(then)[0]))
-        moved = float(np.median(tree.query(_moved(then, odom_then, odom_now))[0]))
+        moved = float(np.median(tree.query(move_points(then, odom_then, odom_now))[0]))
         return static, moved
 
     def slipping(self, ranges: np.ndarray, odom: np.ndarray) -> bool:
