@@ -89,7 +89,7 @@ perception:
   recovery: {}
   features: {}          # tr_forest.transforms.TrailFeatures keyword arguments
 
-reward:                 # tr_forest.transforms.TrailReward keyword arguments (paper weights w1..w5)
+reward:                 # tr_forest.transforms.TrailReward keyword arguments: the paper names w1..w5 but gives no values; these are ours
   w_trail: 1.0          # w1: on-trail bonus
   w_progress: 0.5       # w2: speed along the trail (v cos heading error)
   w_goal: 5.0           # w3: goal reached

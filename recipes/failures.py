@@ -16,44 +16,14 @@ import json
 import sys
 from pathlib import Path
 
-from tr_forest.evaluation.episodes import EpisodeRecord, contact_summary
+from tr_forest.evaluation.episodes import failure_line
+from tr_forest.reporting.report import failure_markdown as markdown
 
 
 def failure_table(path: str | Path) -> dict:
     """One line of the table from a rollout ``metrics.json`` or an evaluation row file."""
     doc = json.loads(Path(path).read_text())
-    if "episodes" not in doc:
-        raise ValueError(f"{path}: not a rollout metrics.json or evaluation row file (no 'episodes')")
-    if doc["episodes"] and not any("contacts" in e for e in doc["episodes"]):
-        raise ValueError(f"{path}: its episodes have no contact records (written by older code): run it again")
-    records = [EpisodeRecord.from_json(e) for e in doc["episodes"]]
-    failures: dict[str, int] = {}
-    for r in records:
-        if r.failure:
-            failures[r.failure] = failures.get(r.failure, 0) + 1
-    contacts = contact_summary(records)
-    return {
-        "file": str(path),
-        "row": doc.get("row", Path(path).parent.name),
-        "map": doc.get("map", "?"),
-        "episodes": len(records),
-        "successes": sum(r.success for r in records),
-        "collisions_per_episode": sum(r.collisions for r in records) / max(len(records), 1),
-        "failures": dict(sorted(failures.items(), key=lambda kv: (-kv[1], kv[0]))),
-        **contacts,
-    }
-
-
-def markdown(lines: list[dict]) -> str:
-    out = ["| row | map | success | collisions/ep | failures | contacts (shown 1.5 m before) |",
-           "|---|---|---|---|---|---|"]
-    for d in lines:
-        fails = ", ".join(f"{n} {k}" for k, n in d["failures"].items()) or "none"
-        kinds = ", ".join(f"{n} {k}" for k, n in d["contact_kinds"].items()) or "none"
-        shown = "" if d["contacts"] == 0 else f" ({d['contacts_shown_rate']:.0%})"
-        out.append(f"| {d['row']} | {d['map']} | {d['successes']}/{d['episodes']} | {d['collisions_per_episode']:.2f} | "
-                   f"{fails} | {kinds}{shown} |")
-    return "\n".join(out)
+    return {"file": str(path), **failure_line(doc, default_row=Path(path).parent.name, name=str(path))}
 
 
 def main(argv: list[str] | None = None) -> int:

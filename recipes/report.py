@@ -3,9 +3,12 @@
     python recipes/report.py
     python recipes/report.py report.eval_dir=runs/main/eval report.out=runs/main/REPORT.md report.print=[table1]
 
-The claims of the paper with a verdict each (agree / disagree / cannot tell, on Wilson intervals), Tables 1-4,
-the trajectory, training-curve and segmentation figures, and the commands, seeds, versions and hardware of the
-row files (``tr_forest.reporting.report``, ``tr_forest.reporting.figures``). Rows or maps not evaluated are reported missing.
+Every claim of the paper beside ours with a verdict (agree / disagree / cannot tell, on intervals;
+``tr_forest.reporting.paper``), where the paper contradicts itself, our own targets, Tables 1-4, the segmentation
+table, the failure classes, the trajectory, training-curve and segmentation figures, and the commands, seeds,
+versions and hardware of the row files (``tr_forest.reporting.report``, ``tr_forest.reporting.figures``). Rows or
+maps not evaluated are reported missing. Row files from several code revisions are refused
+(``report.require_one_commit``). ``report.readme=README.md`` also rewrites the README's results table.
 """
 
 import shlex
@@ -18,10 +21,10 @@ from omegaconf import DictConfig, OmegaConf
 from tr_forest.evaluation.files import load_results
 from tr_forest.io import save_text
 from tr_forest.reporting.figures import segmentation_examples, training_curves, trajectory_figures
-from tr_forest.reporting.report import build_report
+from tr_forest.reporting.report import build_report, readme_with_results
 from tr_forest.validation import ConfigError, exit_on_config_error
 
-TABLES = ("table1", "table2", "table3", "table4", "claims")
+TABLES = ("table1", "table2", "table3", "table4", "claims", "failures", "segmentation", "results")
 
 
 @hydra.main(config_path="../configs", config_name="report", version_base=None)
@@ -35,7 +38,7 @@ def main(cfg: DictConfig) -> None:
     results = load_results(eval_dir) if eval_dir.is_dir() else {}
     if not results:
         raise FileNotFoundError(f"report.eval_dir={str(eval_dir)!r} holds no row files of recipes/evaluate.py")
-    for src in r["segmentation_iou"].values():
+    for src in r["segmentation_metrics"].values():
         if "file" in src:
             src["file"] = hydra.utils.to_absolute_path(src["file"])
     out = Path(hydra.utils.to_absolute_path(r["out"]))
@@ -55,8 +58,15 @@ def main(cfg: DictConfig) -> None:
         ious = segmentation_examples(perception, r["figures"]["segmentation"], r["maps"], seed, path)
         figures["segmentation"] = (path, ious)
     command = "python recipes/report.py " + shlex.join(sys.argv[1:])
-    report = build_report(results, r, out, command, figures)
+    try:
+        report = build_report(results, r, out, command, figures, reward=OmegaConf.to_container(cfg.reward))
+    except ValueError as err:  # row files of several code revisions
+        raise ConfigError(f"report.eval_dir: {err}") from err
     save_text(report["markdown"], out)
+    if r["readme"]:
+        readme = Path(hydra.utils.to_absolute_path(r["readme"]))
+        save_text(readme_with_results(readme.read_text(), report["results"]), readme)
+        print(f"updated the results table of {readme}")
     for name in r["print"]:
         print(report[name], end="\n\n")
     print(f"wrote {out} from {len(results)} row files of {eval_dir}")

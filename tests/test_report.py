@@ -10,30 +10,27 @@ import pytest
 from omegaconf import OmegaConf
 
 from tr_forest.evaluation.files import FORMAT, load_results
-from tr_forest.reporting.report import (
-    AGREE,
-    CANNOT_TELL,
-    DISAGREE,
-    beats,
-    build_report,
-    claim_verdicts,
-    matches_rate,
-)
+from tr_forest.reporting import paper as P
+from tr_forest.reporting.paper import AGREE, CANNOT_TELL, DISAGREE
+from tr_forest.reporting.report import README_BEGIN, README_END, build_report, readme_with_results
 
 ROOT = Path(__file__).resolve().parents[1]
 ENVIRONMENT = {"versions": {"python": "3.11.7", "torch": "2.14.1"}, "git_commit": "abc123", "platform": "Linux",
                "cpu_model": "Test CPU", "cpu_cores": 2, "python_executable": "python"}
+REWARD = {"w_trail": 1.0, "w_deviation": 0.75, "d_max_m": 1.0}
 
-# (row, map): (successes of 30, segmenter); every failure is one collision, every success takes 25 s
+# (row, map): (successes of 30, segmenter); every failure is one collision with a log, every success takes 25 s
 FIXTURE = {
     **{("full_system", m): (k, "maskrcnn") for m, k in {"A": 30, "B": 29, "C": 30}.items()},  # 89/90
     **{("no_sac", m): (15, "maskrcnn") for m in "ABC"},  # 45/90: well below
     **{("no_maskrcnn", m): (28, "hsv") for m in "ABC"},  # 84/90: the intervals overlap
     **{("gap_follower", m): (k, "gt") for m, k in {"A": 20, "B": 30, "C": 10}.items()},
-    **{("pure_pursuit", m): (27, "maskrcnn") for m in "AB"},  # no Map C: no "all maps" figure
+    **{("lidar_grid", m): (k, "gt") for m, k in {"A": 25, "B": 30, "C": 10}.items()},  # the stand-in for [54]
+    **{("pp_defaults", m): (27, "maskrcnn") for m in "AB"},  # [53]'s stand-in; no Map C: no "all maps" figure
     **{("sac_alone", m): (25, "maskrcnn") for m in "ABC"},  # the full system's policy at lambda 1
 }
 SHARE_THE_CHECKPOINT = ("full_system", "sac_alone")
+SEGMENTATION = {"A": 0.86, "B": 0.92, "C": 0.94}  # Mask R-CNN's test-split IoU per map in the fixture
 
 
 def row_file(row, m, successes, segmenter, n=30, checkpoint=None):
@@ -47,7 +44,9 @@ def row_file(row, m, successes, segmenter, n=30, checkpoint=None):
                          "mean_abs_lateral_m": 0.1, "success": ok, "route_length_m": 20.0,
                          "path_length_m": 20.0 if ok else 8.0, "spl": 1.0 if ok else 0.0,
                          "trajectory_xy": [[0.0, 0.0], [float(i % 3), 1.0], [2.0, 2.0]], "episode": i, "seed": i,
-                         "wall_s": 5.0, "cpu_s": 2.0})
+                         "wall_s": 5.0, "cpu_s": 2.0,
+                         "contacts": [] if ok else [{"step": 90, "kind": "log", "shown_m": 2.0}],
+                         "failure": "" if ok else "stuck after log"})
     from tr_forest.evaluation.nav_metrics import wilson_interval
 
     p = successes / n
@@ -69,6 +68,11 @@ def row_file(row, m, successes, segmenter, n=30, checkpoint=None):
             "workers": 2}
 
 
+def segmentation_block(iou: float, per_map: dict) -> dict:
+    metrics = lambda x: {"iou": x, "dice": 2 * x / (1 + x), "f1": 2 * x / (1 + x), "pixel_accuracy": 0.96}
+    return {"overall": metrics(iou), "per_map": {m: metrics(v) for m, v in per_map.items()}}
+
+
 @pytest.fixture
 def fixture_dir(tmp_path):
     run = tmp_path / "runs/full"
@@ -82,15 +86,16 @@ def fixture_dir(tmp_path):
         (tmp_path / "eval").mkdir(exist_ok=True)
         (tmp_path / "eval" / f"{row}_{m}.json").write_text(json.dumps(doc))
     (tmp_path / "iou").mkdir()
-    (tmp_path / "iou/maskrcnn.json").write_text(json.dumps({"overall": {"iou": 0.9134}}))
-    (tmp_path / "iou/hsv.json").write_text(json.dumps({"test": {"overall": {"iou": 0.6959}}}))
+    (tmp_path / "iou/maskrcnn.json").write_text(json.dumps({"test_split": segmentation_block(0.9134, SEGMENTATION)}))
+    (tmp_path / "iou/hsv.json").write_text(json.dumps({"test": segmentation_block(0.6959, {"A": 0.61, "B": 0.7,
+                                                                                          "C": 0.79})}))
     return tmp_path
 
 
 def report_config(tmp_path) -> dict:
     cfg = OmegaConf.to_container(OmegaConf.load(ROOT / "configs/report.yaml").report)
-    cfg["segmentation_iou"]["maskrcnn"]["file"] = str(tmp_path / "iou/maskrcnn.json")
-    cfg["segmentation_iou"]["hsv"]["file"] = str(tmp_path / "iou/hsv.json")
+    cfg["segmentation_metrics"]["maskrcnn"]["file"] = str(tmp_path / "iou/maskrcnn.json")
+    cfg["segmentation_metrics"]["hsv"]["file"] = str(tmp_path / "iou/hsv.json")
     return cfg
 
 
@@ -100,19 +105,32 @@ def lines_of(table: str) -> dict:
                                           for line in table.splitlines()[2:])}
 
 
+def report_of(fixture_dir, results=None, **cfg_changes) -> dict:
+    cfg = {**report_config(fixture_dir), **cfg_changes}
+    return build_report(results or load_results(fixture_dir / "eval"), cfg, fixture_dir / "REPORT.md",
+                        "python recipes/report.py", reward=REWARD)
+
+
 def test_interval_verdicts():
-    s = lambda lo, hi: {"success_interval": [lo, hi]}
-    assert beats(s(0.8, 0.95), s(0.5, 0.7)) == AGREE
-    assert beats(s(0.5, 0.7), s(0.8, 0.95)) == DISAGREE
-    assert beats(s(0.6, 0.85), s(0.5, 0.7)) == CANNOT_TELL
-    assert beats(None, s(0.5, 0.7)) == CANNOT_TELL
-    assert matches_rate(s(0.8, 0.95), 0.867) == AGREE and matches_rate(s(0.9, 1.0), 0.867) == DISAGREE
+    e = lambda k, n=30: P.Estimate("success", [{"success": i < k} for i in range(n)])
+    assert P.better(e(28), e(15)) == AGREE and P.better(e(15), e(28)) == DISAGREE
+    assert P.better(e(25), e(22)) == CANNOT_TELL and P.better(None, e(22)) == CANNOT_TELL
+    assert P.matches(e(26), 0.867)[0] == AGREE and P.matches(e(30), 0.867) == (DISAGREE, "ours is higher")
+    # a mean: Student t over the episodes, cut at 0; lower is better for collisions
+    one = P.Estimate("collisions_per_episode", [{"collisions": int(i == 0)} for i in range(30)])
+    assert one.text == "0.03 [0.00, 0.10]"  # 1/30 +- t(0.975, 29) * 0.1826 / sqrt(30) = 0.068
+    none = P.Estimate("collisions_per_episode", [{"collisions": 0}] * 30)
+    assert P.better(none, P.Estimate("collisions_per_episode", [{"collisions": 1}] * 30)) == AGREE
+    assert P.matches(one, 0.3) == (DISAGREE, "ours is lower") and P.matches(one, 0.08)[0] == AGREE
 
 
-def test_tables_and_verdicts_of_the_fixture(fixture_dir):
-    results = load_results(fixture_dir / "eval")
-    cfg = report_config(fixture_dir)
-    report = build_report(results, cfg, fixture_dir / "REPORT.md", "python recipes/report.py")
+def test_rates_no_number_of_episodes_gives():
+    assert P.possible_rate(0.867, 30) and P.possible_rate(0.711, 90) and P.possible_rate(0.9, 30)
+    assert not P.possible_rate(0.634, 90) and not P.possible_rate(0.745, 90) and not P.possible_rate(0.883, 30)
+
+
+def test_tables_of_the_fixture(fixture_dir):
+    report = report_of(fixture_dir)
     t1 = lines_of(report["table1"])
     assert t1["A"][1] == "30/30 = 100.0 % [88.6, 100.0]"
     assert t1["B"][1] == "29/30 = 96.7 % [83.3, 99.4]"
@@ -124,37 +142,83 @@ def test_tables_and_verdicts_of_the_fixture(fixture_dir):
     t2 = lines_of(report["table2"])
     assert t2["full system"][1:3] == ["maskrcnn", "0.913"]
     assert t2["without Mask R-CNN"][1:3] == ["hsv", "0.696"]
-    assert t2["without SAC"][3:7] == ["50.0 % [33.2, 66.8]"] * 3 + ["45/90 = 50.0 % [39.9, 60.1]"]
+    assert t2["without SAC"][3:7] == ["15/30 = 50.0 % [33.2, 66.8]"] * 3 + ["45/90 = 50.0 % [39.9, 60.1]"]
     assert t2["without Pure Pursuit"][1:] == ["missing"] * (len(t2["without Pure Pursuit"]) - 1)
     t3 = lines_of(report["table3"])
     assert t3["gap follower (LiDAR)"][1:] == ["20/30 = 66.7 % [48.8, 80.8]", "30/30 = 100.0 % [88.6, 100.0]",
                                               "10/30 = 33.3 % [19.2, 51.2]", "60/90 = 66.7 % [56.4, 75.5]"]
-    assert t3["Pure Pursuit alone"][3:] == ["missing", "missing"]  # no Map C, so no overall rate either
+    assert t3["Pure Pursuit + LiDAR avoidance"][3:] == ["missing", "missing"]  # no Map C, so no overall rate
     assert t3["image steering (CNN)"][1:] == ["missing"] * 4 and t3["oracle"][1:] == ["missing"] * 4
     t4 = lines_of(report["table4"])
     assert t4["gap follower (LiDAR)"][1:3] == ["gt", "60/90 = 66.7 % [56.4, 75.5]"]
-
-    verdicts = {v["claim"]: v for v in claim_verdicts(results, cfg)}
-    paper = verdicts["full system: 86.7 % success"]
-    assert paper["verdict"] == DISAGREE and "higher" in paper["text"]  # [94.0, 99.8] lies above 86.7 %
-    assert verdicts["full system beats without SAC"]["verdict"] == AGREE
-    assert verdicts["full system beats without Mask R-CNN"]["text"] == "cannot tell (intervals overlap)"
-    assert verdicts["full system beats without Pure Pursuit"]["text"] == ("cannot tell (not evaluated: "
-                                                                          "no_pure_pursuit)")
-    assert verdicts["full system beats every ablation"]["verdict"] == CANNOT_TELL
-    forks = verdicts["vision wins at forks (map C: full system beats gap follower (LiDAR))"]
-    assert forks["verdict"] == AGREE and forks["ours"] == "100.0 % [88.6, 100.0] vs 33.3 % [19.2, 51.2]"
-    rugged = verdicts["LiDAR wins on rugged ground (map B: gap follower (LiDAR) beats full system)"]
-    assert rugged["verdict"] == CANNOT_TELL
+    seg = report["segmentation"]
+    assert "| maskrcnn | A | 0.860 | 0.925 | 0.925 | 0.960 |" in seg and "| hsv | all | 0.696 |" in seg
+    fails = report["failures"]
+    assert "| full system | B | 29/30 | 0.03 | 1 stuck after log | 1 log (100%) |" in fails
+    assert "| without SAC | A | 15/30 | 0.50 | 15 stuck after log | 15 log (100%) |" in fails
     md = report["markdown"]
+    assert "Every row ran on code `abc123`." in md
     assert "**without Pure Pursuit** (`no_pure_pursuit`): missing (not evaluated)" in md
     assert "python recipes/evaluate.py evaluate.rows=[full_system]" in md and "Test CPU, 2 cores" in md
     assert "worlds 400000..400029" in md
-    assert ("Map B, full system beats Pure Pursuit alone outside the intervals (96.7 % [83.3, 99.4] vs 90.0 % "
-            "[74.4, 96.5]): not met (cannot tell (intervals overlap))") in md
+    assert ("Map B, full system beats Pure Pursuit + LiDAR avoidance outside the intervals (29/30 = 96.7 % "
+            "[83.3, 99.4] vs 27/30 = 90.0 % [74.4, 96.5]): not met (cannot tell).") in md
     assert "Map B, full system beats without SAC outside the intervals" in md and "): met (agree)." in md
+    assert "## Our targets (ours, not the paper's)" in md
     sac_alone = next(line for line in md.splitlines() if line.startswith("- **SAC alone**"))
     assert "the same trained policy as full_system (reused, not retrained)" in sac_alone
+
+
+def test_every_claim_of_the_paper_has_its_number_ours_and_a_verdict(fixture_dir):
+    report = report_of(fixture_dir)
+    claims = {c["claim"]: c for c in report["verdicts"]}
+    cfg = report_config(fixture_dir)
+    paper = cfg["paper"]
+    # every number of the paper's tables has its line: Table 1 (4 maps x 5), Table 2 (4 rows x 3 + 4 orderings),
+    # segmentation (4), Table 3 (7 methods x 3 + 3 bests), Table 4 (7 x 4 + 5), modalities (3), training (1)
+    assert len(claims) == len(report["verdicts"]) == 20 + 16 + 4 + 24 + 33 + 3 + 1
+    for c in claims.values():
+        assert c["paper"] and c["ours"] and c["verdict"] in (AGREE, DISAGREE, CANNOT_TELL)
+    for m, metrics in paper["table1"].items():
+        where = "all maps" if m == "all" else f"map {m}"
+        for metric in metrics:
+            assert f"full system, {where}: {P.METRICS[metric][0]}" in claims
+    for ref in paper["table3"]:
+        name = "ours (full system)" if ref == "ours" else f"[{ref}]"
+        row = cfg["labels"][cfg["methods"][ref]["row"]]
+        for m in "ABC":
+            assert f"{name} ({row}), map {m}: success" in claims
+        for metric in P.TABLE4_METRICS:
+            assert f"{name} ({row}): {P.METRICS[metric][0]}, all maps" in claims
+
+    def verdict(claim):
+        return claims[claim]["verdict"], claims[claim]["text"]
+
+    assert verdict("full system, all maps: success") == (DISAGREE, "disagree (ours is higher)")  # [94.0, 99.8]
+    assert claims["full system, map B: collisions / episode"]["ours"] == "0.03 [0.00, 0.10]"
+    assert verdict("full system, map B: collisions / episode")[0] == DISAGREE  # the paper's 0.3 lies above
+    assert verdict("full system, map A: time to goal") == (DISAGREE, "disagree (ours is higher)")  # 25.0 s
+    assert verdict("without SAC: success, all maps") == (DISAGREE, "disagree (ours is lower)")  # 45/90
+    assert verdict("full system beats without SAC (success, all maps)")[0] == AGREE
+    assert verdict("full system beats without Mask R-CNN (success, all maps)")[0] == CANNOT_TELL  # 84/90 overlaps
+    assert claims["without Pure Pursuit: success, all maps"]["ours"] == "missing"
+    assert verdict("full system beats every ablation")[0] == CANNOT_TELL
+    assert verdict("without Mask R-CNN: trail IoU (hsv)") == (DISAGREE, "disagree (ours is higher)")  # vs 0.48
+    assert claims["Mask R-CNN (maskrcnn): IoU"]["ours"] == "0.913 [0.860, 0.940]"
+    assert verdict("Mask R-CNN (maskrcnn): IoU")[0] == AGREE  # 0.872 lies within our maps' spread
+    lidar = claims["[54] (LiDAR grid planner), map B: success"]
+    assert lidar["verdict"] == DISAGREE and lidar["differs"].startswith("a stand-in, not the original method")
+    assert verdict("[54] (LiDAR grid planner), map A: success")[0] == AGREE  # 83.3 % in [66.4, 92.7]
+    assert verdict("[21] (image steering (CNN)), map A: success") == (CANNOT_TELL, "cannot tell (not evaluated)")
+    assert verdict("[53] is best on success, map B")[0] == CANNOT_TELL
+    assert verdict("map C: ours (full system) beats [54] (vision wins where trails fork)")[0] == AGREE
+    assert verdict("map B: [53] beats ours (full system) (LiDAR excels on rugged ground)")[0] == CANNOT_TELL
+    assert verdict("ours (full system) is best on all four metrics")[0] == CANNOT_TELL  # most rows missing
+    training = claims["the reward plateaus (converges) after about 120,000 steps"]
+    assert training["verdict"] == DISAGREE and training["ours"].startswith("4200")  # beyond the 30k tolerance
+    assert training["differs"] == "trained 6000 SAC decisions (the paper: about 150000)"
+    md = report["markdown"]
+    assert "### Table 1" in md and "### Table 4" in md and "| where our setup differs |" in md
 
 
 def test_a_disagreeing_ablation_makes_the_every_ablation_claim_disagree(fixture_dir):
@@ -162,17 +226,52 @@ def test_a_disagreeing_ablation_makes_the_every_ablation_claim_disagree(fixture_
     for m in "ABC":
         results[("no_pure_pursuit", m)] = row_file("no_pure_pursuit", m, 30, "maskrcnn")
         results[("full_system", m)] = row_file("full_system", m, 20, "maskrcnn")
-    verdicts = {v["claim"]: v["verdict"] for v in claim_verdicts(results, report_config(fixture_dir))}
-    assert verdicts["full system beats without Pure Pursuit"] == DISAGREE
-    assert verdicts["full system beats every ablation"] == DISAGREE
-    assert verdicts["full system: 86.7 % success"] == DISAGREE  # 60/90 [56.4, 75.5]: lower
+    claims = {c["claim"]: c["verdict"] for c in report_of(fixture_dir, results)["verdicts"]}
+    assert claims["full system beats without Pure Pursuit (success, all maps)"] == DISAGREE
+    assert claims["full system beats every ablation"] == DISAGREE
+    assert claims["full system, all maps: success"] == DISAGREE  # 60/90 [56.4, 75.5]: lower
+
+
+def test_the_paper_contradicting_itself(fixture_dir):
+    md = report_of(fixture_dir)["markdown"]
+    section = md.split("## Where the paper contradicts itself")[1].split("## ")[0]
+    assert "Table 2 no_maskrcnn 63.4 % of 90" in section and "Table 3 [53] map B 88.3 % of 30" in section
+    assert "Table 1 map A" not in section  # 90.0 % of 30 is 27 episodes
+    assert "implies a Dice coefficient of 0.932" in section and "F1 0.891 beside DSC 0.889" in section
+    assert "has 106 steps" in section and "at least 0.93 per step" in section
+
+
+def test_row_files_of_several_code_revisions_are_refused(fixture_dir):
+    path = fixture_dir / "eval" / "no_sac_B.json"
+    doc = json.loads(path.read_text())
+    doc["environment"] = {**doc["environment"], "git_commit": "0ld0c0de"}
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=r"2 code revisions .*0ld0c0de: no_sac_B.json"):
+        report_of(fixture_dir)
+    md = report_of(fixture_dir, require_one_commit=False)["markdown"]
+    assert "The rows ran on several code revisions" in md and "- code 0ld0c0de;" in md
+
+
+def test_the_readme_results_block_is_rewritten_and_the_committed_one_matches_the_report(fixture_dir):
+    table = report_of(fixture_dir)["results"]
+    assert lines_of(table)["full system"][1:] == ["30/30", "29/30", "30/30", "99 % [94, 100]", "0.00 / 0.03 / 0.00"]
+    readme = f"# x\n\n{README_BEGIN}\nold\n{README_END}\n\nmore\n"
+    assert readme_with_results(readme, table) == f"# x\n\n{README_BEGIN}\n{table}\n{README_END}\n\nmore\n"
+    with pytest.raises(ValueError, match="no results block"):
+        readme_with_results("# x\n", table)
+    committed = (ROOT / "README.md").read_text()
+    block = committed.split(README_BEGIN)[1].split(README_END)[0]
+    assert block.strip() in (ROOT / "results/REPORT.md").read_text()  # written by the report, not by hand
 
 
 def test_report_recipe_writes_the_report_and_its_figures(fixture_dir):
     out = fixture_dir / "results"
+    readme = fixture_dir / "README.md"
+    readme.write_text(f"# x\n{README_BEGIN}\n{README_END}\n")
     cmd = [sys.executable, str(ROOT / "recipes/report.py"), f"report.eval_dir={fixture_dir / 'eval'}",
            f"report.out={out / 'REPORT.md'}", f"report.figures_dir={out / 'figures'}", "report.print=[table1,claims]",
-           f"report.segmentation_iou.maskrcnn.file={fixture_dir / 'iou/maskrcnn.json'}",
+           f"report.segmentation_metrics.maskrcnn.file={fixture_dir / 'iou/maskrcnn.json'}",
+           f"report.segmentation_metrics.hsv.file={fixture_dir / 'iou/hsv.json'}", f"report.readme={readme}",
            "report.figures.segmentation=[hsv]", f"hydra.run.dir={fixture_dir / 'hydra'}"]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -185,6 +284,12 @@ def test_report_recipe_writes_the_report_and_its_figures(fixture_dir):
     assert ("(rows full_system, sac_alone): converged at 4200 frames; frames to 90 % success: A 3000, "
             "B not reached") in md and "figures/segmentation_examples.png" in md
     assert "hsv" in md.split("Fig. 4")[1].split("\n")[0]
+    assert "| full system | 30/30 | 29/30 | 30/30 |" in readme.read_text()
+    # row files of two code revisions: refused with the reason on stderr, exit status 2
+    path = fixture_dir / "eval" / "no_sac_B.json"
+    path.write_text(path.read_text().replace('"abc123"', '"0ld0c0de"'))
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 2 and "2 code revisions" in proc.stderr
 
 
 def test_frames_to_90_is_computed_from_an_older_history_with_the_runs_maps(tmp_path):
@@ -213,8 +318,7 @@ def test_an_extended_row_file_names_both_commands_and_both_code_revisions(fixtur
     doc["extends"] = {"episodes": 10, "command": "python recipes/evaluate.py evaluate.episodes=10",
                       "created_utc": "2026-12-15T05:24:34+00:00", "environment": old_env}
     path.write_text(json.dumps(doc))
-    md = build_report(load_results(fixture_dir / "eval"), report_config(fixture_dir), fixture_dir / "REPORT.md",
-                      "python recipes/report.py")["markdown"]
+    md = report_of(fixture_dir, require_one_commit=False)["markdown"]
     n = len(doc["episodes"])
     assert "gap_follower/A (episodes 0-9)" in md.split("python recipes/evaluate.py evaluate.episodes=10\n```\n")[1]
     assert f"gap_follower/A (episodes 10-{n - 1})" in md

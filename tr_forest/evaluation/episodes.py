@@ -194,6 +194,27 @@ def contact_summary(records: list[EpisodeRecord]) -> dict:
     }
 
 
+def failure_line(doc: dict, default_row: str = "?", name: str = "the file") -> dict:
+    """How the episodes of a rollout ``metrics.json`` or an evaluation row file ended: episodes, successes,
+    collisions per episode, the count of each failure class (``failure_class``) and the contacts
+    (``contact_summary``). A ValueError for a file without episodes or whose episodes have no contact records."""
+    if "episodes" not in doc:
+        raise ValueError(f"{name}: not a rollout metrics.json or evaluation row file (no 'episodes')")
+    if doc["episodes"] and not any("contacts" in e for e in doc["episodes"]):
+        raise ValueError(f"{name}: its episodes have no contact records (written by older code): run it again")
+    records = [EpisodeRecord.from_json(e) for e in doc["episodes"]]
+    failures = Counter(r.failure for r in records if r.failure)
+    return {
+        "row": doc.get("row", default_row),
+        "map": doc.get("map", "?"),
+        "episodes": len(records),
+        "successes": sum(r.success for r in records),
+        "collisions_per_episode": sum(r.collisions for r in records) / max(len(records), 1),
+        "failures": dict(sorted(failures.items(), key=lambda kv: (-kv[1], kv[0]))),
+        **contact_summary(records),
+    }
+
+
 def _mean_std(values) -> tuple[float, float]:
     """Mean and population std; NaN, NaN for no values (JSON writes null: there is nothing to average)."""
     if len(values) == 0:

@@ -1,14 +1,10 @@
-"""The report of an evaluation: the paper's Tables 1-4 on our maps, the verdict on each of its claims, and how
-every number was made, from the row files of ``recipes/evaluate.py`` (``tr_forest.evaluation.files``).
+"""The report of an evaluation: the paper's Tables 1-4 on our maps, each of its claims beside ours with a verdict
+(``tr_forest.reporting.paper``), the failure classes, and how every number was made, from the row files of
+``recipes/evaluate.py`` (``tr_forest.evaluation.files``).
 
-A row or map that was not evaluated is shown as missing, never filled in. A claim is judged on Wilson
-intervals (``evaluation.summarize``):
-
-| verdict | "A beats B" | "the success rate is p" |
-|---|---|---|
-| agree | A's interval lies above B's | p lies in our interval |
-| disagree | A's interval lies below B's | p lies outside it (our rate higher or lower) |
-| cannot tell | the intervals overlap, or a row is missing | a row is missing |
+A row or map that was not evaluated is shown as missing, never filled in. Every row file must come from one code
+revision (``report.require_one_commit``): a report of rows run on different code is refused, naming the files
+that differ, because a comparison between them says nothing about today's code.
 """
 
 from __future__ import annotations
@@ -19,11 +15,10 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from tr_forest.evaluation.episodes import failure_line
 from tr_forest.evaluation.files import ALL_MAPS, pooled_summary
-
-AGREE, DISAGREE, CANNOT_TELL = "agree", "disagree", "cannot tell"
-MISSING = "missing"
-
+from tr_forest.reporting import paper as P
+from tr_forest.reporting.paper import AGREE, MISSING
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -88,97 +83,6 @@ def markdown_table(headers: list[str], lines: list[list[str]]) -> str:
     return "\n".join(out)
 
 
-# ------------------------------------------------------------------------------------------------- verdicts
-def beats(a: Mapping | None, b: Mapping | None) -> str:
-    """Whether the success rate of summary ``a`` beats ``b``'s, on their intervals (module docstring)."""
-    if a is None or b is None:
-        return CANNOT_TELL
-    a_lo, a_hi = a["success_interval"]
-    b_lo, b_hi = b["success_interval"]
-    if a_lo > b_hi:
-        return AGREE
-    if a_hi < b_lo:
-        return DISAGREE
-    return CANNOT_TELL
-
-
-def matches_rate(s: Mapping | None, p: float) -> str:
-    if s is None:
-        return CANNOT_TELL
-    lo, hi = s["success_interval"]
-    return AGREE if lo <= p <= hi else DISAGREE
-
-
-def _rate(s: Mapping | None) -> str:
-    if s is None:
-        return MISSING
-    lo, hi = s["success_interval"]
-    return f"{100 * s['success_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
-
-
-def _why(verdict: str, *missing: str) -> str:
-    gone = [m for m in missing if m]
-    if gone:
-        return f"{CANNOT_TELL} (not evaluated: {', '.join(gone)})"
-    return f"{CANNOT_TELL} (intervals overlap)" if verdict == CANNOT_TELL else verdict
-
-
-def claim_verdicts(results: dict, cfg: Mapping) -> list[dict]:
-    """One dict per claim of ``cfg["claims"]``: ``claim``, ``paper``, ``ours``, ``verdict`` (agree / disagree /
-    cannot tell) and ``text`` (the verdict with its reason)."""
-    maps = list(cfg["maps"])
-    claims = cfg["claims"]
-    labels = cfg["labels"]
-    full_row = claims["full_row"]
-    summ = {row: row_summaries(results, row, maps) for row in {full_row, *claims["ablations"],
-                                                                claims["vision_row"], claims["lidar_row"]}}
-
-    def overall(row):
-        return summ[row].get(ALL_MAPS)
-
-    def gone(row, m=ALL_MAPS):
-        if m in summ[row]:
-            return None
-        if m != ALL_MAPS:
-            return f"{row} on map {m}"
-        absent = [x for x in maps if x not in summ[row]]
-        return row if len(absent) == len(maps) else f"{row} on map {', '.join(absent)}"
-
-    out = []
-    full = overall(full_row)
-    v = matches_rate(full, claims["paper_full_success"])
-    text = _why(v, gone(full_row))
-    if v == DISAGREE:
-        text += f" (our rate is {'higher' if full['success_rate'] > claims['paper_full_success'] else 'lower'})"
-    out.append({"claim": f"{labels[full_row]}: {100 * claims['paper_full_success']:.1f} % success",
-                "paper": f"{100 * claims['paper_full_success']:.1f} %", "ours": _rate(full), "verdict": v,
-                "text": text})
-    ablation_verdicts = []
-    for row, paper_rate in claims["ablations"].items():
-        v = beats(full, overall(row))
-        ablation_verdicts.append(v)
-        out.append({"claim": f"{labels[full_row]} beats {labels[row]}",
-                    "paper": f"{100 * claims['paper_full_success']:.1f} % vs {100 * paper_rate:.1f} %",
-                    "ours": f"{_rate(full)} vs {_rate(overall(row))}", "verdict": v,
-                    "text": _why(v, gone(full_row), gone(row))})
-    every = (DISAGREE if DISAGREE in ablation_verdicts
-             else AGREE if all(v == AGREE for v in ablation_verdicts) else CANNOT_TELL)
-    missing_any = [gone(r) for r in [full_row, *claims["ablations"]]]
-    out.append({"claim": f"{labels[full_row]} beats every ablation", "paper": "yes",
-                "ours": ", ".join(f"{labels[r]}: {v}" for r, v in zip(claims["ablations"], ablation_verdicts)),
-                "verdict": every,
-                "text": every if every != CANNOT_TELL else _why(every, *missing_any)})
-    vision, lidar = claims["vision_row"], claims["lidar_row"]
-    for m, winner, loser, what in ((claims["fork_map"], vision, lidar, "vision wins at forks"),
-                                   (claims["rugged_map"], lidar, vision, "LiDAR wins on rugged ground")):
-        a, b = summ[winner].get(m), summ[loser].get(m)
-        v = beats(a, b)
-        out.append({"claim": f"{what} (map {m}: {labels[winner]} beats {labels[loser]})", "paper": "yes",
-                    "ours": f"{_rate(a)} vs {_rate(b)}", "verdict": v,
-                    "text": _why(v, gone(winner, m), gone(loser, m))})
-    return out
-
-
 def target_checks(results: dict, cfg: Mapping) -> list[list[str]]:
     """The issue's targets for the full system, per map: success, collisions and lateral deviation."""
     t = cfg["targets"]
@@ -198,19 +102,37 @@ def target_checks(results: dict, cfg: Mapping) -> list[list[str]]:
 
 
 def target_beats(results: dict, cfg: Mapping) -> list[str]:
-    """The issue's target "on map ``beats_on_map`` the full system beats each of ``beats_rows`` outside the
-    intervals", one sentence per row."""
+    """Our target "on map ``beats_on_map`` the full system beats each of ``beats_rows`` outside the intervals",
+    one sentence per row."""
     t, full_row = cfg["targets"], cfg["claims"]["full_row"]
-    m = t["beats_on_map"]
-    full = row_summaries(results, full_row, [m]).get(m)
+    m, conf = t["beats_on_map"], cfg["confidence"]
+    full = P.estimate(results, full_row, m, "success", [m], conf)
     out = []
     for row in t["beats_rows"]:
-        other = row_summaries(results, row, [m]).get(m)
-        v = beats(full, other)
-        text = _why(v, None if full else f"{full_row} on map {m}", None if other else f"{row} on map {m}")
+        other = P.estimate(results, row, m, "success", [m], conf)
+        v = P.better(full, other)
         out.append(f"Map {m}, {cfg['labels'][full_row]} beats {cfg['labels'][row]} outside the intervals "
-                   f"({_rate(full)} vs {_rate(other)}): {'met' if v == AGREE else 'not met'} ({text}).")
+                   f"({full.text if full else MISSING} vs {other.text if other else MISSING}): "
+                   f"{'met' if v == AGREE else 'not met'} ({v}).")
     return out
+
+
+def check_one_commit(results: dict, required: bool) -> str | None:
+    """The code revision every row file (and every file one extends) was made with; with ``required``, a
+    ValueError naming the files of each revision when there are several."""
+    by_commit: dict[str, list[str]] = {}
+    for (row, m), doc in sorted(results.items()):
+        for d in (doc, doc.get("extends") or {}):
+            if d.get("environment"):
+                by_commit.setdefault(str(d["environment"].get("git_commit")), []).append(f"{row}_{m}.json")
+    if len(by_commit) <= 1:
+        return next(iter(by_commit), None)
+    if required:
+        listing = "; ".join(f"{c}: {', '.join(sorted(set(files)))}" for c, files in by_commit.items())
+        raise ValueError(f"the row files come from {len(by_commit)} code revisions ({listing}); re-run the older "
+                         "rows on one commit (recipes/evaluate.py evaluate.overwrite=true), or set "
+                         "report.require_one_commit=false for a draft")
+    return None
 
 
 # ------------------------------------------------------------------------------------------------- tables
@@ -222,20 +144,48 @@ def table1(results: dict, cfg: Mapping) -> str:
     return markdown_table(["map", "success [95 % interval]", *METRIC_HEADERS], lines)
 
 
-def segmentation_iou(cfg: Mapping, segmenter: str) -> str:
-    """The test-split IoU of a perception option, from the file ``cfg["segmentation_iou"]`` names for it."""
-    src = cfg["segmentation_iou"].get(segmenter)
+def segmentation_block(cfg: Mapping, segmenter: str) -> dict | None:
+    """The test-split metrics block (``overall``, ``per_map``) of a perception option, from the file that
+    ``cfg["segmentation_metrics"]`` names for it; a fixed value gives every metric that value."""
+    src = cfg["segmentation_metrics"].get(segmenter)
     if src is None:
-        return "–"
+        return None
     if "value" in src:
-        return f"{src['value']:.3f} ({src['note']})"
+        v = {k: src["value"] for k in ("iou", "dice", "f1", "pixel_accuracy")}
+        return {"overall": v, "per_map": {m: v for m in cfg["maps"]}, "note": src["note"]}
     path = Path(src["file"])
     if not path.is_file():
-        return f"– ({path} missing)"
+        return None
     node = json.loads(path.read_text())
     for key in src["key"].split("."):
         node = node[key]
-    return f"{node:.3f}"
+    return node
+
+
+def segmentation_metric(cfg: Mapping, segmenter: str, metric: str) -> tuple:
+    """(pooled value, lowest map, highest map) of a test-split metric, or (None, None, None)."""
+    block = segmentation_block(cfg, segmenter) if segmenter else None
+    if block is None or metric not in block["overall"]:
+        return None, None, None
+    per_map = [block["per_map"][m][metric] for m in cfg["maps"] if m in block.get("per_map", {})]
+    value = block["overall"][metric]
+    return value, min(per_map, default=value), max(per_map, default=value)
+
+
+def segmentation_table(cfg: Mapping) -> str:
+    """Each perception option's test-split IoU, Dice, F1 and pixel accuracy, per map and pooled, beside the
+    paper's."""
+    metrics = list(cfg["paper"]["segmentation"])
+    lines = [["the paper (Mask R-CNN, real video)", "all", *[f"{v:.3f}" for v in cfg["paper"]["segmentation"].values()]]]
+    for seg in cfg["segmentation_metrics"]:
+        block = segmentation_block(cfg, seg)
+        if block is None:
+            lines.append([seg, "all", *[MISSING] * len(metrics)])
+            continue
+        for m in [*cfg["maps"], ALL_MAPS]:
+            values = block["overall"] if m == ALL_MAPS else block.get("per_map", {}).get(m)
+            lines.append([seg, m, *[_num(values.get(k), 3) if values else MISSING for k in metrics]])
+    return markdown_table(["segmenter", "map", *metrics], lines)
 
 
 def _segmenter_of(results: dict, row: str, maps) -> str | None:
@@ -246,14 +196,15 @@ def _segmenter_of(results: dict, row: str, maps) -> str | None:
 
 
 def table2(results: dict, cfg: Mapping) -> str:
-    """The ablations with the segmentation IoU of their perception option."""
+    """The ablations with the test-split IoU of their perception option."""
     maps = list(cfg["maps"])
     lines = []
     for row in cfg["table2_rows"]:
         summ = row_summaries(results, row, maps)
         seg = _segmenter_of(results, row, maps)
-        lines.append([cfg["labels"][row], seg or MISSING, segmentation_iou(cfg, seg) if seg else MISSING,
-                      *[_rate(summ.get(m)) for m in maps], success_cell(summ.get(ALL_MAPS)),
+        iou = segmentation_metric(cfg, seg, "iou")[0] if seg else None
+        lines.append([cfg["labels"][row], seg or MISSING, _num(iou, 3) if iou is not None else MISSING,
+                      *[success_cell(summ.get(m)) for m in maps], success_cell(summ.get(ALL_MAPS)),
                       *metric_cells(summ.get(ALL_MAPS))[1:3]])
     return markdown_table(["row", "segmenter", "segmentation IoU (test split)", *[f"success map {m}" for m in maps],
                            "success, all maps", *METRIC_HEADERS[1:3]], lines)
@@ -291,6 +242,67 @@ def timing_table(results: dict, cfg: Mapping) -> str:
                       _num(sum(cpu) / len(cpu), 1) if cpu else "–", doc.get("workers", "–")])
     return markdown_table(["row", "map", "segmenter", "episodes", "wall s / episode", "CPU s / episode", "workers"],
                           lines)
+
+
+README_BEGIN = "<!-- results table: written by recipes/report.py from results/REPORT.md; do not edit -->"
+README_END = "<!-- end of the results table -->"
+
+
+def results_table(results: dict, cfg: Mapping) -> str:
+    """The README's table: every row of ``cfg["labels"]`` that was evaluated, its successes per map, the pooled
+    rate with its interval and the collisions per episode per map."""
+    maps = list(cfg["maps"])
+    lines = []
+    for row, label in cfg["labels"].items():
+        summ = row_summaries(results, row, maps)
+        if not summ:
+            continue
+        cells = [f"{summ[m]['successes']}/{summ[m]['episodes']}" if m in summ else MISSING for m in maps]
+        pooled = summ.get(ALL_MAPS)
+        rate = (f"{100 * pooled['success_rate']:.0f} % [{100 * pooled['success_interval'][0]:.0f}, "
+                f"{100 * pooled['success_interval'][1]:.0f}]" if pooled else MISSING)
+        coll = " / ".join(f"{summ[m]['collisions_per_episode']:.2f}" if m in summ else MISSING for m in maps)
+        lines.append([label, *cells, rate, coll])
+    return markdown_table(["row", *maps, "all maps [95 %]", f"collisions / episode ({' / '.join(maps)})"], lines)
+
+
+def readme_with_results(readme: str, table: str) -> str:
+    """``readme`` with the text between ``README_BEGIN`` and ``README_END`` replaced by ``table``; a ValueError
+    when the markers are missing."""
+    if README_BEGIN not in readme or README_END not in readme:
+        raise ValueError(f"the README has no results block: put {README_BEGIN!r} and {README_END!r} around it")
+    head, rest = readme.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    return f"{head}{README_BEGIN}\n{table}\n{README_END}{tail}"
+
+
+def failure_markdown(lines: list[dict]) -> str:
+    """The failure-class table of ``failure_line`` dicts: one line per row and map."""
+    out = ["| row | map | success | collisions/ep | failures | contacts (shown 1.5 m before) |",
+           "|---|---|---|---|---|---|"]
+    for d in lines:
+        fails = ", ".join(f"{n} {k}" for k, n in d["failures"].items()) or "none"
+        kinds = ", ".join(f"{n} {k}" for k, n in d["contact_kinds"].items()) or "none"
+        shown = "" if d["contacts"] == 0 else f" ({d['contacts_shown_rate']:.0%})"
+        out.append(f"| {d['row']} | {d['map']} | {d['successes']}/{d['episodes']} | {d['collisions_per_episode']:.2f} | "
+                   f"{fails} | {kinds}{shown} |")
+    return "\n".join(out)
+
+
+def failure_classes(results: dict, cfg: Mapping) -> str:
+    """The failure-class table of every row file, in the order of ``cfg["labels"]`` and ``cfg["maps"]``; files
+    without contact records (older code) are named below it."""
+    lines, old = [], []
+    for row in cfg["labels"]:
+        for m in cfg["maps"]:
+            if (row, m) in results:
+                try:
+                    lines.append({**failure_line(results[(row, m)], name=f"{row}_{m}.json"),
+                                  "row": cfg["labels"][row]})
+                except ValueError:
+                    old.append(f"{row}_{m}")
+    table = failure_markdown(lines)
+    return table + (f"\n\nWithout contact records (older code): {', '.join(old)}." if old else "")
 
 
 # ------------------------------------------------------------------------------------------------- the report
@@ -361,39 +373,86 @@ def _rows_section(results: dict, cfg: Mapping) -> list[str]:
     return [*lines, ""]
 
 
-def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, figures: dict | None = None) -> dict:
-    """The markdown of REPORT.md (``"markdown"``) and each table on its own (``"table1"`` ... ``"claims"``).
-    ``figures``: what ``tr_forest.reporting.figures`` drew (``trajectories``, ``training_curves``,
-    ``segmentation``), linked relative to ``report_path``."""
+def claims_markdown(lines: list[dict]) -> str:
+    """The claim lines, one table per section of the paper."""
+    out = []
+    for section in dict.fromkeys(line["section"] for line in lines):
+        out += [f"### {section}", "", markdown_table(
+            ["claim", "the paper", "ours [95 % interval]", "verdict", "where our setup differs"],
+            [[x["claim"], x["paper"], x["ours"], x["text"], x["differs"] or "–"]
+             for x in lines if x["section"] == section]), ""]
+    return "\n".join(out)
+
+
+def full_system_training(results: dict, cfg: Mapping) -> tuple[int | None, int | None]:
+    """(convergence point, frames trained) of the full system's run: the ``history.json`` beside its checkpoint;
+    (None, None) without one."""
+    full = cfg["claims"]["full_row"]
+    docs = [doc for (row, _), doc in sorted(results.items()) if row == full and doc.get("checkpoint")]
+    if not docs:
+        return None, None
+    history = Path(docs[0]["checkpoint"]).parent / "history.json"
+    if not history.is_file():
+        return None, None
+    h = json.loads(history.read_text())
+    frames = h.get("frames_total", (h.get("frames") or [None])[-1])
+    return h.get("converged_at_frames"), frames
+
+
+def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, figures: dict | None = None,
+                 reward: Mapping | None = None) -> dict:
+    """The markdown of REPORT.md (``"markdown"``), each table on its own (``"table1"`` ... ``"claims"``,
+    ``"failures"``, ``"results"``: the README's table) and the claim lines (``"verdicts"``). ``figures``: what
+    ``tr_forest.reporting.figures`` drew (``trajectories``, ``training_curves``, ``segmentation``), linked
+    relative to ``report_path``; ``reward``: train_sac.yaml's reward block (the paper's reward check). A ValueError
+    when the row files come from several code revisions and ``cfg["require_one_commit"]``."""
     figures = figures or {}
-    verdicts = claim_verdicts(results, cfg)
-    claims_md = markdown_table(["claim", "paper", "ours (success [95 % interval])", "verdict"],
-                               [[v["claim"], v["paper"], v["ours"], v["text"]] for v in verdicts])
+    commit = check_one_commit(results, cfg["require_one_commit"])
+    converged, trained = full_system_training(results, cfg)
+    verdicts = P.all_claims(results, cfg, lambda seg, metric: segmentation_metric(cfg, seg, metric), converged,
+                            trained)
+    claims_md = claims_markdown(verdicts)
     tables = {"table1": table1(results, cfg), "table2": table2(results, cfg), "table3": table3(results, cfg),
-              "table4": table4(results, cfg), "claims": claims_md}
+              "table4": table4(results, cfg), "claims": claims_md, "failures": failure_classes(results, cfg),
+              "segmentation": segmentation_table(cfg), "results": results_table(results, cfg)}
     full_label = cfg["labels"][cfg["claims"]["full_row"]]
     v_refs = sorted({doc["summary"].get("v_ref_mps") for doc in results.values()} - {None})
+    counts = {v: sum(x["verdict"] == v for x in verdicts) for v in (P.AGREE, P.DISAGREE, P.CANNOT_TELL)}
+    code = (f"Every row ran on code `{commit}`." if commit else
+            "The rows ran on several code revisions (listed under \"How the numbers were made\"): a draft.")
     md = ["# Evaluation report", "",
-          (f"Written by `{command}` from {len(results)} row files of `recipes/evaluate.py`. Success: the goal "
-          "reached with zero collisions. Rates come with their Wilson 95 % interval; other metrics are mean ± std "
-          "over episodes (time to goal over successful episodes only; lateral deviation to the true route "
+          (f"Written by `{command}` from {len(results)} row files of `recipes/evaluate.py`. {code} Success: the "
+          "goal reached with zero collisions. Rates come with their Wilson 95 % interval; other metrics are mean "
+          "± std over episodes (time to goal over successful episodes only; lateral deviation to the true route "
           "centerline, its mean pooled over all steps). SPL = S · ℓ / max(ℓ, p) (ℓ the true route from start to "
           "goal, p the path driven); time score = S · (ℓ / v_ref) / clip(t, 2ℓ / v_ref, 8ℓ / v_ref) with v_ref "
           f"= {', '.join(f'{v:g}' for v in v_refs) or '–'} m/s. Rows or maps not evaluated are marked "
           f"{MISSING}."), "",
           "## The paper's claims", "",
-          ("Agree: our interval agrees with the claim; disagree: it contradicts it; cannot tell: the intervals "
-           "overlap (or a row is missing)."), "", claims_md, "",
-          (f"Targets for {full_label}: success ≥ {100 * cfg['targets']['success']:.0f} %, collisions ≤ "
+          ("Each line: the paper's number, ours with its 95 % interval (Wilson for rates, Student t for means, "
+           "the spread over our three maps for segmentation figures), and a verdict: agree (the paper's value "
+           "lies in our interval, or the ordering it claims holds outside the intervals), disagree (outside, or "
+           "the opposite ordering), cannot tell (the intervals overlap, or a row is missing). Rows standing in "
+           "for the paper's comparison methods are ours, not the originals; the last column says how each "
+           f"differs. {counts[P.AGREE]} agree, {counts[P.DISAGREE]} disagree, {counts[P.CANNOT_TELL]} cannot "
+           "tell."), "", claims_md,
+          "## Where the paper contradicts itself", "",
+          *(f"- {line}" for line in P.paper_inconsistencies(cfg, reward or {"w_trail": 1.0, "w_deviation": 0.0,
+                                                                             "d_max_m": 1.0})), "",
+          "## Our targets (ours, not the paper's)", "",
+          (f"For {full_label}: success ≥ {100 * cfg['targets']['success']:.0f} %, collisions ≤ "
           f"{cfg['targets']['collisions_per_episode']} per episode, lateral deviation ≤ "
           f"{cfg['targets']['lateral_deviation_m']} m, on each map:"), "",
           markdown_table(["map", "success", "collisions / episode", "lateral deviation"],
                          target_checks(results, cfg)),
           "", *(f"- {line}" for line in target_beats(results, cfg)),
+          "", "## Results at a glance", "", README_BEGIN, tables["results"], README_END,
           "", f"## Table 1: {full_label} per map", "", tables["table1"], "",
           "## Table 2: ablations", "", tables["table2"], "",
+          "## Segmentation (test split)", "", tables["segmentation"], "",
           "## Table 3: comparisons, success per map", "", tables["table3"], "",
-          "## Table 4: comparisons, aggregate metrics over all maps", "", tables["table4"], ""]
+          "## Table 4: comparisons, aggregate metrics over all maps", "", tables["table4"], "",
+          "## How the episodes that failed ended", "", tables["failures"], ""]
     md += ["## Figures", ""]
 
     def rel(path) -> str:
@@ -417,4 +476,4 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
                "", f"![segmentation examples]({rel(path)})", ""]
     md += _rows_section(results, cfg)
     md += _reproduction(results, cfg)
-    return {**tables, "markdown": "\n".join(md) + "\n", "verdicts": verdicts}
+    return {**tables, "markdown": "\n".join(md) + "\n", "verdicts": verdicts, "commit": commit}
