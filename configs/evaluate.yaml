@@ -74,7 +74,8 @@ row_specs:
   pp_defaults:
     doc: >-
       Pure Pursuit alone with the recipes' defaults (the 3-beam LiDAR, obstacle avoidance, the fork rule, the
-      trail memory) on the committed Mask R-CNN: no SAC, nothing learned but the segmenter
+      trail memory) on the committed Mask R-CNN: no SAC, nothing learned but the segmenter. The stand-in for the
+      paper's [53] (vision + LiDAR fusion): the camera gives the path, the LiDAR shifts it around obstacles
     checkpoint: null
     config_from: null
     overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=maskrcnn]
@@ -83,6 +84,13 @@ row_specs:
     checkpoint: null
     config_from: null
     overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=gt]
+  pp_hsv:
+    doc: >-
+      The stand-in for the paper's [24] (lightweight handcrafted features): the HSV colour-threshold segmenter
+      with the pp_defaults controller (centerline, fork rule, LiDAR avoidance, Pure Pursuit); nothing learned
+    checkpoint: null
+    config_from: null
+    overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=hsv]
   sac_alone:
     doc: >-
       SAC alone (lambda = 1): the full system's own trained policy, reused (not retrained), with a static

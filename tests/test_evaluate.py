@@ -259,7 +259,8 @@ def test_every_row_with_weights_runs_one_episode_per_map(tmp_path):
     and the baselines once their policies exist."""
     from tr_forest.training.factories import compose_config
 
-    rows = ["full_system", "no_sac", "no_maskrcnn", "no_pure_pursuit", "oracle", "pure_pursuit", "sac_alone"]
+    rows = ["full_system", "no_sac", "no_maskrcnn", "no_pure_pursuit", "oracle", "pure_pursuit", "sac_alone",
+            "pp_hsv"]
     policy = compose_config("train_sac").policy
     rows += [name for name in ("gap_follower", "image_steering") if name in policy]
     evaluate(tmp_path, "all", **{"perception.segmenter": None, "env.max_episode_s": 3.0,
@@ -274,4 +275,5 @@ def test_every_row_with_weights_runs_one_episode_per_map(tmp_path):
     config = lambda row: json.loads((tmp_path / "all" / f"{row}_A.json").read_text())["config"]
     assert config("no_pure_pursuit")["controller"]["name"] == "naive_waypoint"
     assert config("no_maskrcnn")["perception"]["segmenter"] == "hsv"
+    assert config("pp_hsv")["perception"]["segmenter"] == "hsv" and config("pp_hsv")["blend"]["lambda_static"] == 0
     assert config("full_system")["perception"]["segmenter"] == "maskrcnn"
