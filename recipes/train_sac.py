@@ -85,7 +85,9 @@ def main(cfg: DictConfig) -> None:
     eval_env.set_seed(cfg.seed + 1)
     actor, policy = F.make_policy_parts(cfg, eval_env)
     policy(eval_env.fake_tensordict())  # initialise shapes
-    learner = F.make_learner(cfg, eval_env, actor) if trainable else None  # SAC's parts, demonstrations
+    # SAC's parts and the demonstrations (a resume reloads the run's own demonstrations.pt)
+    demos_cache = ckpt_dir / F.DEMONSTRATIONS_FILE if resume else None
+    learner = F.make_learner(cfg, eval_env, actor, demos_cache) if trainable else None
     checkpoints = RunCheckpoints(ckpt_dir, cfg.checkpoint, config, eval_env, learner)
 
     # ---- resume: counters, history, models, optimisers, replay buffer from last.pt
@@ -105,6 +107,8 @@ def main(cfg: DictConfig) -> None:
     batches.restart(history.frames)
     # ---- the run has started: claim the directory, then record the config that the artifacts come from
     C.claim_run_dir(ckpt_dir, cfg, resume, cfg.checkpoint.overwrite, run_id if new_run_id else None)
+    if learner is not None:
+        F.save_demonstrations(learner, cfg, ckpt_dir)  # once per run directory
 
     evals = EvalDuringTraining(eval_env, policy, cfg.logger, ckpt_dir, history.frames)
     with C.StopOnInterrupt(f" in {checkpoints.last}") as stop:  # the first Ctrl-C ends the loop at a batch's end

@@ -59,3 +59,35 @@ def test_demonstrations_are_pure_pursuit_driving_the_training_env():
     assert torch.equal(data["sac_action"], data["pp_action"]) and torch.equal(data["action"], data["pp_action"])
     assert data["pp_action"][:, 0].max() > 0.5  # it drives
     assert torch.equal(data["next", "reward"], again["next", "reward"])  # seeded: a resume collects the same
+
+
+def test_a_resume_reloads_the_runs_demonstrations_instead_of_driving_them(tmp_path, monkeypatch):
+    """make_learner with the run's demonstrations.pt: the same transitions, no env driven; another recipe (a
+    changed seed) drives them again."""
+    import tr_forest.training.demonstrations as D
+    from tr_forest.training import factories as F
+
+    over = ["perception.segmenter=gt", "env.map_seeds=[1]", "env.max_episode_s=2.0", "demonstrations.frames=24",
+            "policy.decision_period=1", "collector.init_random_frames=0"]
+    cfg = F.compose_config("train_sac", over)
+    env = F.make_env(*F.env_blocks(cfg))
+    try:
+        actor, _ = F.make_policy_parts(cfg, env)
+        learner = F.make_learner(cfg, env, actor)
+        assert F.save_demonstrations(learner, cfg, tmp_path) == tmp_path / F.DEMONSTRATIONS_FILE
+        assert F.save_demonstrations(learner, cfg, tmp_path) is None  # written once
+
+        def no_driving(*args, **kwargs):
+            raise AssertionError("the demonstrations were driven again")
+
+        monkeypatch.setattr(D, "collect_demonstrations", no_driving)
+        again = F.make_learner(cfg, env, actor, tmp_path / F.DEMONSTRATIONS_FILE)
+        first, second = learner.demonstrations.transitions, again.demonstrations.transitions
+        assert len(second) == 24 and set(first.keys(True, True)) == set(second.keys(True, True))
+        for key in first.keys(True, True):
+            assert torch.equal(first[key], second[key]), key
+        with pytest.raises(AssertionError, match="driven again"):
+            F.make_learner(F.compose_config("train_sac", [*over, "seed=5"]), env, actor,
+                           tmp_path / F.DEMONSTRATIONS_FILE)
+    finally:
+        env.close()

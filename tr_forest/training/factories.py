@@ -389,10 +389,29 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
     return SACParts(qnet, loss, updater, optimizer, rb, update)
 
 
-def make_demonstrations(cfg, actor, loss):
+DEMONSTRATIONS_FILE = "demonstrations.pt"  # in the run directory: a resume reloads them instead of driving again
+
+
+def demonstration_recipe(cfg) -> dict:
+    """What the demonstrations depend on: the env, perception, controller, reward and decision-rate blocks, the
+    ``demonstrations`` block and the seed. A cached file is reused only when its recipe is this one."""
+    from omegaconf import OmegaConf
+
+    plain = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    recipe = {k: plain.get(k) for k in ("env", "perception", "controller", "reward", "demonstrations", "seed")}
+    recipe["policy"] = {k: plain["policy"].get(k) for k in ("decision_period", "decision_hold",
+                                                             "camera_at_decisions")}
+    return recipe
+
+
+def make_demonstrations(cfg, actor, loss, cache: str | Path | None = None):
     """The ``demonstrations`` block: a replay buffer of ``frames`` transitions of Pure Pursuit alone on the
     training env's maps (``tr_forest.training.demonstrations``, stored with the keys ``loss`` reads and the controller's
-    command on next states), or None with ``frames`` 0 or no block (runs from before it existed)."""
+    command on next states), or None with ``frames`` 0 or no block (runs from before it existed). ``cache``: a
+    :func:`save_demonstrations` file whose transitions are used when its recipe (:func:`demonstration_recipe`) is
+    this config's (a resumed run: the same transitions, without the minutes of driving them again); otherwise they
+    are driven. The buffer's ``transitions`` attribute holds what it was filled with."""
+    from tr_forest.io import load_torch
     from tr_forest.modules import make_replay_buffer, store_next_commands
     from tr_forest.training.demonstrations import (
         DEMO_SEED_OFFSET,
@@ -404,31 +423,55 @@ def make_demonstrations(cfg, actor, loss):
     frames, _ = check_demonstrations(block.get("frames", 0), block.get("fraction", 0.5))
     if frames == 0:
         return None
-    env = make_env(*env_blocks(cfg))  # at the decision rate SAC trains at
-    try:
-        data = collect_demonstrations(env, make_controller(cfg.controller, env), frames, cfg.seed + DEMO_SEED_OFFSET)
-    finally:
-        env.close()
-    stored = store_next_commands(actor, data)
+    saved = load_torch(cache, what="demonstrations") if cache is not None and Path(cache).is_file() else None
+    if saved is not None and saved.get("recipe") == demonstration_recipe(cfg):
+        from tensordict import TensorDict
+
+        data = TensorDict.from_dict(saved["transitions"], batch_dims=1)
+    else:
+        env = make_env(*env_blocks(cfg))  # at the decision rate SAC trains at
+        try:
+            data = collect_demonstrations(env, make_controller(cfg.controller, env), frames,
+                                          cfg.seed + DEMO_SEED_OFFSET)
+        finally:
+            env.close()
+        stored = store_next_commands(actor, data)
+        data = data.select(*loss.in_keys, *stored)
     rb = make_replay_buffer(frames, cfg.optim.batch_size)
-    rb.extend(data.select(*loss.in_keys, *stored))
+    rb.extend(data)
+    rb.transitions = data
     return rb
 
 
-def make_learner(cfg, env, actor):
+def save_demonstrations(learner, cfg, run_dir: str | Path) -> Path | None:
+    """Write the learner's demonstrations to ``run_dir``/``DEMONSTRATIONS_FILE`` once (None: it has none, or the
+    file is there), for :func:`make_demonstrations` to reload on a resume."""
+    from tr_forest.io import save_torch
+
+    demos = getattr(learner, "demonstrations", None)
+    path = Path(run_dir) / DEMONSTRATIONS_FILE
+    if demos is None or path.is_file():
+        return None
+    return save_torch({"recipe": demonstration_recipe(cfg), "transitions": demos.transitions.to_dict()}, path)
+
+
+def make_learner(cfg, env, actor, demonstrations_cache: str | Path | None = None):
     """What SAC learns with (``tr_forest.training.learner.SACLearner``): :func:`make_sac_parts` of ``actor``, its
     gradient steps on replay-buffer batches, or on batches mixed with :func:`make_demonstrations` (a
-    ``demonstrations.fraction`` of each, ``demonstrations.mixed_batch``), ``optim.utd_ratio`` steps per frame,
-    the actor's from ``optim.actor_delay_frames`` on."""
+    ``demonstrations.fraction`` of each, ``demonstrations.mixed_batch``; reloaded from ``demonstrations_cache``
+    when it holds them, see there), ``optim.utd_ratio`` steps per frame, the actor's from
+    ``optim.actor_delay_frames`` on. The learner's ``demonstrations`` is that buffer (or None)."""
     from tr_forest.training.demonstrations import mixed_batch
     from tr_forest.training.learner import SACLearner
 
     sac = make_sac_parts(cfg, env, actor)
-    demos = make_demonstrations(cfg, actor, sac.loss)  # None with demonstrations.frames 0
+    demos = make_demonstrations(cfg, actor, sac.loss, demonstrations_cache)  # None with demonstrations.frames 0
     sample = None if demos is None else functools.partial(mixed_batch, sac.replay_buffer, demos,
                                                           cfg.optim.batch_size, cfg.demonstrations.fraction)
-    return SACLearner(actor, sac, sample, utd_ratio=cfg.optim.utd_ratio,
-                      actor_delay_frames=cfg.optim.actor_delay_frames)
+    learner = SACLearner(actor, sac, sample, utd_ratio=cfg.optim.utd_ratio,
+                         actor_delay_frames=cfg.optim.actor_delay_frames)
+    learner.demonstrations = demos
+    return learner
 
 
 # ------------------------------------------------------------------------------------------------- logging
