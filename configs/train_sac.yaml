@@ -123,6 +123,9 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   batch_size: 128       # paper
   utd_ratio: 1.0        # gradient updates per collected frame
   actor_delay_frames: 5000  # critic warm-up: until this many frames, only the critics learn (actor, alpha frozen)
+  bc_weight: 0.0        # TD3+BC's term toward Pure Pursuit: bc_weight * |loss_actor| * |tanh(loc) - u_pp|^2 on the
+                        # actor (modules.sac_update); 0 = plain SAC (the paper); 0.4 = TD3+BC's alpha 2.5; needs
+                        # network.controller_prior=true
   tau: 0.005            # Polyak rate of the target critics
   alpha_init: 1.0       # initial entropy temperature (ours; the paper tunes it automatically and gives no start)
   target_entropy: auto  # -action_dim

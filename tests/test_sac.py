@@ -199,6 +199,40 @@ def test_controller_prior_loss_recomputes_the_controller_on_next_states_and_lear
     assert (out["sac_action"] - out["pp_action"]).abs().max() > 1e-3  # the residual head left zero
 
 
+def test_the_prior_penalty_keeps_the_residual_actor_near_pure_pursuit():
+    """optim.bc_weight: TD3+BC's term toward the controller. Zero at initialisation (the residual head is zero);
+    after the same 150 updates on the same batch the actor's mean strays from Pure Pursuit's command far less
+    with it than without."""
+    from tr_forest.modules import PurePursuit
+    from tr_forest.modules.sac import prior_penalty
+
+    batch = arc_batch(128)
+    bounds = (ACTION_SPEC.space.low, ACTION_SPEC.space.high)
+    stray = {}
+    for weight in (0.0, 0.4):
+        torch.manual_seed(0)
+        actor = make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(64, 64), controller=PurePursuit())
+        qnet = make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(64, 64), observe_controller=True)
+        loss, updater = make_sac_loss(actor, qnet, ACTION_SPEC)
+        update = make_sac_update(loss, make_sac_optimizer(loss), updater, bc_weight=weight, action_spec=ACTION_SPEC)
+        with torch.no_grad():
+            batch["pp_action"] = actor(batch.clone())["pp_action"]
+            assert prior_penalty(loss, batch.clone(), *bounds).item() < 1e-5  # centred on the command
+        for _ in range(150):
+            out = update(batch.clone())
+        assert ("loss_prior" in out.keys()) == (weight > 0)
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            acted = actor(batch.clone())
+        stray[weight] = (acted["sac_action"] - acted["pp_action"]).abs().mean().item()
+    assert stray[0.4] < 0.5 * stray[0.0], stray
+    with pytest.raises(ValueError, match="optim.bc_weight"):
+        make_sac_update(loss, make_sac_optimizer(loss), updater, bc_weight=-1.0, action_spec=ACTION_SPEC)
+    plain = make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(32,))
+    plain_loss, _ = make_sac_loss(plain, make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(32,)), ACTION_SPEC)
+    with pytest.raises(ValueError, match="needs the residual actor"):
+        prior_penalty(plain_loss, transitions(8), *bounds)
+
+
 def test_critic_warm_up_leaves_actor_and_alpha_unchanged():
     torch.manual_seed(0)
     actor, qnet = make_sac_actor(OBS_DIM, ACTION_SPEC, hidden=(32,)), make_qvalue(OBS_DIM, ACTION_SPEC, hidden=(32,))

@@ -435,6 +435,23 @@ def load_replay_buffer_state(rb: TensorDictReplayBuffer, state: dict) -> None:
                         "_storage": storage.state_dict()})
 
 
+def prior_penalty(loss: SACLoss, batch: TensorDictBase, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """The mean over ``batch`` of ``|tanh(loc) - u_c|^2``: the actor's deterministic action against the
+    controller's command ``u_c`` (``pp_action``), both mapped to [-1, 1] over the action box [``low``, ``high``].
+    TD3+BC's behaviour-cloning term (Fujimoto & Gu 2021) with Pure Pursuit as the behaviour: it keeps the actor's
+    mean near the controller wherever the critic does not pay for leaving it. Needs the residual actor
+    (``ControllerPriorNet``), which writes the command it is centred on."""
+    actor = loss.actor_network
+    td = batch.select(*actor.in_keys, strict=False).clone(False)
+    with loss.actor_network_params.to_module(actor):
+        actor.get_dist(td)
+    if CONTROLLER_ACTION_KEY not in td.keys():
+        raise ValueError("optim.bc_weight > 0 needs the residual actor (network.controller_prior=true): the plain "
+                         "actor is not centred on the controller's command")
+    unit = 2.0 * (td.get(CONTROLLER_ACTION_KEY).detach() - low) / (high - low) - 1.0
+    return (torch.tanh(td.get("loc")) - unit).pow(2).sum(-1).mean()
+
+
 def sac_update(
     loss: SACLoss,
     optimizer: torch.optim.Optimizer,
@@ -442,6 +459,8 @@ def sac_update(
     batch: TensorDictBase,
     train_actor: bool = True,
     amp_dtype: torch.dtype | None = None,
+    bc_weight: float = 0.0,
+    action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> TensorDictBase:
     """One SAC gradient step on ``batch``: losses -> backward -> Adam steps -> Polyak target update.
 
@@ -454,21 +473,29 @@ def sac_update(
     action-gradient of a critic that has seen a few hundred transitions drifts fast (an example in
     ``artifacts/SAC_RESULTS.md``, "Why the critic warm-up").
 
+    ``bc_weight`` > 0 (``optim.bc_weight``) adds ``bc_weight * |loss_actor| * prior_penalty`` to the actor's
+    loss, ``action_bounds`` = (low, high) of the action box. Scaling by ``|loss_actor|`` (about the mean |Q|) is
+    TD3+BC's normalisation: its objective ``-alpha_bc Q / mean|Q| + penalty`` times ``mean|Q| / alpha_bc`` is this one
+    with ``bc_weight = 1 / alpha_bc``, so the weight does not depend on the reward's scale (TD3+BC's alpha_bc = 2.5
+    is ``bc_weight`` 0.4). Logged as ``loss_prior`` (the penalty alone).
+
     ``amp_dtype`` (e.g. ``torch.bfloat16``): run the loss forward under ``torch.autocast`` with that dtype, so
     the matmuls run in it (bfloat16 uses the CPU's AMX/AVX-512-BF16 units where it has them) while parameters,
     gradients and Adam stay float32. ``None``: float32 throughout.
 
     Returns:
-        The detached loss TensorDict: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``, ``entropy``.
+        The detached loss TensorDict: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``, ``entropy``
+        (and ``loss_prior`` with ``bc_weight`` > 0 when the actor trains).
     """
-    with reuse_stored_commands(loss):
-        if amp_dtype is None:
-            loss_td = loss(batch)
-        else:
-            with torch.autocast(loss.log_alpha.device.type, dtype=amp_dtype):
-                loss_td = loss(batch)
+    with reuse_stored_commands(loss), torch.autocast(loss.log_alpha.device.type, dtype=amp_dtype,
+                                                     enabled=amp_dtype is not None):
+        loss_td = loss(batch)
+        penalty = (prior_penalty(loss, batch, *action_bounds) if train_actor and bc_weight > 0 else None)
     if train_actor:
         total = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
+        if penalty is not None:
+            total = total + bc_weight * loss_td["loss_actor"].detach().abs() * penalty
+            loss_td.set("loss_prior", penalty)
     else:
         total = loss_td["loss_qvalue"]
     total.backward()
@@ -493,6 +520,8 @@ def make_sac_update(
     compile: bool = False,
     compile_mode: str | None = None,
     amp_dtype: torch.dtype | str | None = None,
+    bc_weight: float = 0.0,
+    action_spec: Bounded | None = None,
 ) -> Callable[..., TensorDictBase]:
     """``update(batch, train_actor=True)``: ``sac_update`` bound to its parts, eager or ``torch.compile``-d.
 
@@ -502,8 +531,14 @@ def make_sac_update(
     and the target update; ``train_actor`` True and False are two specialisations. The first compiled call
     takes tens of seconds on a CPU; ``compile_mode`` goes to ``torch.compile`` (None: its default; the
     cudagraph modes do nothing on a CPU). ``amp_dtype``: see ``sac_update``; also its name ("bfloat16",
-    "float16") as a config gives it.
+    "float16") as a config gives it. ``bc_weight`` (>= 0) and the ``action_spec`` it needs: see ``sac_update``.
     """
+    bc_weight = V.check_float("optim.bc_weight", bc_weight, 0.0)
+    bounds = None
+    if bc_weight > 0:
+        if action_spec is None:
+            raise ValueError("bc_weight > 0 needs the action_spec (the box the penalty maps actions over)")
+        bounds = (action_spec.space.low.clone().float(), action_spec.space.high.clone().float())
     if isinstance(amp_dtype, str):
         if amp_dtype not in AMP_DTYPES:
             raise ValueError(f"amp_dtype must be None or one of {AMP_DTYPES}, got {amp_dtype!r}")
@@ -513,7 +548,8 @@ def make_sac_update(
         warnings.warn("amp_dtype=bfloat16 on a CPU without native bfloat16 (AVX-512-BF16 / AMX): oneDNN emulates "
                       "it and an update runs about 8x slower than in float32; leave optim.amp_dtype null here",
                       RuntimeWarning, stacklevel=2)
-    update = functools.partial(sac_update, loss, optimizer, updater, amp_dtype=amp_dtype)
+    update = functools.partial(sac_update, loss, optimizer, updater, amp_dtype=amp_dtype, bc_weight=bc_weight,
+                               action_bounds=bounds)
     if not compile:
         return update
     from torchrl._utils import compile_with_warmup

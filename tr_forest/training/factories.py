@@ -382,7 +382,7 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
                                   target_entropy=o.target_entropy, loss_function=o.loss_function, tau=o.tau)
     optimizer = make_sac_optimizer(loss, lr=o.lr, adam_impl=o.adam_impl)
     update = make_sac_update(loss, optimizer, updater, compile=cfg.compile.compile, compile_mode=cfg.compile.mode,
-                             amp_dtype=o.amp_dtype)
+                             amp_dtype=o.amp_dtype, bc_weight=o.get("bc_weight", 0.0), action_spec=env.action_spec)
     scratch = cfg.replay_buffer.scratch_dir
     rb = make_replay_buffer(cfg.replay_buffer.size, o.batch_size,
                             hydra.utils.to_absolute_path(scratch) if scratch else None)
