@@ -220,7 +220,7 @@ def test_the_prior_penalty_keeps_the_residual_actor_near_pure_pursuit():
             assert prior_penalty(loss, batch.clone(), *bounds).item() < 1e-5  # centred on the command
         for _ in range(150):
             out = update(batch.clone())
-        assert ("loss_prior" in out.keys()) == (weight > 0)
+        assert ("loss_prior" in out.keys()) == (weight > 0)  # noqa: SIM118
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             acted = actor(batch.clone())
         stray[weight] = (acted["sac_action"] - acted["pp_action"]).abs().mean().item()

@@ -445,7 +445,7 @@ def prior_penalty(loss: SACLoss, batch: TensorDictBase, low: torch.Tensor, high:
     td = batch.select(*actor.in_keys, strict=False).clone(False)
     with loss.actor_network_params.to_module(actor):
         actor.get_dist(td)
-    if CONTROLLER_ACTION_KEY not in td.keys():
+    if CONTROLLER_ACTION_KEY not in td.keys():  # noqa: SIM118 (a TensorDict has no __contains__)
         raise ValueError("optim.bc_weight > 0 needs the residual actor (network.controller_prior=true): the plain "
                          "actor is not centred on the controller's command")
     unit = 2.0 * (td.get(CONTROLLER_ACTION_KEY).detach() - low) / (high - low) - 1.0
