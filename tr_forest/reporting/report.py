@@ -373,6 +373,32 @@ def _rows_section(results: dict, cfg: Mapping) -> list[str]:
     return [*lines, ""]
 
 
+def _figures_section(figures: dict, report_path: Path) -> list[str]:
+    """Figs. 4-6 as ``tr_forest.reporting.figures`` drew them, linked relative to ``report_path``."""
+    md = ["## Figures", ""]
+
+    def rel(path) -> str:
+        return os.path.relpath(path, report_path.parent)
+
+    for m, path, seed, drawn in figures.get("trajectories", []):
+        md += [f"Fig. 5, map {m}: every row on world {seed} ({', '.join(drawn)}).", "",
+               f"![map {m}]({rel(path)})", ""]
+    for rows, image, converged, run_dir, to_90 in figures.get("training_curves", []):
+        conv = f"converged at {converged} frames" if converged is not None else "no convergence point recorded"
+        if isinstance(to_90, Mapping):
+            conv += "; frames to 90 % success: " + ", ".join(f"{k} {v if v is not None else 'not reached'}"
+                                                             for k, v in to_90.items())
+        shown = f"![training curve of {run_dir.name}]({image})" if image else "(no training curve or history.json)"
+        md += [f"Fig. 6, training of `{shown_path(run_dir)}` (rows {', '.join(rows)}): {conv}.", "", shown, ""]
+    seg = figures.get("segmentation")
+    if seg:
+        path, ious = seg
+        per_map = "; ".join(f"map {m}: " + ", ".join(f"{k} {v:.2f}" for k, v in d.items()) for m, d in ious.items())
+        md += [f"Fig. 4: segmentation of the first frame of the first world of each map (per-frame IoU {per_map}).",
+               "", f"![segmentation examples]({rel(path)})", ""]
+    return md
+
+
 def claims_markdown(lines: list[dict]) -> str:
     """The claim lines, one table per section of the paper."""
     out = []
@@ -453,27 +479,7 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
           "## Table 3: comparisons, success per map", "", tables["table3"], "",
           "## Table 4: comparisons, aggregate metrics over all maps", "", tables["table4"], "",
           "## How the episodes that failed ended", "", tables["failures"], ""]
-    md += ["## Figures", ""]
-
-    def rel(path) -> str:
-        return os.path.relpath(path, report_path.parent)
-
-    for m, path, seed, drawn in figures.get("trajectories", []):
-        md += [f"Fig. 5, map {m}: every row on world {seed} ({', '.join(drawn)}).", "",
-               f"![map {m}]({rel(path)})", ""]
-    for rows, image, converged, run_dir, to_90 in figures.get("training_curves", []):
-        conv = f"converged at {converged} frames" if converged is not None else "no convergence point recorded"
-        if isinstance(to_90, Mapping):
-            conv += "; frames to 90 % success: " + ", ".join(f"{k} {v if v is not None else 'not reached'}"
-                                                             for k, v in to_90.items())
-        shown = f"![training curve of {run_dir.name}]({image})" if image else "(no training curve or history.json)"
-        md += [f"Fig. 6, training of `{shown_path(run_dir)}` (rows {', '.join(rows)}): {conv}.", "", shown, ""]
-    seg = figures.get("segmentation")
-    if seg:
-        path, ious = seg
-        per_map = "; ".join(f"map {m}: " + ", ".join(f"{k} {v:.2f}" for k, v in d.items()) for m, d in ious.items())
-        md += [f"Fig. 4: segmentation of the first frame of the first world of each map (per-frame IoU {per_map}).",
-               "", f"![segmentation examples]({rel(path)})", ""]
+    md += _figures_section(figures, report_path)
     md += _rows_section(results, cfg)
     md += _reproduction(results, cfg)
     return {**tables, "markdown": "\n".join(md) + "\n", "verdicts": verdicts, "commit": commit}
