@@ -45,8 +45,9 @@ from torchrl.data import (
     TensorSpec,
 )
 from torchrl.data.replay_buffers import RandomSampler
+from torchrl.envs import TensorDictPrimer
 from torchrl.envs.utils import ExplorationType
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, LSTMModule, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
 from tr_forest import validation as V
@@ -54,6 +55,10 @@ from tr_forest import validation as V
 OBSERVATION_KEY = "observation"
 SAC_ACTION_KEY = "sac_action"
 CONTROLLER_ACTION_KEY = "pp_action"
+# the recurrent actor (make_sac_actor(recurrent_hidden_size > 0)): the LSTM's output, and its state carried across
+# steps by the env's TensorDictPrimer (recurrent_primer) and zeroed by LSTMModule where InitTracker's is_init is set
+MEMORY_KEY = "observation_memory"
+RECURRENT_STATE_KEYS = ("recurrent_state_h", "recurrent_state_c")
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 # torch.optim.Adam implementations: the per-parameter loop (torch's default on CPU tensors), one multi-tensor
 # kernel per step (foreach), or one fused kernel (fused). Same algorithm; they differ in float rounding only.
@@ -201,12 +206,85 @@ def store_next_commands(actor: nn.Module, data: TensorDictBase) -> list:
     return [CONTROLLER_ACTION_KEY, ("next", CONTROLLER_ACTION_KEY)]
 
 
+def make_recurrent_memory(obs_dim: int, hidden_size: int) -> LSTMModule:
+    """The recurrent actor's memory: TorchRL's ``LSTMModule`` (one layer of ``hidden_size`` cells) over
+    ``observation``, writing ``observation_memory`` (its output, what the actor's MLP reads) and the next state
+    ``("next", "recurrent_state_h" / "recurrent_state_c")``. Where ``is_init`` (InitTracker) is True it starts from
+    zeros. The env carries the state from one step to the next: :func:`recurrent_primer`.
+
+    Why the loss runs it one step from a stored state (R2D2's "stored state", without burn-in) and not over
+    sequences (``set_recurrent_mode(True)`` on ``[batch, time]`` slices): each transition the collector writes
+    holds the state the actor acted from (``recurrent_state_h/c`` at the root) and the one it handed on
+    (``("next", ...)``), so a flat transition is a complete input of the actor at both states and everything that
+    samples transitions (the uniform replay buffer, the demonstrations' mixed batches, checkpoints of the buffer)
+    stays as it is. What it costs: the gradient reaches the LSTM through one step only (what the current step
+    makes of the stored state and observation, not how earlier steps should have written the state), and a
+    stored state was written by an older actor (R2D2's staleness; it has no burn-in to refresh it). Sequence
+    training would need a ``SliceSampler`` over trajectories and the recurrent mode in the loss.
+    """
+    obs_dim = V.check_int("observation size", obs_dim, low=1)
+    hidden_size = V.check_int("recurrent_hidden_size", hidden_size, low=1)
+    return LSTMModule(input_size=obs_dim, hidden_size=hidden_size,
+                      in_keys=[OBSERVATION_KEY, *RECURRENT_STATE_KEYS],
+                      out_keys=[MEMORY_KEY, *(("next", k) for k in RECURRENT_STATE_KEYS)])
+
+
+def recurrent_primer(hidden_size: int) -> TensorDictPrimer:
+    """The env's ``TensorDictPrimer`` of the recurrent actor's state (``recurrent_state_h``, ``recurrent_state_c``,
+    each ``(1, hidden_size)``): zeros at reset, the actor's ``("next", ...)`` carried to the next step. TorchRL's
+    own ``LSTMModule.make_tensordict_primer``, of an LSTM of the same size (the primer does not depend on the
+    input size), so the env can be built before the actor."""
+    return make_recurrent_memory(1, hidden_size).make_tensordict_primer()
+
+
+def actor_is_recurrent(actor: nn.Module) -> bool:
+    """Whether ``actor`` (or a policy chain holding it) has the recurrent memory (an ``LSTMModule``)."""
+    return any(isinstance(m, LSTMModule) for m in actor.modules())
+
+
+@torch.no_grad()
+def write_recurrent_states(actor: nn.Module, data: TensorDictBase) -> TensorDictBase:
+    """Fill the LSTM states of a time-ordered flat rollout ``data`` ([T], one env, episodes marked by ``is_init``)
+    driven by another policy (the demonstrations: Pure Pursuit alone, whose steps leave the primer's zeros): the
+    state at each step is what ``actor``'s memory makes of the observations since the episode began, as if it had
+    ridden along, and ``("next", ...)`` the state after the step. So a demonstration transition reads to the loss
+    as an online one does (stored states, :func:`make_recurrent_memory`). ``data`` unchanged without a memory."""
+    lstms = [m for m in actor.modules() if isinstance(m, LSTMModule)]
+    if not lstms:
+        return data
+    lstm = lstms[0]
+    h_key, c_key = lstm.in_keys[1], lstm.in_keys[2]
+    n = data.shape[0]
+    hidden = lstm.lstm.hidden_size
+    h = torch.zeros(1, hidden)
+    c = torch.zeros(1, hidden)
+    hs, cs, next_hs, next_cs = [], [], [], []
+    for t in range(n):
+        step = data[t].select(OBSERVATION_KEY, "is_init").clone(False)
+        if bool(step.get("is_init").any()):
+            h, c = torch.zeros_like(h), torch.zeros_like(c)
+        step.set(h_key, h)
+        step.set(c_key, c)
+        lstm(step)
+        hs.append(h)
+        cs.append(c)
+        h, c = step.get(("next", h_key)), step.get(("next", c_key))
+        next_hs.append(h)
+        next_cs.append(c)
+    data.set(h_key, torch.stack(hs))
+    data.set(c_key, torch.stack(cs))
+    data.set(("next", h_key), torch.stack(next_hs))
+    data.set(("next", c_key), torch.stack(next_cs))
+    return data
+
+
 def make_sac_actor(
     observation: int | TensorSpec,
     action_spec: TensorSpec,
     hidden: Sequence[int] = (256, 256, 256),
     scale_lb: float = 0.1,
     controller: TensorDictModuleBase | None = None,
+    recurrent_hidden_size: int = 0,
 ) -> ProbabilisticActor:
     """Build the SAC actor: ``observation`` -> TanhNormal over the action box -> ``sac_action``.
 
@@ -219,6 +297,7 @@ def make_sac_actor(
     | ``hidden`` | (256, 256, 256) | - | hidden layer widths; the paper's three layers of 256 ReLU units. |
     | ``scale_lb`` | 0.1 | - | lower bound of the Gaussian scale (before tanh): keeps early exploration from collapsing. |
     | ``controller`` | None | - | ``None`` (the paper's actor: an MLP of ``observation``), or a module writing ``pp_action`` (``PurePursuit``, ``NaiveWaypointController``): the actor then runs it first and centres its distribution on that command (``ControllerPriorNet``). The controller becomes part of the actor, so SACLoss recomputes ``pp_action`` on ``next`` states too, and the policy chain is ``make_policy(actor, None, blend)``. |
+    | ``recurrent_hidden_size`` | 0 | cells | 0: no memory. > 0: a recurrent actor (the stand-in for the paper's reference [46]): an LSTM of this many cells over ``observation`` first (:func:`make_recurrent_memory`), and the MLP (or ``ControllerPriorNet``, with ``pp_action``) reads its output ``observation_memory`` instead of ``observation``. The actor then also reads ``recurrent_state_h``, ``recurrent_state_c`` and ``is_init`` and writes their ``next`` values; the env needs :func:`recurrent_primer` (``factories.env_blocks`` adds it). |
 
     Returns:
         A ``ProbabilisticActor`` reading ``observation`` (plus the controller's inputs) and writing ``loc``,
@@ -229,23 +308,27 @@ def make_sac_actor(
     action_spec = _bounded_action_spec(action_spec)
     hidden = V.check_int_list("hidden", hidden, low=1)
     V.check_float("scale_lb", scale_lb, 0, low_open=True)
+    recurrent_hidden_size = V.check_int("recurrent_hidden_size", recurrent_hidden_size, low=0)
     action_dim = action_spec.shape[-1]
+    memory = [] if recurrent_hidden_size == 0 else [make_recurrent_memory(obs_dim, recurrent_hidden_size)]
+    net_in, net_dim = (MEMORY_KEY, recurrent_hidden_size) if memory else (OBSERVATION_KEY, obs_dim)
     if controller is None:
         net = nn.Sequential(
-            MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=nn.ReLU),
+            MLP(in_features=net_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=nn.ReLU),
             NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
         )
-        module = TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["loc", "scale"])
+        parts = [TensorDictModule(net, in_keys=[net_in], out_keys=["loc", "scale"])]
     else:
         if CONTROLLER_ACTION_KEY not in controller.out_keys:
             raise ValueError(
                 f"controller must write {CONTROLLER_ACTION_KEY!r}, but its out_keys are {controller.out_keys}"
             )
-        prior_net = ControllerPriorNet(obs_dim, action_spec, hidden, scale_lb)
-        module = TensorDictSequential(
+        prior_net = ControllerPriorNet(net_dim, action_spec, hidden, scale_lb)
+        parts = [
             StoredCommandController(controller),
-            TensorDictModule(prior_net, in_keys=[OBSERVATION_KEY, CONTROLLER_ACTION_KEY], out_keys=["loc", "scale"]),
-        )
+            TensorDictModule(prior_net, in_keys=[net_in, CONTROLLER_ACTION_KEY], out_keys=["loc", "scale"]),
+        ]
+    module = parts[0] if len(parts) == 1 and not memory else TensorDictSequential(*memory, *parts)
     return ProbabilisticActor(
         module,
         in_keys=["loc", "scale"],
