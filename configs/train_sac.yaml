@@ -107,6 +107,13 @@ network:                # tr_forest.modules.make_sac_actor / make_qvalue
   # (residual policy, zero-initialised last layer: at step 0 the deterministic action is Pure Pursuit's), and
   # the critics also read pp_action. false: the paper's actor, an MLP of the observation alone.
   controller_prior: true
+  # the recurrent actor (the stand-in for the paper's reference [46], memory-augmented deep RL): an LSTM of
+  # hidden_size cells over the observation (TorchRL's LSTMModule) before the actor's MLP, its state carried across
+  # steps by the env (TensorDictPrimer) and zeroed at each episode's start; trained one step from the state stored
+  # with each transition (modules.make_recurrent_memory says why). 0 or null: no memory (the paper's actor). The
+  # critics read the observation as always. recipes/export_policy.py refuses a recurrent actor
+  recurrent:
+    hidden_size: 0      # LSTM cells; e.g. 64
 
 blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1 - lambda) * a_PP, eq. 13)
   mode: confidence      # static | confidence | curvature (confidence: lambda_min while the trail is seen clearly)

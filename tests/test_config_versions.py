@@ -82,5 +82,5 @@ def test_a_version_7_checkpoint_evaluates_at_10_hz(tmp_path):
     (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(old)))
     cfg = with_training_config(compose_config("train_sac"), tmp_path / "config.yaml")
     assert decision_period(cfg) == 1
-    env, _, _, loop = env_blocks(cfg)
+    env, _, _, loop, _ = env_blocks(cfg)
     assert loop is None and env["camera_period"] == 1

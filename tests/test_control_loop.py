@@ -166,13 +166,13 @@ def test_it_must_be_the_last_transform():
 def test_the_recipes_decide_at_5_hz_with_sac_and_every_tick_without():
     cfg = recipe()
     assert cfg.policy.decision_period == ControlLoop.__init__.__defaults__[1] == 2  # the class default, restated
-    env_cfg, _, _, loop = F.env_blocks(cfg)
+    env_cfg, _, _, loop, _ = F.env_blocks(cfg)
     assert loop["decision_period"] == 2 and env_cfg["camera_period"] == 2  # the camera at the decisions
     assert F.env_blocks(recipe("policy.camera_at_decisions=false"))[0]["camera_period"] == 1
     assert F.env_blocks(recipe("policy.decision_period=1"))[3] is None
     assert loop["decision_hold"] == "residual" and ControlLoop.__init__.__defaults__[2] == "residual"
     for no_sac in (["policy=rule_based"], ["policy=oracle"], ["blend.mode=static", "blend.lambda_static=0.0"]):
-        env_cfg, _, _, loop = F.env_blocks(recipe(*no_sac))
+        env_cfg, _, _, loop, _ = F.env_blocks(recipe(*no_sac))
         assert loop is None and env_cfg["camera_period"] == 1, no_sac
     env = F.make_env(*F.env_blocks(cfg))
     try:

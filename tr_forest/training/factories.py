@@ -151,27 +151,36 @@ def make_perception(perception_cfg: Mapping, camera=None, reward_cfg: Mapping | 
 
 
 def make_env(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None,
-             control_loop: Mapping | None = None) -> TransformedEnv:
+             control_loop: Mapping | None = None, memory: Mapping | None = None) -> TransformedEnv:
     """ForestTrailEnv + the perception chain of :func:`make_perception` + episode bookkeeping (InitTracker,
     StepCounter → ``step_count`` (no limit: the env truncates itself; it counts control ticks), RewardSum →
-    ``episode_reward``), and with a ``control_loop`` block (:func:`env_blocks`) ``tr_forest.modules.ControlLoop``
-    last: one env step is then one SAC decision of ``decision_period`` ticks."""
+    ``episode_reward``), with a ``memory`` block (:func:`env_blocks`: ``{"hidden_size": H}``, a recurrent actor's)
+    the ``TensorDictPrimer`` of its LSTM state (``tr_forest.modules.recurrent_primer``) after RewardSum, and with a
+    ``control_loop`` block (:func:`env_blocks`) ``tr_forest.modules.ControlLoop`` last: one env step is then one
+    SAC decision of ``decision_period`` ticks (the primer sits before it, so the state rides through its ticks)."""
     torch.set_num_threads(1)
     env_kw = _plain(env_cfg)
     with V.config_block("env", env_kw):  # errors name env.<key>, the key the user typed
         base = ForestTrailEnv(**env_kw)
     chain = make_perception(perception_cfg, base.camera, reward_cfg)
-    env = TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum()))
+    primer = []
+    if memory is not None:
+        from tr_forest.modules import recurrent_primer
+
+        primer = [recurrent_primer(V.check_int("network.recurrent.hidden_size", _plain(memory)["hidden_size"],
+                                               low=1))]
+    env = TransformedEnv(base, Compose(InitTracker(), StepCounter(), *chain, RewardSum(), *primer))
     if control_loop is not None:
         env.append_transform(make_control_loop(control_loop, env))
     return env
 
 
 def env_factory(env_cfg: Mapping, perception_cfg: Mapping, reward_cfg: Mapping | None = None,
-                control_loop: Mapping | None = None):
+                control_loop: Mapping | None = None, memory: Mapping | None = None):
     """A picklable zero-argument constructor, for collector workers (spawn start method)."""
     return functools.partial(make_env, _plain(env_cfg), _plain(perception_cfg), _plain(reward_cfg),
-                             None if control_loop is None else _plain(control_loop))
+                             None if control_loop is None else _plain(control_loop),
+                             None if memory is None else _plain(memory))
 
 
 def sac_has_no_say(cfg) -> bool:
@@ -188,8 +197,30 @@ def decision_period(cfg) -> int:
     return 1 if sac_has_no_say(cfg) else period
 
 
+def recurrent_hidden_size(cfg) -> int:
+    """``network.recurrent.hidden_size``: the LSTM cells of the recurrent actor (``tr_forest.modules.make_sac_actor``'s
+    ``recurrent_hidden_size``), 0 (off) for a null block or size, or a config from before the key existed. An int
+    >= 0, else a ``ConfigError`` naming the key."""
+    network = cfg.get("network") if hasattr(cfg, "get") else None
+    block = None if network is None else network.get("recurrent")
+    if block is None:
+        return 0
+    if not isinstance(block, Mapping) and not OmegaConf.is_dict(block):
+        raise V.ConfigError(f"network.recurrent must be a block {{hidden_size: <int>}} or null, got {block!r}")
+    size = block.get("hidden_size")
+    return 0 if size is None else V.check_int("network.recurrent.hidden_size", size, low=0)
+
+
+def memory_block(cfg) -> dict | None:
+    """The ``memory`` block of :func:`make_env` (``{"hidden_size": H}``) when SAC is the policy and its actor is
+    recurrent (:func:`recurrent_hidden_size` > 0), else None (no primer: every env as before)."""
+    size = recurrent_hidden_size(cfg)
+    return {"hidden_size": size} if size > 0 and policy_is_trained(cfg) else None
+
+
 def env_blocks(cfg, env_cfg: Mapping | None = None) -> tuple:
-    """``(env, perception, reward, control_loop)`` of ``cfg`` for :func:`make_env` / :func:`env_factory`, the rates
+    """``(env, perception, reward, control_loop, memory)`` of ``cfg`` for :func:`make_env` / :func:`env_factory`:
+    ``memory`` is :func:`memory_block` (a recurrent actor's LSTM state in the env, or None); the rates
     of the ``policy`` block applied: with a :func:`decision_period` n > 1, ``control_loop`` is the block of
     :func:`make_control_loop` (n, ``policy.decision_hold``, ``controller``, ``blend``), and with
     ``policy.camera_at_decisions`` the env's ``camera_period`` becomes n (the camera renders, and the segmenter
@@ -211,7 +242,7 @@ def env_blocks(cfg, env_cfg: Mapping | None = None) -> tuple:
                                     f"runs at the decisions (every {period} ticks, policy.decision_period); set "
                                     "policy.camera_at_decisions=false to keep env.camera_period")
             env["camera_period"] = period
-    return env, _plain(cfg.perception), _plain(cfg.get("reward")), loop
+    return env, _plain(cfg.perception), _plain(cfg.get("reward")), loop, memory_block(cfg)
 
 
 def make_control_loop(block: Mapping, env) -> Transform:
@@ -293,7 +324,8 @@ def _make_actor(cfg, env, controller):
         if prior and controller is None:
             raise ValueError("network.controller_prior=true needs the controller: make_actor(cfg, env, controller)")
         return make_sac_actor(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
-                              scale_lb=cfg.network.scale_lb, controller=controller if prior else None)
+                              scale_lb=cfg.network.scale_lb, controller=controller if prior else None,
+                              recurrent_hidden_size=recurrent_hidden_size(cfg))
     if name == "rule_based":
         base = base_env(env)
         return RuleBasedPolicy(lidar_angles_rad=base.lidar_angles_rad.tolist(), **_plain(cfg.policy.rule_based))
@@ -412,7 +444,7 @@ def make_demonstrations(cfg, actor, loss, cache: str | Path | None = None):
     this config's (a resumed run: the same transitions, without the minutes of driving them again); otherwise they
     are driven. The buffer's ``transitions`` attribute holds what it was filled with."""
     from tr_forest.io import load_torch
-    from tr_forest.modules import make_replay_buffer, store_next_commands
+    from tr_forest.modules import make_replay_buffer, store_next_commands, write_recurrent_states
     from tr_forest.training.demonstrations import (
         DEMO_SEED_OFFSET,
         check_demonstrations,
@@ -435,6 +467,7 @@ def make_demonstrations(cfg, actor, loss, cache: str | Path | None = None):
                                           cfg.seed + DEMO_SEED_OFFSET)
         finally:
             env.close()
+        write_recurrent_states(actor, data)  # a recurrent actor's states, as if it had ridden along
         stored = store_next_commands(actor, data)
         data = data.select(*loss.in_keys, *stored)
     rb = make_replay_buffer(frames, cfg.optim.batch_size)
@@ -534,6 +567,7 @@ def validate_run_config(cfg) -> None:
     V.check_float("optim.utd_ratio", o.utd_ratio, 0.0, low_open=True)
     V.check_float("optim.lr", o.lr, 0.0, low_open=True)
     V.check_int("replay_buffer.size", cfg.replay_buffer.size, low=1)
+    recurrent_hidden_size(cfg)  # network.recurrent.hidden_size: an int >= 0 (or null)
     if cfg.get("demonstrations") is not None:
         from tr_forest.training.demonstrations import check_demonstrations
 
