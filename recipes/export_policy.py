@@ -41,6 +41,9 @@ from tr_forest.validation import ConfigError, exit_on_config_error
 
 def validate_export_config(cfg) -> None:
     e = cfg.export
+    if F.recurrent_hidden_size(cfg) > 0:
+        raise ConfigError("network.recurrent.hidden_size > 0: the ONNX export does not support the recurrent actor "
+                          "(its LSTM state would be an input and an output of every step); export a run without it")
     V.check_int("export.parity_states", e.parity_states, low=1)
     V.check_int("export.parity_frames_per_map", e.parity_frames_per_map, low=1)
     V.check_float("export.policy_tolerance", e.policy_tolerance, 0.0, low_open=True)

@@ -30,7 +30,13 @@ def export_policy(policy: nn.Module, example: TensorDictBase, path: str | os.Pat
     ``path`` as ONNX; ``example`` is one (unbatched) TensorDict holding its ``in_keys``. Returns the input names.
 
     The chain runs under ``ExplorationType.DETERMINISTIC`` (the actor's ``tanh(loc)``), as in evaluation. The
-    policy itself is left as it was (a copy is exported)."""
+    policy itself is left as it was (a copy is exported). A recurrent actor (``network.recurrent``) is refused: its
+    LSTM state is an input and an output of every step, which this export and ``OnnxPolicy`` do not carry."""
+    from tr_forest.modules import actor_is_recurrent
+
+    if actor_is_recurrent(policy):
+        raise ValueError("export_policy does not support the recurrent actor (network.recurrent.hidden_size > 0): "
+                         "its LSTM state would have to be an input and an output of every step")
     module = copy.deepcopy(policy).select_out_keys(*outputs)
     kwargs = {input_name(k): example.get(k) for k in policy.in_keys}
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
