@@ -91,6 +91,15 @@ row_specs:
     checkpoint: null
     config_from: null
     overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=hsv]
+  recurrent_sac:
+    doc: >-
+      The stand-in for the paper's reference [46] (semantic, memory-augmented deep RL): an LSTM (TorchRL's
+      LSTMModule, network.recurrent.hidden_size) over our 33 segmentation features (TrailFeatures of the Mask
+      R-CNN centerline) before the residual SAC actor, trained by our SAC recipe (recipes/train_sac.py, same
+      settings as the full system); the memory of [46]'s idea, not [46]'s own architecture or training
+    checkpoint: artifacts/recurrent_sac/actor.pt
+    config_from: null
+    overrides: [perception.segmenter=maskrcnn]
   sac_alone:
     doc: >-
       SAC alone (lambda = 1): the full system's own trained policy, reused (not retrained), with a static
