@@ -38,7 +38,7 @@ def written_keys(*overrides) -> set[str]:
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
         cfg = compose(config_name="train_sac", overrides=["env.map=C", "env.map_seeds=3", "network.hidden=[8]",
                                                           *overrides])
-    env = F.make_env(cfg.env, cfg.perception, cfg.reward)
+    env = F.make_env(cfg.env, cfg.perception, cfg.reward, memory=F.memory_block(cfg))  # a recurrent actor's state
     _, policy = F.make_policy_parts(cfg, env)
     td = env.rollout(3, policy)
     env.close()
@@ -53,7 +53,8 @@ def written_keys(*overrides) -> set[str]:
 
 def test_keys_md_matches_the_keys_the_chain_writes():
     written = (written_keys("perception.fork={}")  # residual actor, ForkChoice on
-               | written_keys("network.controller_prior=false"))  # the paper's actor, PurePursuit after it
+               | written_keys("network.controller_prior=false")  # the paper's actor, PurePursuit after it
+               | written_keys("network.recurrent.hidden_size=4"))  # the recurrent actor: its LSTM's keys
     documented = documented_keys()
     placeholders = {k[:-2] for k in documented if k.endswith("/*")}
     undocumented = {k for k in written if k not in documented and k.split("/")[0] not in placeholders}

@@ -212,7 +212,7 @@ def test_smoke_run_trains_checkpoints_and_its_actor_reloads(tmp_path):
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900, check=False, env=ENV)
     assert proc.returncode == 0, proc.stderr[-3000:]
     history = json.loads((ckpt / "history.json").read_text())
-    assert history["frames"] == 200 and history["actor_updates"] > 0
+    assert history["frames_total"] == 200 and history["actor_updates"] > 0 and history["actor_trained"] is True
     demos = torch.load(ckpt / F.DEMONSTRATIONS_FILE, weights_only=True)["transitions"]
     assert demos[H].shape == (60, 1, 32) and demos[H].abs().max() > 1e-3  # the memory rode along
     state = torch.load(ckpt / "actor.pt", weights_only=True)
