@@ -202,7 +202,8 @@ def test_smoke_run_trains_checkpoints_and_its_actor_reloads(tmp_path):
     """recipes/train_sac.py +preset=smoke with the LSTM (and Pure Pursuit's demonstrations, whose states the memory
     fills): the run completes, actor.pt loads into the policy its config.yaml builds, the recurrent_sac row reads
     it, and the reloaded policy drives with its state carried."""
-    from tr_forest.evaluation.rows import row_config
+    from tr_forest.evaluation.rows import episode_row_configs, row_config
+    from tr_forest.evaluation.runs import EpisodeRunner, make_tasks
     from tr_forest.training.trained_policy import build_policy, with_training_config
 
     ckpt = tmp_path / "ckpt"
@@ -229,7 +230,16 @@ def test_smoke_run_trains_checkpoints_and_its_actor_reloads(tmp_path):
     finally:
         env.close()
     assert td[H][0].abs().max() == 0 and td[H][1:].abs().max() > 1e-4
-    row = row_config(F.compose_config("evaluate", [f"row_specs.recurrent_sac.checkpoint={ckpt / 'actor.pt'}"]),
-                     "recurrent_sac", [])
+    evaluate_cfg = F.compose_config("evaluate", [f"row_specs.recurrent_sac.checkpoint={ckpt / 'actor.pt'}"])
+    row = row_config(evaluate_cfg, "recurrent_sac", [])
     assert row["config"]["network"]["recurrent"]["hidden_size"] == 32
     assert row["config"]["perception"]["segmenter"] == "maskrcnn"
+    # one evaluation episode of the row (ground truth and 1 s here, for time), as recipes/evaluate.py runs it
+    row = row_config(evaluate_cfg, "recurrent_sac", ["perception.segmenter=gt", "env.max_episode_s=1.0"])
+    runner = EpisodeRunner(episode_row_configs({"recurrent_sac": row}), keep_rollout=True)
+    try:
+        result = runner(make_tasks(["recurrent_sac"], ["A"], 1, 400000, seed=0)[0])
+    finally:
+        runner.close()
+    td = runner.last_rollout
+    assert result.record is not None and td[H][0].abs().max() == 0 and td[H][1:].abs().max() > 1e-4
