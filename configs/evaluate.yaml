@@ -37,7 +37,7 @@ evaluate:
 # (train_sac.yaml keys as dotted values, policy.name=rule_based rather than the group form policy=rule_based: a row
 # is merged onto the composed config). A checkpoint or config_from that does not exist is an error naming the row.
 # The segmenter is stated in each row: rows whose policy never reads the mask (oracle, gap follower, image
-# steering) use the free ground truth so they do not pay for Mask R-CNN frames nobody looks at.
+# steering, the LiDAR grid) use the free ground truth so they do not pay for Mask R-CNN frames nobody looks at.
 row_specs:
   full_system:
     doc: "The full system: Mask R-CNN -> centerline -> SAC blended with Pure Pursuit, trained on all three maps"
@@ -95,6 +95,15 @@ row_specs:
     checkpoint: null
     config_from: null
     overrides: [policy.name=gap_follower, perception.segmenter=gt]
+  lidar_grid:
+    doc: >-
+      LiDAR-only traversability planning, the stand-in for [54] (ForestTrav): a rolling log-odds occupancy grid
+      from our robot's 72-ray multi-beam LiDAR and wheel odometry, A* toward the goal on it (inflated by the
+      robot, proximity and unknown-cell costs), regulated pure pursuit of the path. No camera; unlike [54] no
+      3D LiDAR map and no learned traversability (every return is an obstacle)
+    checkpoint: null
+    config_from: null
+    overrides: [policy.name=lidar_grid, perception.segmenter=gt]
   image_steering:
     doc: >-
       Image-classification steering in the style of Giusti et al. 2016: a small CNN on the camera frame

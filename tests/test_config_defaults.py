@@ -19,6 +19,7 @@ from tr_forest.envs import ForestTrailEnv
 from tr_forest.modules import (
     ActionBlend,
     GapFollower,
+    LidarGridPlanner,
     NaiveWaypointController,
     OraclePlanner,
     PurePursuit,
@@ -42,6 +43,7 @@ BLOCKS = {
     "reward": [TrailReward],
     "policy.rule_based": [RuleBasedPolicy],
     "policy.gap_follower": [GapFollower],
+    "policy.lidar_grid": [LidarGridPlanner],
     "policy.oracle": [OraclePlanner],
     "controller.pure_pursuit": [PurePursuit],
     "controller.naive_waypoint": [NaiveWaypointController],

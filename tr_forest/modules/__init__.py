@@ -3,7 +3,8 @@
 ``make_policy(actor, controller, blend)`` is what a collector runs. Each ablation swaps one element:
 ``RuleBasedPolicy`` for the actor ("without SAC"), ``NaiveWaypointController`` for ``PurePursuit``
 ("without Pure Pursuit"); the SAC loss is only ever built on a real actor. ``OraclePlanner``, ``GapFollower``
-(LiDAR only) and ``ImageSteeringPolicy`` (camera classifier) are the comparison rows: each drives alone.
+(LiDAR only), ``LidarGridPlanner`` (LiDAR occupancy grid + A*, the stand-in for reference [54]) and
+``ImageSteeringPolicy`` (camera classifier) are the comparison rows: each drives alone.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from tr_forest.modules.blend import BLEND_MODES, ActionBlend
 from tr_forest.modules.control_loop import HOLD_MODES, ControlLoop, decision_period_of
 from tr_forest.modules.gap_follower import GapFollower
 from tr_forest.modules.image_steering import ImageSteeringNet, ImageSteeringPolicy
+from tr_forest.modules.lidar_grid import LidarGridPlanner, LidarGridPlannerParams
 from tr_forest.modules.oracle import OraclePlanner
 from tr_forest.modules.pure_pursuit import (
     INVALID_BEHAVIORS,
@@ -82,6 +84,8 @@ __all__ = [
     "GapFollower",
     "ImageSteeringNet",
     "ImageSteeringPolicy",
+    "LidarGridPlanner",
+    "LidarGridPlannerParams",
     "NaiveWaypointController",
     "OraclePlanner",
     "PurePursuit",

@@ -264,15 +264,17 @@ def policy_is_trained(cfg) -> bool:
     return cfg.policy.name == "sac"
 
 
-POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "image_steering")
+POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "lidar_grid", "image_steering")
 
 
 def make_actor(cfg, env, controller=None):
     """``policy.name``: "sac" (trained actor), "rule_based" (the "without SAC" ablation, nothing trained),
     "oracle" (`OraclePlanner`: privileged, plans around the true obstacles; the upper bound of every table),
-    "gap_follower" (`GapFollower`: LiDAR and goal direction only) or "image_steering" (`ImageSteeringPolicy`:
-    a CNN classifies the camera frame as left / straight / right, Giusti et al. 2016). The last three drive alone
-    (``POLICIES_DRIVING_ALONE``); the env's LiDAR angles and action bounds are passed by this factory.
+    "gap_follower" (`GapFollower`: LiDAR and goal direction only), "lidar_grid" (`LidarGridPlanner`: LiDAR
+    occupancy grid, A* and regulated pure pursuit, from LiDAR, odometry and the goal; the stand-in for
+    reference [54]) or "image_steering" (`ImageSteeringPolicy`: a CNN classifies the camera frame as left /
+    straight / right, Giusti et al. 2016). The last four drive alone (``POLICIES_DRIVING_ALONE``); the env's
+    LiDAR angles, range and action bounds are passed by this factory.
 
     With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
     distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
@@ -313,6 +315,15 @@ def _make_actor(cfg, env, controller):
                            max_linear_speed_mps=float(base.action_high[0]),
                            max_angular_speed_radps=float(base.action_high[1]),
                            **_plain(cfg.policy.get("gap_follower", {})))
+    if name == "lidar_grid":
+        from tr_forest.modules import LidarGridPlanner
+
+        base = base_env(env)
+        return LidarGridPlanner(lidar_angles_rad=base.lidar_angles_rad.tolist(),
+                                lidar_max_range_m=float(base.lidar_max_range_m),
+                                max_linear_speed_mps=float(base.action_high[0]),
+                                max_angular_speed_radps=float(base.action_high[1]),
+                                **_plain(cfg.policy.get("lidar_grid", {})))
     if name == "image_steering":
         from tr_forest.modules import ImageSteeringPolicy
 
@@ -323,8 +334,8 @@ def _make_actor(cfg, env, controller):
                              "writes model.pt; artifacts/image_steering/model.pt is committed)")
         return ImageSteeringPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
                                                    omega_limit_rps=float(base.action_high[1]), **kw)
-    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower' or 'image_steering', "
-                     f"got {name!r}")
+    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower', 'lidar_grid' or "
+                     f"'image_steering', got {name!r}")
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
