@@ -187,6 +187,33 @@ def test_a_carrot_behind_rotates_in_place_first():
     assert d.mode == "rotate" and d.v == 0.0 and 0.0 < d.omega <= planner.params.rotate_speed_radps
 
 
+def test_at_the_odometry_goal_the_target_moves_on_along_the_approach():
+    planner = LidarGridPlanner(ANGLES, MAX_RANGE)
+    state = planner.new_state()
+    goal = np.array([5.0, 1.0])
+    assert np.array_equal(planner._target(state, np.zeros(2), goal), goal)
+    assert np.array_equal(planner._target(state, np.array([2.0, -1.0]), goal), goal)  # 3.6 m: a new approach
+    assert np.array_equal(planner._target(state, np.array([4.0, 0.0]), goal), goal)  # 1.4 m: approach kept
+    moved = planner._target(state, np.array([4.6, 0.6]), goal)  # 0.57 m from it: reached in odometry
+    approach = np.array([3.0, 2.0]) / math.hypot(3.0, 2.0)  # from (2, -1), the last point 2 m or more away
+    assert moved == pytest.approx(goal + 3.0 * approach)
+    assert planner._target(state, np.array([6.0, 2.0]), goal + 1.0) == pytest.approx(moved)  # latched
+    stays = LidarGridPlanner(ANGLES, goal_overshoot_m=0.0)
+    assert np.array_equal(stays._target(stays.new_state(), np.array([4.6, 0.6]), goal), goal)
+
+
+def test_with_no_path_and_the_goal_straight_behind_it_keeps_turning_one_way():
+    planner = LidarGridPlanner(ANGLES, MAX_RANGE)
+    ring = [((0.5 * math.cos(a), 0.5 * math.sin(a)), (0.5 * math.cos(b), 0.5 * math.sin(b)))
+            for a, b in itertools.pairwise(np.linspace(0, 2 * np.pi, 41))]
+    state = planner.new_state((0.05, 0.05))
+    pose = np.array([0.05, 0.05, 0.0])
+    ranges = scan_of_segments([((a + 0.05, b + 0.05), (c + 0.05, d + 0.05)) for (a, b), (c, d) in ring], pose)
+    turns = [planner.decide(state, ranges, pose, np.array([-5.0, y]), 0.0).omega for y in (0.2, -0.2, 0.2, -0.2)]
+    assert turns == [planner.params.no_path_turn_radps] * 4  # behind on either side: the first side kept
+    assert planner.decide(state, ranges, pose, np.array([1.0, -5.0]), 0.0).omega < 0  # clearly right: right
+
+
 def test_one_grid_per_env_and_a_new_episode_resets_its_own():
     planner = LidarGridPlanner(ANGLES, MAX_RANGE)
     scans = torch.tensor(np.stack([scan_of_segments(box(2.0, 2.5, -0.5, 0.5)), np.full(72, MAX_RANGE)]),

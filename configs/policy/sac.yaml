@@ -87,6 +87,8 @@ lidar_grid:           # tr_forest.modules.LidarGridPlanner (lidar_angles_rad, li
   collision_check_min_m: 0.4   # m, ... and at least this far
   collision_margin_m: 0.02 # m, swept centre nearer than half width + this to an occupied cell: stop, replan
   no_path_turn_radps: 1.0  # rad/s, turn toward the goal when no path exists
+  goal_reached_m: 1.0      # m, the odometry goal this near while the episode goes on (drift) ...
+  goal_overshoot_m: 3.0    # m, ... moves the target this far on along the approach (0: stays)
 image_steering:       # tr_forest.modules.ImageSteeringPolicy (the action bounds come from the env)
   checkpoint: artifacts/image_steering/model.pt  # recipes/train_image_steering.py writes it (relative to the working directory)
   speed_mps: 0.5      # m/s, constant forward speed (Giusti et al. fly at constant speed)

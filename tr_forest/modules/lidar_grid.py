@@ -37,9 +37,12 @@ The method, once per control tick and per env:
    return within ``proximity_sector_rad`` of straight ahead, floored at ``regulated_min_speed_mps`` while the
    front is clear of ``proximity_stop_m``; omega = v kappa, and v lowered to keep kappa where omega saturates.
    Collision check: the arc (v, omega) is swept for ``collision_check_s`` (at least ``collision_check_min_m``);
-   a pose on it nearer than ``robot_half_width_m`` + ``collision_margin_m`` to an occupied cell stops the robot
-   (rotate toward the carrot) and replans at the next tick.
+   a pose on it nearer than ``robot_half_width_m`` + ``collision_margin_m`` to an occupied cell (and nearer than
+   the robot is now) stops the robot (rotate toward the carrot) and replans at the next tick.
 5. **No path**: rotate in place toward the goal at ``no_path_turn_radps``.
+6. **Odometry drift at the goal**: the goal comes from odometry, so the robot can stand on it while the true goal
+   is a metre away. Within ``goal_reached_m`` of it the target moves ``goal_overshoot_m`` on along the approach
+   (the trail goes on past the goal), for the rest of the episode.
 
 How it differs from [54]: our robot's 72-ray multi-beam LiDAR projected to 2D (with the simulator's ideal ground
 segmentation, ``env.lidar_ground_clearance_m``) and its wheel odometry instead of a 3D LiDAR with SLAM; a 2D
@@ -126,7 +129,9 @@ class LidarGridPlannerParams:
     | ``collision_check_s`` | 1.0 | s | time the commanded arc is swept ahead against the grid ... |
     | ``collision_check_min_m`` | 0.4 | m | ... and at least this distance |
     | ``collision_margin_m`` | 0.02 | m | a swept pose nearer than the half width plus this to an occupied cell blocks the arc |
-    | ``no_path_turn_radps`` | 1.0 | rad/s | turn rate toward the goal when there is no path |
+    | ``no_path_turn_radps`` | 1.0 | rad/s | turn rate toward the goal when there is no path (it keeps its side while the goal is within 0.3 rad of straight behind) |
+    | ``goal_reached_m`` | 1.0 | m | the odometry goal this near while the episode goes on (odometry drift: the true goal lies elsewhere) ... |
+    | ``goal_overshoot_m`` | 3.0 | m | ... moves the target this far beyond the goal along the approach (from where the robot was 2 ``goal_reached_m`` from it), for the rest of the episode; the trail goes on past the goal. 0: the goal stays |
     | ``max_linear_speed_mps`` | 1.2 | m/s | v saturation (the factory passes the env's bound) |
     | ``max_angular_speed_radps`` | 2.0 | rad/s | omega saturation (the factory passes the env's bound) |
     """
@@ -171,6 +176,8 @@ class LidarGridPlannerParams:
     collision_check_min_m: float = 0.4
     collision_margin_m: float = 0.02
     no_path_turn_radps: float = 1.0
+    goal_reached_m: float = 1.0
+    goal_overshoot_m: float = 3.0
     max_linear_speed_mps: float = 1.2
     max_angular_speed_radps: float = 2.0
 
@@ -188,7 +195,7 @@ class LidarGridPlannerParams:
         V.check_int("replan_period", self.replan_period, 1)
         nonneg = ("hit_free_margin_m", "proximity_cost", "unknown_cost", "edge_margin_m", "goal_search_m",
                   "min_progress_m", "inflation_margin_m", "collision_margin_m", "proximity_stop_m",
-                  "regulated_min_speed_mps")
+                  "regulated_min_speed_mps", "goal_overshoot_m")
         for name in nonneg:
             V.check_float(name, getattr(self, name), 0.0)
         V.check_positive(**{name: getattr(self, name) for name in _POSITIVE})
@@ -225,6 +232,7 @@ _POSITIVE = ("max_free_range_m", "robot_half_width_m", "proximity_decay_m", "pro
              "max_path_deviation_m", "lookahead_time_s", "min_lookahead_m", "max_lookahead_m", "desired_speed_mps",
              "curvature_min_radius_m", "proximity_slow_m", "proximity_sector_rad", "rotate_to_heading_rad",
              "rotate_gain", "rotate_speed_radps", "collision_check_s", "collision_check_min_m", "no_path_turn_radps",
+             "goal_reached_m",
              "max_linear_speed_mps", "max_angular_speed_radps")
 
 
@@ -419,6 +427,9 @@ class _EnvState:
     since_plan: int = 0
     replan_now: bool = True
     last_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    approach: np.ndarray | None = None  # unit vector toward the goal, from 2 goal_reached_m away or farther
+    target_xy: np.ndarray | None = None  # the goal moved on past itself (latched once the goal is reached)
+    turn_sign: float = 0.0  # side of the last no-path turn
 
 
 class LidarGridPlanner(TensorDictModuleBase):
@@ -553,7 +564,13 @@ class LidarGridPlanner(TensorDictModuleBase):
         pts = pose[:2] + local @ np.array([[c, sn], [-sn, c]])
         rows, cols = grid.cell_of(pts)
         keep = grid.inside(rows, cols)
-        return not bool((clearance[rows[keep], cols[keep]] < p.robot_half_width_m + p.collision_margin_m).any())
+        swept = clearance[rows[keep], cols[keep]]
+        r0, c0 = grid.cell_of(pose[:2])
+        here = float(clearance[r0, c0]) if grid.inside(r0, c0) else math.inf
+        # blocked: a pose on the arc too near an occupied cell, and nearer than the robot is now (a robot already
+        # that near may drive away from it)
+        limit = min(p.robot_half_width_m + p.collision_margin_m, here - 0.5 * p.cell_size_m)
+        return not bool((swept < limit).any())
 
     def follow(self, state: _EnvState, pose: np.ndarray, speed: float, front_m: float,
                clearance: np.ndarray) -> tuple[float, float, str, np.ndarray]:
@@ -599,7 +616,8 @@ class LidarGridPlanner(TensorDictModuleBase):
         pose = np.asarray(odom, dtype=np.float64).reshape(3)
         xy = pose[:2]
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        goal_xy = xy + np.array([c * goal_rel[0] - s * goal_rel[1], s * goal_rel[0] + c * goal_rel[1]])
+        goal_xy = self._target(state, xy, xy + np.array([c * goal_rel[0] - s * goal_rel[1],
+                                                           s * goal_rel[0] + c * goal_rel[1]]))
         state.grid.recentre(xy)
         state.grid.integrate(pose, self.angles, ranges, self.lidar_max_range_m)
         clearance = state.grid.clearance()
@@ -613,12 +631,29 @@ class LidarGridPlanner(TensorDictModuleBase):
             self.plan(state, xy, goal_xy, clearance)
         state.last_xy = xy.copy()
         if state.path is None:
-            bearing = math.atan2(float(goal_rel[1]), float(goal_rel[0]))
-            omega = math.copysign(p.no_path_turn_radps, bearing if bearing != 0.0 else 1.0)
-            return GridDecision(0.0, omega, "no_path", replanned, None, None)
+            dx, dy = goal_xy - xy
+            bearing = math.atan2(-s * dx + c * dy, c * dx + s * dy)
+            if state.turn_sign == 0.0 or abs(bearing) < math.pi - 0.3:
+                state.turn_sign = 1.0 if bearing >= 0.0 else -1.0
+            return GridDecision(0.0, state.turn_sign * p.no_path_turn_radps, "no_path", replanned, None, None)
         front = float(ranges[self.in_front].min()) if self.in_front.any() else math.inf
         v, omega, mode, carrot = self.follow(state, pose, speed, front, clearance)
         return GridDecision(v, omega, mode, replanned, carrot, state.path)
+
+    def _target(self, state: _EnvState, xy: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
+        """The point planned to: the goal, or (once reached in odometry) the goal moved on along the approach."""
+        p = self.params
+        if state.target_xy is not None:
+            return state.target_xy
+        offset = goal_xy - xy
+        dist = float(np.hypot(*offset))
+        if dist >= 2.0 * p.goal_reached_m or state.approach is None:
+            state.approach = offset / max(dist, 1e-9)
+        if dist < p.goal_reached_m and p.goal_overshoot_m > 0.0:
+            state.target_xy = goal_xy + p.goal_overshoot_m * state.approach
+            state.replan_now = True
+            return state.target_xy
+        return goal_xy
 
     def command(self, lidar: torch.Tensor, odom: torch.Tensor, goal_rel: torch.Tensor, velocity: torch.Tensor,
                 is_init: torch.Tensor | None = None) -> torch.Tensor:
