@@ -263,12 +263,14 @@ def test_bad_inputs_are_refused():
 
 # ------------------------------------------------------------------------------------------------------ the env
 def test_factory_wires_it_alone_and_it_reaches_a_short_map_a_goal():
-    """World 100000 of Map A with the goal 8 m down the trail, the recipes' env: the goal, no collision."""
+    """World 100000 of Map A with the goal 8 m down the trail, the recipes' env (its camera rendered once: the
+    planner reads none): the goal, no collision."""
     from tr_forest.evaluation.episodes import run_episode
     from tr_forest.training import factories as F
 
     cfg = F.compose_config("train_sac", ["policy.name=lidar_grid", "env.map=A", "env.map_seeds=100000",
-                                         "+env.map_overrides={goal_distance_m:8.0}", "env.max_episode_s=25.0"])
+                                         "+env.map_overrides={goal_distance_m:8.0}", "env.max_episode_s=25.0",
+                                         "env.camera_period=1000"])  # it reads no camera: render once
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     try:
         actor, policy = F.make_policy_parts(cfg, env)
