@@ -249,6 +249,20 @@ def check_float_list(name: str, value, low: float | None = None, high: float | N
         raise _fail(name, allowed, value) from None
 
 
+def check_lidar_angles(value, ascending: bool = False):
+    """The LiDAR's ray angles (rad) as a float64 numpy array: required (``env.lidar_angles_rad``), at least 4,
+    finite, and with ``ascending`` strictly ascending."""
+    import numpy as np
+
+    if value is None:
+        raise ValueError("lidar_angles_rad is required (pass env.lidar_angles_rad)")
+    angles = np.asarray(value, dtype=np.float64).reshape(-1)
+    if angles.size < 4 or not np.all(np.isfinite(angles)) or (ascending and np.any(np.diff(angles) <= 0)):
+        what = "finite, strictly ascending angles" if ascending else "finite angles"
+        raise ValueError(f"lidar_angles_rad must be >= 4 {what}, got {angles.tolist()}")
+    return angles
+
+
 def check_int_list(name: str, value, low: int | None = None) -> list[int]:
     """A non-empty sequence of ints, each >= low (bools and floats refused)."""
     allowed = " ".join(filter(None, ["a non-empty list of ints", _range_text(low, None)]))

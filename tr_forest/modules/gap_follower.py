@@ -97,11 +97,7 @@ class GapFollower(TensorDictModuleBase):
         out_key: str = "action",
     ) -> None:
         super().__init__()
-        if lidar_angles_rad is None:
-            raise ValueError("lidar_angles_rad is required (pass env.lidar_angles_rad)")
-        angles = np.asarray(lidar_angles_rad, dtype=np.float64).reshape(-1)
-        if angles.size < 4 or not np.all(np.isfinite(angles)) or np.any(np.diff(angles) <= 0):
-            raise ValueError(f"lidar_angles_rad must be >= 4 finite, strictly ascending angles, got {angles.tolist()}")
+        angles = V.check_lidar_angles(lidar_angles_rad, ascending=True)
         self.fov_rad = V.check_float("fov_rad", fov_rad, 0.0, math.pi, low_open=True, high_open=True)
         positive = dict(clearance_m=clearance_m, bubble_radius_m=bubble_radius_m, min_gap_width_m=min_gap_width_m,
                         obstacle_weight_m=obstacle_weight_m, heading_gain=heading_gain,

@@ -443,11 +443,7 @@ class LidarGridPlanner(TensorDictModuleBase):
         **overrides,
     ) -> None:
         super().__init__()
-        if lidar_angles_rad is None:
-            raise ValueError("lidar_angles_rad is required (pass env.lidar_angles_rad)")
-        angles = np.asarray(lidar_angles_rad, dtype=np.float64).reshape(-1)
-        if angles.size < 4 or not np.all(np.isfinite(angles)):
-            raise ValueError(f"lidar_angles_rad must be >= 4 finite angles, got {angles.tolist()}")
+        angles = V.check_lidar_angles(lidar_angles_rad)
         self.lidar_max_range_m = V.check_float("lidar_max_range_m", lidar_max_range_m, 0.0, low_open=True)
         self.params = V.with_overrides(LidarGridPlannerParams, params, overrides, "LidarGridPlanner")
         self.angles = angles
