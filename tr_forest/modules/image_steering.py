@@ -56,22 +56,29 @@ CLASSES = ("left", "straight", "right")
 LEFT, STRAIGHT, RIGHT = range(3)
 
 
-# ------------------------------------------------------------------------------------------------- the classifier
-class ImageSteeringNet(nn.Module):
-    def __init__(self, input_hw: Sequence[int] = (60, 80), channels: Sequence[int] = (8, 16, 32, 32),
-                 pool_hw: Sequence[int] = (3, 4), hidden: int = 128, dropout: float = 0.3) -> None:
+# ------------------------------------------------------------------------------------------------- camera CNNs
+def check_frame_layout(input_hw: Sequence[int], channels: Sequence[int],
+                       pool_hw: Sequence[int]) -> tuple[tuple[int, int], list[int], tuple[int, int]]:
+    """``(input_hw, channels, pool_hw)`` of a camera CNN (``FrameNet``), checked: two sizes each, four channel
+    counts. Errors name the parameter."""
+    if len(input_hw) != 2 or len(pool_hw) != 2:
+        raise ValueError(f"input_hw and pool_hw must be (rows, columns), got {input_hw!r}, {pool_hw!r}")
+    input_hw = tuple(V.check_int("input_hw", int(v), 16, 1080) for v in input_hw)
+    pool_hw = tuple(V.check_int("pool_hw", int(v), 1, 32) for v in pool_hw)
+    if len(channels) != 4:
+        raise ValueError(f"channels must list the output channels of 4 conv blocks, got {list(channels)!r}")
+    return input_hw, [V.check_int("channels", int(c), 1, 512) for c in channels], pool_hw
+
+
+class FrameNet(nn.Module):
+    """What the camera CNNs share (``ImageSteeringNet``, ``tr_forest.modules.pixel_policy.PixelPolicyNet``): uint8
+    frames [N, H, W, 3] of any size, area-resized to ``input_hw``, through four 3x3 conv + batch-norm + ReLU blocks
+    (the first with stride 2, a 2x2 max-pool after the second and the third) and an adaptive average pool to
+    ``pool_hw`` (``features``; ``feature_size`` values a frame once flattened)."""
+
+    def __init__(self, input_hw: Sequence[int], channels: Sequence[int], pool_hw: Sequence[int]) -> None:
         super().__init__()
-        if len(input_hw) != 2 or len(pool_hw) != 2:
-            raise ValueError(f"input_hw and pool_hw must be (rows, columns), got {input_hw!r}, {pool_hw!r}")
-        self.input_hw = tuple(V.check_int("input_hw", int(v), 16, 1080) for v in input_hw)
-        pool_hw = tuple(V.check_int("pool_hw", int(v), 1, 32) for v in pool_hw)
-        if len(channels) != 4:
-            raise ValueError(f"channels must list the output channels of 4 conv blocks, got {list(channels)!r}")
-        channels = [V.check_int("channels", int(c), 1, 512) for c in channels]
-        V.check_int("hidden", hidden, 1, 4096)
-        V.check_float("dropout", dropout, 0.0, 1.0, high_open=True)
-        self.config = {"input_hw": list(self.input_hw), "channels": channels, "pool_hw": list(pool_hw),
-                       "hidden": int(hidden), "dropout": float(dropout)}
+        self.input_hw, channels, pool_hw = check_frame_layout(input_hw, channels, pool_hw)
         layers, c_in = [], 3
         for i, c_out in enumerate(channels):
             layers += [nn.Conv2d(c_in, c_out, 3, stride=2 if i == 0 else 1, padding=1, bias=False),
@@ -81,8 +88,8 @@ class ImageSteeringNet(nn.Module):
             c_in = c_out
         layers.append(nn.AdaptiveAvgPool2d(pool_hw))
         self.features = nn.Sequential(*layers)
-        self.classifier = nn.Sequential(nn.Flatten(), nn.Linear(c_in * pool_hw[0] * pool_hw[1], hidden),
-                                        nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(hidden, len(CLASSES)))
+        self.feature_size = c_in * pool_hw[0] * pool_hw[1]
+        self.layout = {"input_hw": list(self.input_hw), "channels": channels, "pool_hw": list(pool_hw)}
 
     def resize(self, pixels: torch.Tensor) -> torch.Tensor:
         """uint8 frames [N, H, W, 3] -> uint8 [N, h, w, 3] at ``input_hw`` (area averaging): how the data set is
@@ -97,10 +104,24 @@ class ImageSteeringNet(nn.Module):
             x = F.interpolate(x, size=self.input_hw, mode="area")
         return x
 
+    def frame_features(self, pixels: torch.Tensor) -> torch.Tensor:
+        """The pooled conv features [N, C, *pool_hw] of frames [N, H, W, 3] (uint8, or floats in [0, 255])."""
+        return self.features(self._to_input(pixels) / 127.5 - 1.0)
+
+
+class ImageSteeringNet(FrameNet):
+    def __init__(self, input_hw: Sequence[int] = (60, 80), channels: Sequence[int] = (8, 16, 32, 32),
+                 pool_hw: Sequence[int] = (3, 4), hidden: int = 128, dropout: float = 0.3) -> None:
+        super().__init__(input_hw, channels, pool_hw)
+        V.check_int("hidden", hidden, 1, 4096)
+        V.check_float("dropout", dropout, 0.0, 1.0, high_open=True)
+        self.config = {**self.layout, "hidden": int(hidden), "dropout": float(dropout)}
+        self.classifier = nn.Sequential(nn.Flatten(), nn.Linear(self.feature_size, hidden),
+                                        nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(hidden, len(CLASSES)))
+
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         """Logits [N, 3] (``CLASSES`` order) of uint8 frames [N, H, W, 3] of any size."""
-        x = self._to_input(pixels) / 127.5 - 1.0
-        return self.classifier(self.features(x))
+        return self.classifier(self.frame_features(pixels))
 
 
 def save_model(model: ImageSteeringNet, path: str | Path, **extra) -> Path:
