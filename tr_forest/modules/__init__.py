@@ -3,7 +3,8 @@
 ``make_policy(actor, controller, blend)`` is what a collector runs. Each ablation swaps one element:
 ``RuleBasedPolicy`` for the actor ("without SAC"), ``NaiveWaypointController`` for ``PurePursuit``
 ("without Pure Pursuit"); the SAC loss is only ever built on a real actor. ``OraclePlanner``, ``GapFollower``
-(LiDAR only) and ``ImageSteeringPolicy`` (camera classifier) are the comparison rows: each drives alone.
+(LiDAR only), ``ImageSteeringPolicy`` (camera classifier) and ``PixelPolicy`` (end-to-end CNN, DAgger from the
+oracle) are the comparison rows: each drives alone.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from tr_forest.modules.control_loop import HOLD_MODES, ControlLoop, decision_per
 from tr_forest.modules.gap_follower import GapFollower
 from tr_forest.modules.image_steering import ImageSteeringNet, ImageSteeringPolicy
 from tr_forest.modules.oracle import OraclePlanner
+from tr_forest.modules.pixel_policy import PixelPolicy, PixelPolicyNet
 from tr_forest.modules.pure_pursuit import (
     INVALID_BEHAVIORS,
     PurePursuit,
@@ -84,6 +86,8 @@ __all__ = [
     "ImageSteeringPolicy",
     "NaiveWaypointController",
     "OraclePlanner",
+    "PixelPolicy",
+    "PixelPolicyNet",
     "PurePursuit",
     "PurePursuitParams",
     "RuleBasedPolicy",
