@@ -10,7 +10,8 @@ defaults:
 
 evaluate:
   # names of row_specs to run, in this order
-  rows: [full_system, no_sac, no_maskrcnn, no_pure_pursuit, oracle, pure_pursuit, sac_alone, gap_follower, image_steering]
+  rows: [full_system, no_sac, no_maskrcnn, no_pure_pursuit, oracle, pure_pursuit, sac_alone, gap_follower, image_steering,
+         pixel_policy]
   maps: [A, B, C]           # map families; each row drives every map
   episodes: 30              # episodes per row and map
   world_seed_first: 400000  # held-out worlds: episode i of every map and row drives world world_seed_first + i
@@ -37,7 +38,7 @@ evaluate:
 # (train_sac.yaml keys as dotted values, policy.name=rule_based rather than the group form policy=rule_based: a row
 # is merged onto the composed config). A checkpoint or config_from that does not exist is an error naming the row.
 # The segmenter is stated in each row: rows whose policy never reads the mask (oracle, gap follower, image
-# steering) use the free ground truth so they do not pay for Mask R-CNN frames nobody looks at.
+# steering, pixel policy) use the free ground truth so they do not pay for Mask R-CNN frames nobody looks at.
 row_specs:
   full_system:
     doc: "The full system: Mask R-CNN -> centerline -> SAC blended with Pure Pursuit, trained on all three maps"
@@ -102,6 +103,18 @@ row_specs:
     checkpoint: null
     config_from: null
     overrides: [policy.name=image_steering, perception.segmenter=gt]
+  pixel_policy:
+    doc: >-
+      End-to-end learned vision navigation, the stand-in for the paper's reference [25]: a small CNN maps the
+      camera frame, the goal and the measured velocity straight to (v, omega), with no segmentation, centerline or
+      Pure Pursuit. Unlike [25] (RL from pixels) it is trained by behaviour cloning plus DAgger from the
+      privileged oracle, with a ~0.1 M-parameter CNN and about an hour of one CPU core
+      (recipes/train_pixel_policy.py)
+    checkpoint: artifacts/pixel_policy/model.pt
+    config_from: null   # the config.yaml beside the checkpoint is the DAgger run's: it sets none of the policy blocks
+    # the policy is built from the row's own checkpoint (the build loads its weights again, as for every row)
+    overrides: [policy.name=pixel_policy, perception.segmenter=gt,
+                "policy.pixel_policy.checkpoint=${row_specs.pixel_policy.checkpoint}"]
 
 logger:
   backend: ""               # evaluations write JSON and CSV only

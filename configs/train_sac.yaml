@@ -27,7 +27,7 @@
 #   Pure Pursuit alone       blend.mode=static blend.lambda_static=0.0
 defaults:
   - segmenter: realtime # configs/segmenter/<name>.yaml: the Mask R-CNN preset of perception.maskrcnn.model (its thresholds)
-  - policy: sac         # configs/policy/<name>.yaml: sac | rule_based | oracle | gap_follower | image_steering
+  - policy: sac         # configs/policy/<name>.yaml: sac | rule_based | oracle | gap_follower | image_steering | pixel_policy
   - controller: pure_pursuit  # configs/controller/<name>.yaml: pure_pursuit | naive_waypoint
   - collector: sync     # configs/collector/<name>.yaml: sync | async
   - _self_

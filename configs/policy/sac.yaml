@@ -1,14 +1,15 @@
 # The policy group (python recipes/train_sac.py policy=<name>): sac, and the policies that replace it. Each option
 # is this file with another `name`, so every policy's keyword arguments stay visible and overridable.
 # sac | rule_based (the "without SAC" ablation: nothing is trained) | oracle (privileged planner: the upper bound)
-# | gap_follower (LiDAR + goal direction only) | image_steering (camera classifier, Giusti et al. 2016); the last
-# three drive alone (no controller, no blend)
+# | gap_follower (LiDAR + goal direction only) | image_steering (camera classifier, Giusti et al. 2016)
+# | pixel_policy (end-to-end CNN from pixels, goal and velocity to (v, omega), DAgger from the oracle: the paper's
+# reference [25]); the last four drive alone (no controller, no blend)
 name: sac
 # Rates (tr_forest.modules.ControlLoop, built by tr_forest.training.factories.env_blocks). SAC decides every
 # decision_period control ticks (2 = 5 Hz at env.control_hz 10, the paper's SAC rate; 1 = every tick); on the ticks
 # in between Pure Pursuit runs on the fresh observation and SAC's decision is held as an offset to its command. One
 # collector frame is one decision. A policy with no SAC in the action (rule_based, oracle, gap_follower,
-# image_steering, a static blend at lambda 0) always runs at 1. A checkpoint evaluates at its run's rate (these keys
+# image_steering, pixel_policy, a static blend at lambda 0) always runs at 1. A checkpoint evaluates at its run's rate (these keys
 # come from its config.yaml); runs from before config_version 8 trained at 1
 decision_period: 2
 # what the ticks after the first keep of a decision: residual (Pure Pursuit's fresh command + SAC's offset from
@@ -49,3 +50,5 @@ image_steering:       # tr_forest.modules.ImageSteeringPolicy (the action bounds
   checkpoint: artifacts/image_steering/model.pt  # recipes/train_image_steering.py writes it (relative to the working directory)
   speed_mps: 0.5      # m/s, constant forward speed (Giusti et al. fly at constant speed)
   omega_gain_radps: 1.0  # rad/s, omega = gain * (p_left - p_right)
+pixel_policy:         # tr_forest.modules.PixelPolicy (the action bounds come from the env)
+  checkpoint: artifacts/pixel_policy/model.pt  # recipes/train_pixel_policy.py writes it (relative to the working directory)

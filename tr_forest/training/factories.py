@@ -264,15 +264,17 @@ def policy_is_trained(cfg) -> bool:
     return cfg.policy.name == "sac"
 
 
-POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "image_steering")
+POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "image_steering", "pixel_policy")
 
 
 def make_actor(cfg, env, controller=None):
     """``policy.name``: "sac" (trained actor), "rule_based" (the "without SAC" ablation, nothing trained),
     "oracle" (`OraclePlanner`: privileged, plans around the true obstacles; the upper bound of every table),
-    "gap_follower" (`GapFollower`: LiDAR and goal direction only) or "image_steering" (`ImageSteeringPolicy`:
-    a CNN classifies the camera frame as left / straight / right, Giusti et al. 2016). The last three drive alone
-    (``POLICIES_DRIVING_ALONE``); the env's LiDAR angles and action bounds are passed by this factory.
+    "gap_follower" (`GapFollower`: LiDAR and goal direction only), "image_steering" (`ImageSteeringPolicy`:
+    a CNN classifies the camera frame as left / straight / right, Giusti et al. 2016) or "pixel_policy"
+    (`PixelPolicy`: a CNN maps frame, goal and velocity straight to (v, omega), trained by DAgger from the
+    oracle; the paper's reference [25]). The last four drive alone (``POLICIES_DRIVING_ALONE``); the env's LiDAR
+    angles and action bounds are passed by this factory.
 
     With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
     distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
@@ -323,8 +325,22 @@ def _make_actor(cfg, env, controller):
                              "writes model.pt; artifacts/image_steering/model.pt is committed)")
         return ImageSteeringPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
                                                    omega_limit_rps=float(base.action_high[1]), **kw)
-    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower' or 'image_steering', "
-                     f"got {name!r}")
+    if name == "pixel_policy":
+        return _make_pixel_policy(cfg, env)
+    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower', 'image_steering' or "
+                     f"'pixel_policy', got {name!r}")
+
+
+def _make_pixel_policy(cfg, env):
+    from tr_forest.modules import PixelPolicy
+
+    base = base_env(env)
+    kw = _plain(cfg.policy.get("pixel_policy", {}))
+    if kw.get("checkpoint") is None:
+        raise ValueError("policy.pixel_policy.checkpoint must name a model (recipes/train_pixel_policy.py writes "
+                         "model.pt; artifacts/pixel_policy/model.pt is committed)")
+    return PixelPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
+                                       omega_limit_rps=float(base.action_high[1]), **kw)
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
