@@ -10,11 +10,11 @@ maps: [A, B, C]         # map families driven in every iteration
 train_sac_overrides: [] # dotlist overrides of configs/train_sac.yaml: its env block is the env trained in (the evaluation's), its policy.oracle block the teacher
 splits:                 # map seeds per map family: [first, count]
   train: [0, 100]       # pool of training worlds (< 10000); iteration 0 takes the first dagger.oracle_worlds, each later one the next dagger.learner_worlds
-  val: [100000, 3]      # validation worlds in [100000, 200000): never a training world, never an evaluation's (400000+ for Table 1)
+  val: [100000, 2]      # validation worlds in [100000, 200000): never a training world, never an evaluation's (400000+ for Table 1)
 dagger:                 # tr_forest.training.dagger
-  iterations: 4         # K: learner iterations after the oracle's iteration 0
-  oracle_worlds: 10     # worlds per map the oracle drives in iteration 0
-  learner_worlds: 6     # worlds per map the learner drives in each later iteration
+  iterations: 3         # K: learner iterations after the oracle's iteration 0
+  oracle_worlds: 8      # worlds per map the oracle drives in iteration 0
+  learner_worlds: 5     # worlds per map the learner drives in each later iteration
   beta: 0.5             # iteration 1's probability that the oracle drives a step (then beta * beta_decay^(k-1))
   beta_decay: 0.5       # beta's factor per further iteration
   record_every: 1       # record (and label) every n-th control step
@@ -30,8 +30,8 @@ model:                  # tr_forest.modules.pixel_policy.PixelPolicyNet (the act
   dropout: 0.0          # before the last layer, training only
   goal_scale_m: 10.0    # m, goal distance input = min(d, this) / this
 train:                  # tr_forest.modules.pixel_policy.train_regressor, once per iteration on the aggregate
-  first_steps: 4000     # Adam steps after iteration 0 (from scratch)
-  steps: 2000           # Adam steps after each later iteration (warm start)
+  first_steps: 3000     # Adam steps after iteration 0 (from scratch)
+  steps: 1500           # Adam steps after each later iteration (warm start)
   batch_size: 64
   lr: 1.0e-3            # Adam, cosine-annealed to 0 within each iteration
   weight_decay: 1.0e-5
