@@ -112,7 +112,7 @@ def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_
 
 
 HYDRA_DIR_CONFIGS = ["rollout", "make_dataset", "train_segmenter", "eval_segmenter", "evaluate", "report",
-                     "export_policy", "train_image_steering", "train_sac", "select_snapshot"]
+                     "export_policy", "train_image_steering", "train_pixel_policy", "train_sac", "select_snapshot"]
 
 
 @pytest.mark.parametrize("recipe", HYDRA_DIR_CONFIGS)

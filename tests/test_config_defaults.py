@@ -176,6 +176,7 @@ def test_policy_controller_and_collector_are_config_groups():
         return cfg
 
     for group, dotted in (("policy=rule_based", "policy.name=rule_based"), ("policy=oracle", "policy.name=oracle"),
+                          ("policy=pixel_policy", "policy.name=pixel_policy"),
                           ("controller=naive_waypoint", "controller.name=naive_waypoint"),
                           ("collector=async", "collector.mode=async")):
         assert composed(group) == composed(dotted), group

@@ -261,7 +261,7 @@ def test_every_row_with_weights_runs_one_episode_per_map(tmp_path):
 
     rows = ["full_system", "no_sac", "no_maskrcnn", "no_pure_pursuit", "oracle", "pure_pursuit", "sac_alone"]
     policy = compose_config("train_sac").policy
-    rows += [name for name in ("gap_follower", "image_steering") if name in policy]
+    rows += [name for name in ("gap_follower", "image_steering", "pixel_policy") if name in policy]
     evaluate(tmp_path, "all", **{"perception.segmenter": None, "env.max_episode_s": 3.0,
                                  "evaluate.rows": f"[{','.join(rows)}]", "evaluate.maps": "[A,B,C]",
                                  "evaluate.episodes": 1, "evaluate.workers": 2,

@@ -70,6 +70,8 @@ DOCUMENTED = [
     ("tr_forest.envs.sim", "ForestSim"),
     ("tr_forest.trail.camera", "CameraModel"),
     ("tr_forest.trail.fork_decider", "ForkDeciderParams"),
+    ("tr_forest.modules.pixel_policy", "PixelPolicyNet"),
+    ("tr_forest.modules.pixel_policy", "PixelPolicy"),
 ]
 
 
