@@ -10,7 +10,7 @@ maps: [A, B, C]         # map families driven in every iteration
 train_sac_overrides: [] # dotlist overrides of configs/train_sac.yaml: its env block is the env trained in (the evaluation's), its policy.oracle block the teacher
 splits:                 # map seeds per map family: [first, count]
   train: [0, 100]       # pool of training worlds (< 10000); iteration 0 takes the first dagger.oracle_worlds, each later one the next dagger.learner_worlds
-  val: [100000, 2]      # validation worlds in [100000, 200000): never a training world, never an evaluation's (400000+ for Table 1)
+  val: [100000, 4]      # validation worlds in [100000, 200000): never a training world, never an evaluation's (400000+ for Table 1)
 dagger:                 # tr_forest.training.dagger
   iterations: 3         # K: learner iterations after the oracle's iteration 0
   oracle_worlds: 8      # worlds per map the oracle drives in iteration 0
@@ -20,7 +20,7 @@ dagger:                 # tr_forest.training.dagger
   record_every: 1       # record (and label) every n-th control step
   noise_omega_radps: 0.3  # rad/s, std of the turn-rate noise on the oracle's own steps (its label stays clean)
   noise_hold_steps: 5   # control steps each noise draw is held (0.5 s at 10 Hz: a real deviation to come back from)
-  select: best          # model.pt holds: best (iteration with the highest validation success, then lowest loss) | last
+  select: best          # model.pt holds: best (highest validation success, then fewest collisions, most progress, later iteration) | last
 model:                  # tr_forest.modules.pixel_policy.PixelPolicyNet (the action bounds come from the env)
   input_hw: [60, 80]    # px, frames area-resized to this before the first convolution
   channels: [8, 16, 32, 32]  # output channels of the four conv blocks (image_steering's trunk)

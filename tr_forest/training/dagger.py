@@ -340,12 +340,17 @@ class DaggerRun:
         return done
 
     def selected(self) -> int:
-        """The iteration whose weights ``model.pt`` holds: the last, or the best on validation (success rate,
-        then the lower validation loss)."""
+        """The iteration whose weights ``model.pt`` holds: the last, or the best on validation: the highest success
+        rate, then the fewest collisions per episode, the most route progress, the later iteration (more data).
+        The validation loss is no criterion: each learner is scored on the states it visits itself, so a learner
+        that reaches harder states scores worse."""
         if self.cfg.dagger.select == "last":
             return len(self.metrics) - 1
-        return max(range(len(self.metrics)), key=lambda k: (self.metrics[k]["val"]["success_rate"],
-                                                             -self.metrics[k]["val"]["loss"]))
+        def score(k: int) -> tuple:
+            val = self.metrics[k]["val"]
+            return val["success_rate"], -val["collisions_per_episode"], round(val["progress"], 3), k
+
+        return max(range(len(self.metrics)), key=score)
 
     def write_outputs(self, total_s: float) -> None:
         k = self.selected()
