@@ -262,6 +262,10 @@ def test_resume_continues_a_state_and_refuses_another_recipe(tmp_path):
                                       "dagger.iterations=5"), tmp_path, tmp_path / "s")
     assert again.load_state() == 1  # the next iteration: 1 (dagger.iterations may grow)
     assert all(torch.equal(again.net.state_dict()[k], v) for k, v in run.models[0].items())
+    torch.manual_seed(123)  # the initial weights come from the recipe's seed, not from torch's global state
+    assert all(torch.equal(again.models[0][k], v) for k, v in D.DaggerRun(
+        recipe_config("model.channels=[4,8,8,8]", "model.input_hw=[24,32]"), tmp_path, tmp_path / "t").net
+        .state_dict().items())
     assert torch.equal(again.chunks[0]["frames"], run.chunks[0]["frames"]) and again.metrics == run.metrics
     other = D.DaggerRun(recipe_config("model.channels=[4,8,8,8]", "model.input_hw=[24,32]", "train.lr=0.01"),
                         tmp_path, tmp_path / "s")

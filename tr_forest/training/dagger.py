@@ -219,6 +219,7 @@ class DaggerRun:
         self.env_kw, self.oracle_kw = _plain(sac.env), _plain(sac.policy.get("oracle", {}))
         bounds = {"v_limits_mps": list(self.env_kw["v_limits_mps"]),
                   "omega_limit_rps": float(self.env_kw["omega_limit_rps"])}
+        torch.manual_seed(int(np.random.SeedSequence([cfg.seed, 3]).generate_state(1)[0]))  # the initial weights
         with V.config_block("model", _plain(cfg.model)):
             self.net = PixelPolicyNet(**bounds, **_plain(cfg.model))
         self.bounds = bounds
