@@ -145,7 +145,17 @@ def load_model(path: str | Path) -> ImageSteeringNet:
 
 
 # ------------------------------------------------------------------------------------------------- the policy
-class ImageSteeringPolicy(TensorDictModuleBase):
+class FrozenModelPolicy(TensorDictModuleBase):
+    """A policy around a network (``self.model``) that its own recipe trains, never a collector: ``train()``
+    leaves the network in eval mode (dropout off, batch-norm statistics frozen)."""
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.model.eval()
+        return self
+
+
+class ImageSteeringPolicy(FrozenModelPolicy):
     def __init__(self, model: ImageSteeringNet, speed_mps: float = 0.5, omega_gain_radps: float = 1.0,
                  v_limits_mps: Sequence[float] = (-0.3, 1.2), omega_limit_rps: float = 2.0,
                  out_key: str = "action") -> None:
@@ -164,11 +174,6 @@ class ImageSteeringPolicy(TensorDictModuleBase):
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path, **kwargs) -> ImageSteeringPolicy:
         return cls(load_model(checkpoint), **kwargs)
-
-    def train(self, mode: bool = True):  # the classifier is trained by its recipe, never by a collector
-        super().train(mode)
-        self.model.eval()
-        return self
 
     def probabilities(self, pixels: torch.Tensor) -> torch.Tensor:
         """Class probabilities [..., 3] (``CLASSES`` order) of frames [..., H, W, 3]."""

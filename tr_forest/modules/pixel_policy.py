@@ -50,12 +50,11 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from tr_forest import validation as V
 from tr_forest.io import load_torch, save_torch
-from tr_forest.modules.image_steering import FrameNet
+from tr_forest.modules.image_steering import FrameNet, FrozenModelPolicy
 
 FORMAT = "tr-forest pixel policy 1"
 IN_KEYS = ("pixels", "goal_rel", "velocity")
@@ -130,7 +129,7 @@ def load_model(path: str | Path) -> PixelPolicyNet:
 
 
 # ------------------------------------------------------------------------------------------------- the policy
-class PixelPolicy(TensorDictModuleBase):
+class PixelPolicy(FrozenModelPolicy):
     def __init__(self, model: PixelPolicyNet, v_limits_mps: Sequence[float] = (-0.3, 1.2),
                  omega_limit_rps: float = 2.0, out_key: str = "action") -> None:
         super().__init__()
@@ -152,11 +151,6 @@ class PixelPolicy(TensorDictModuleBase):
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path, **kwargs) -> PixelPolicy:
         return cls(load_model(checkpoint), **kwargs)
-
-    def train(self, mode: bool = True):  # trained by its recipe, never by a collector: batch norm stays frozen
-        super().train(mode)
-        self.model.eval()
-        return self
 
     def act(self, pixels: torch.Tensor, goal_rel: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
         """(v, omega) [..., 2] of frames [..., H, W, 3] and ``goal_rel``, ``velocity`` [..., 2]."""
