@@ -72,6 +72,8 @@ DOCUMENTED = [
     ("tr_forest.trail.fork_decider", "ForkDeciderParams"),
     ("tr_forest.modules.lidar_grid", "LidarGridPlanner"),
     ("tr_forest.modules.lidar_grid", "LidarGridPlannerParams"),
+    ("tr_forest.modules.pixel_policy", "PixelPolicyNet"),
+    ("tr_forest.modules.pixel_policy", "PixelPolicy"),
 ]
 
 

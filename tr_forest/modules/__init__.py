@@ -3,8 +3,9 @@
 ``make_policy(actor, controller, blend)`` is what a collector runs. Each ablation swaps one element:
 ``RuleBasedPolicy`` for the actor ("without SAC"), ``NaiveWaypointController`` for ``PurePursuit``
 ("without Pure Pursuit"); the SAC loss is only ever built on a real actor. ``OraclePlanner``, ``GapFollower``
-(LiDAR only), ``LidarGridPlanner`` (LiDAR occupancy grid + A*, the stand-in for reference [54]) and
-``ImageSteeringPolicy`` (camera classifier) are the comparison rows: each drives alone.
+(LiDAR only), ``LidarGridPlanner`` (LiDAR occupancy grid + A*, the stand-in for reference [54]),
+``ImageSteeringPolicy`` (camera classifier) and ``PixelPolicy`` (end-to-end CNN, DAgger from the oracle) are the
+comparison rows: each drives alone.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from tr_forest.modules.gap_follower import GapFollower
 from tr_forest.modules.image_steering import ImageSteeringNet, ImageSteeringPolicy
 from tr_forest.modules.lidar_grid import LidarGridPlanner, LidarGridPlannerParams
 from tr_forest.modules.oracle import OraclePlanner
+from tr_forest.modules.pixel_policy import PixelPolicy, PixelPolicyNet
 from tr_forest.modules.pure_pursuit import (
     INVALID_BEHAVIORS,
     PurePursuit,
@@ -92,6 +94,8 @@ __all__ = [
     "LidarGridPlannerParams",
     "NaiveWaypointController",
     "OraclePlanner",
+    "PixelPolicy",
+    "PixelPolicyNet",
     "PurePursuit",
     "PurePursuitParams",
     "RuleBasedPolicy",

@@ -295,7 +295,7 @@ def policy_is_trained(cfg) -> bool:
     return cfg.policy.name == "sac"
 
 
-POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "lidar_grid", "image_steering")
+POLICIES_DRIVING_ALONE = ("oracle", "gap_follower", "lidar_grid", "image_steering", "pixel_policy")
 
 
 def make_actor(cfg, env, controller=None):
@@ -303,9 +303,11 @@ def make_actor(cfg, env, controller=None):
     "oracle" (`OraclePlanner`: privileged, plans around the true obstacles; the upper bound of every table),
     "gap_follower" (`GapFollower`: LiDAR and goal direction only), "lidar_grid" (`LidarGridPlanner`: LiDAR
     occupancy grid, A* and regulated pure pursuit, from LiDAR, odometry and the goal; the stand-in for
-    reference [54]) or "image_steering" (`ImageSteeringPolicy`: a CNN classifies the camera frame as left /
-    straight / right, Giusti et al. 2016). The last four drive alone (``POLICIES_DRIVING_ALONE``); the env's
-    LiDAR angles, range and action bounds are passed by this factory.
+    reference [54]), "image_steering" (`ImageSteeringPolicy`: a CNN classifies the camera frame as left /
+    straight / right, Giusti et al. 2016) or "pixel_policy" (`PixelPolicy`: a CNN maps frame, goal and
+    velocity straight to (v, omega), trained by DAgger from the oracle; the paper's reference [25]). The last
+    five drive alone (``POLICIES_DRIVING_ALONE``); the env's LiDAR angles, range and action bounds are passed by
+    this factory.
 
     With ``network.controller_prior: true`` the SAC actor runs ``controller`` itself and centres its
     distribution on the controller's command (``tr_forest.modules.ControllerPriorNet``); pass the controller
@@ -366,8 +368,22 @@ def _make_actor(cfg, env, controller):
                              "writes model.pt; artifacts/image_steering/model.pt is committed)")
         return ImageSteeringPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
                                                    omega_limit_rps=float(base.action_high[1]), **kw)
-    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower', 'lidar_grid' or "
-                     f"'image_steering', got {name!r}")
+    if name == "pixel_policy":
+        return _make_pixel_policy(cfg, env)
+    raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower', 'lidar_grid', "
+                     f"'image_steering' or 'pixel_policy', got {name!r}")
+
+
+def _make_pixel_policy(cfg, env):
+    from tr_forest.modules import PixelPolicy
+
+    base = base_env(env)
+    kw = _plain(cfg.policy.get("pixel_policy", {}))
+    if kw.get("checkpoint") is None:
+        raise ValueError("policy.pixel_policy.checkpoint must name a model (recipes/train_pixel_policy.py writes "
+                         "model.pt; artifacts/pixel_policy/model.pt is committed)")
+    return PixelPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
+                                       omega_limit_rps=float(base.action_high[1]), **kw)
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
