@@ -139,7 +139,7 @@ def table_defaults(target) -> dict:
     doc = (home.__doc__ or "") + (inspect.getmodule(home).__doc__ or "") + (params_class(target).__doc__ or ""
                                                                             if params_class(target) else "")
     out = {}
-    for row in re.findall(r"^\s*\|(.*)\|\s*$", doc, re.M):
+    for row in re.findall(r"^\s*\|(.*)\|\s*$", doc, re.MULTILINE):
         cells = [c.strip() for c in row.split("|")]
         names = re.findall(r"``\**(\w+)``", cells[0]) if len(cells) == 4 else []
         default = cells[1].split(" (")[0]

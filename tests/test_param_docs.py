@@ -17,10 +17,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = "| parameter | default | unit | effect |"
 OTHER_FORMATS = {
-    "Google Args:": re.compile(r"^\s*Args:\s*$", re.M),
-    "numpydoc Parameters": re.compile(r"^\s*Parameters\s*\n\s*-{3,}\s*$", re.M),
-    "RST table": re.compile(r"^\s*={3,}(\s+={3,})+\s*$", re.M),
-    "bullet parameter list": re.compile(r"Parameters[^\n]*:\s*\n\s*\* ``\w+`` \(", re.M),
+    "Google Args:": re.compile(r"^\s*Args:\s*$", re.MULTILINE),
+    "numpydoc Parameters": re.compile(r"^\s*Parameters\s*\n\s*-{3,}\s*$", re.MULTILINE),
+    "RST table": re.compile(r"^\s*={3,}(\s+={3,})+\s*$", re.MULTILINE),
+    "bullet parameter list": re.compile(r"Parameters[^\n]*:\s*\n\s*\* ``\w+`` \(", re.MULTILINE),
 }
 
 
@@ -87,7 +87,7 @@ def test_every_constructor_parameter_is_in_the_table(module, cls):
         doc += ForkDeciderParams.__doc__ or ""
     if HEADER not in doc:
         doc = ""
-    documented = set(re.findall(r"^\s*\|([^|]*)\|", doc, re.M))
+    documented = set(re.findall(r"^\s*\|([^|]*)\|", doc, re.MULTILINE))
     names = {n for cell in documented for n in re.findall(r"``\**(\w+)``", cell)}
     params = [p.name for p in inspect.signature(klass).parameters.values()
               if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)]
