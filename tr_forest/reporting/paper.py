@@ -174,8 +174,9 @@ def table2_claims(results: dict, cfg: Mapping, segmentation_iou) -> list[dict]:
     out, beat = [], []
     full_success = estimate(results, full, ALL_MAPS, "success", maps, conf)
     for row, paper in cfg["paper"]["table2"].items():
-        for metric in ("success", "collisions_per_episode"):
-            est = estimate(results, row, ALL_MAPS, metric, maps, conf)
+        ests = {metric: estimate(results, row, ALL_MAPS, metric, maps, conf)
+                for metric in ("success", "collisions_per_episode")}
+        for metric, est in ests.items():
             verdict, reason = matches(est, paper[metric])
             out.append(_line("Table 2", f"{_label(cfg, row)}: {METRICS[metric][0]}, all maps",
                              paper_value_text(metric, paper[metric]), est.text if est else MISSING, verdict,
@@ -186,9 +187,9 @@ def table2_claims(results: dict, cfg: Mapping, segmentation_iou) -> list[dict]:
         out.append(_line("Table 2", f"{_label(cfg, row)}: trail IoU ({seg})", f"{paper['iou']:.2f}",
                          _range_text(value, low, high), verdict, reason, cfg["setup_differs"]["segmentation"]))
         if row != full:
-            v = better(full_success, estimate(results, row, ALL_MAPS, "success", maps, conf))
+            other = ests["success"]
+            v = better(full_success, other)
             beat.append(v)
-            other = estimate(results, row, ALL_MAPS, "success", maps, conf)
             out.append(_line("Table 2", f"{_label(cfg, full)} beats {_label(cfg, row)} (success, all maps)",
                              f"{100 * cfg['paper']['table2'][full]['success']:.1f} % vs {100 * paper['success']:.1f} %",
                              f"{full_success.text if full_success else MISSING} vs {other.text if other else MISSING}",
