@@ -11,7 +11,7 @@ report:
   out: results/REPORT.md    # the report
   figures_dir: results/figures  # its figures (PNG), linked from it
   print: []                 # tables also printed to stdout: table1, table2, table3, table4, claims, failures,
-                            # segmentation, results
+                            # segmentation, results, seeds
   readme: null              # a README whose results block (between the markers of tr_forest.reporting.report) is
                             # rewritten with the report's results table; null leaves every README alone
   maps: [A, B, C]           # the maps of the tables, in order; "all maps" pools them (only where a row has all)
@@ -108,6 +108,18 @@ report:
     lateral_deviation_m: 0.2
     beats_on_map: B         # ... and on this map it beats these rows outside the intervals
     beats_rows: [pp_defaults, no_sac]
+    worst_seed_success: 0.90  # default 0.90, a fraction in [0, 1]; "Training seeds": each entry's worst seed,
+                            # success pooled over every episode of every map, is checked against it (with seeds only)
+  seeds: {}                 # default {} (no "Training seeds" section); name -> list of row names, one per training
+                            # seed, each evaluated like any row (<row>_<map>.json in eval_dir), e.g.
+                            # {full_system: [full_system_seed0, full_system_seed1, full_system_seed2]}: a table per
+                            # entry (every seed per map and pooled, mean ± sample std across seeds, the IQM over
+                            # seeds × maps with its stratified bootstrap interval at report.confidence, the worst
+                            # seed against targets.worst_seed_success); seed rows without every map are named missing.
+                            # On the command line: +report.seeds.full_system=[full_system_seed0,full_system_seed1]
+  seed_bootstrap:           # the IQM's interval in the "Training seeds" section (tr_forest.evaluation.aggregate)
+    reps: 2000              # default 2000; resamples (int >= 1): more gives steadier interval ends, slower
+    seed: 0                 # default 0; the bootstrap's numpy Generator seed (int >= 0): same seed, same interval
   figures:
     trajectories: true      # Fig. 5: every row's path on the first world of each map
     training_curves: true   # Fig. 6: training_curve.png of each row's checkpoint directory (or from history.json)

@@ -9,6 +9,9 @@ table, the failure classes, the trajectory, training-curve and segmentation figu
 versions and hardware of the row files (``tr_forest.reporting.report``, ``tr_forest.reporting.figures``). Rows or
 maps not evaluated are reported missing. Row files from several code revisions are refused
 (``report.require_one_commit``). ``report.readme=README.md`` also rewrites the README's results table.
+``report.seeds`` adds a "Training seeds" section: each training seed's row, the mean ± std across seeds, the
+interquartile mean with its stratified bootstrap interval and the worst seed against our target
+(``tr_forest.evaluation.aggregate``).
 """
 
 import shlex
@@ -21,10 +24,10 @@ from omegaconf import DictConfig, OmegaConf
 from tr_forest.evaluation.files import load_results
 from tr_forest.io import save_text
 from tr_forest.reporting.figures import segmentation_examples, training_curves, trajectory_figures
-from tr_forest.reporting.report import build_report, readme_with_results
+from tr_forest.reporting.report import build_report, check_seeds_block, readme_with_results
 from tr_forest.validation import ConfigError, exit_on_config_error
 
-TABLES = ("table1", "table2", "table3", "table4", "claims", "failures", "segmentation", "results")
+TABLES = ("table1", "table2", "table3", "table4", "claims", "failures", "segmentation", "results", "seeds")
 
 
 @hydra.main(config_path="../configs", config_name="report", version_base=None)
@@ -34,6 +37,7 @@ def main(cfg: DictConfig) -> None:
     unknown = [t for t in r["print"] if t not in TABLES]
     if unknown:
         raise ConfigError(f"report.print: unknown tables {unknown}; allowed: {list(TABLES)}")
+    check_seeds_block(r)  # report.seeds, report.seed_bootstrap: refused before any figure is drawn
     eval_dir = Path(hydra.utils.to_absolute_path(r["eval_dir"]))
     results = load_results(eval_dir) if eval_dir.is_dir() else {}
     if not results:

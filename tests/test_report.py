@@ -323,3 +323,131 @@ def test_an_extended_row_file_names_both_commands_and_both_code_revisions(fixtur
     assert "gap_follower/A (episodes 0-9)" in md.split("python recipes/evaluate.py evaluate.episodes=10\n```\n")[1]
     assert f"gap_follower/A (episodes 10-{n - 1})" in md
     assert "- code 0ld0c0de;" in md and f"- code {doc['environment']['git_commit']};" in md
+
+
+SEED_ROWS = {"full_system_seed0": {"A": 29, "B": 28, "C": 30},  # 87/90
+             "full_system_seed1": {"A": 27, "B": 26, "C": 28},  # 81/90 = 90.0 %: the worst, at the target
+             "full_system_seed2": {"A": 30, "B": 29, "C": 27}}  # 86/90
+SEEDS_BLOCK = {"full_system": list(SEED_ROWS)}
+
+
+def with_seed_rows(fixture_dir, rows=SEED_ROWS):
+    for row, maps in rows.items():
+        for m, k in maps.items():
+            (fixture_dir / "eval" / f"{row}_{m}.json").write_text(json.dumps(row_file(row, m, k, "maskrcnn")))
+    return fixture_dir
+
+
+def seeds_lines(section: str) -> dict:
+    return lines_of("\n".join(line for line in section.splitlines() if line.startswith("|")))
+
+
+def test_no_seeds_block_no_training_seeds_section(fixture_dir):
+    assert report_config(fixture_dir)["seeds"] == {}  # the default
+    report = report_of(with_seed_rows(fixture_dir))
+    assert report["seeds"] == "" and "Training seeds" not in report["markdown"]
+
+
+def test_training_seeds_section(fixture_dir):
+    report = report_of(with_seed_rows(fixture_dir), seeds=SEEDS_BLOCK)
+    section = report["seeds"]
+    assert section.startswith("### full system (`full_system`): 3 training seeds")
+    t = seeds_lines(section)
+    assert t["`full_system_seed0`"][1:] == ["29/30 = 96.7 %", "28/30 = 93.3 %", "30/30 = 100.0 %", "87/90 = 96.7 %",
+                                            "0.03"]  # every failure of the fixture is one collision
+    assert t["`full_system_seed1`"][4:] == ["81/90 = 90.0 %", "0.10"]
+    # A: 29, 27, 30 of 30: mean 95.6 %, sample std sqrt(7/3) / 30 = 5.1 %; pooled: 87, 81, 86 of 90: mean
+    # 94.1 %, std sqrt(31/3) / 90 = 3.6 %; collisions 3, 9, 4 of 90: 0.06 ± 0.04
+    assert t["mean ± std (3 seeds)"][1:] == ["95.6 ± 5.1 %", "92.2 ± 5.1 %", "94.4 ± 5.1 %", "94.1 ± 3.6 %",
+                                             "0.06 ± 0.04"]
+    # IQM: 26 27 | 27 28 28 29 29 | 30 30 of 30 = 94.0 %
+    assert ("- Interquartile mean of the per-map success rates over seeds × maps (Agarwal et al. 2021): 94.0 % "
+            "[95 % interval 90.7, 98.0] (stratified bootstrap: the seeds resampled within each map, 2000 resamples, "
+            "seed 0, percentile interval).") in section
+    assert ("- Worst seed, success pooled over maps A, B, C: `full_system_seed1` 81/90 = 90.0 %, against our "
+            "target (ours, not the paper's) of at least 90 %: met.") in section
+    assert "Missing" not in section
+    md = report["markdown"]
+    assert "## Training seeds" in md and section in md
+    assert md.index("\n## Table 1:") < md.index("\n## Training seeds") < md.index("\n## Table 2:")
+    assert "full_system_seed2/C" in md  # its command is listed with the others
+
+
+def test_training_seeds_target_and_bootstrap_come_from_the_config(fixture_dir):
+    cfg = report_config(fixture_dir)
+    strict = report_of(with_seed_rows(fixture_dir), seeds=SEEDS_BLOCK,
+                       targets={**cfg["targets"], "worst_seed_success": 0.95})["seeds"]
+    assert "of at least 95 %: not met." in strict
+    again = report_of(fixture_dir, seeds=SEEDS_BLOCK, seed_bootstrap={"reps": 2000, "seed": 0})["seeds"]
+    assert again == report_of(fixture_dir, seeds=SEEDS_BLOCK)["seeds"]  # the default: 2000 resamples, seed 0
+    assert "2000 resamples, seed 0" in again
+    other = report_of(fixture_dir, seeds=SEEDS_BLOCK, seed_bootstrap={"reps": 300, "seed": 4})["seeds"]
+    assert "300 resamples, seed 4" in other
+
+
+def test_training_seeds_with_missing_row_files(fixture_dir):
+    with_seed_rows(fixture_dir)
+    (fixture_dir / "eval" / "full_system_seed2_C.json").unlink()
+    section = report_of(fixture_dir, seeds=SEEDS_BLOCK)["seeds"]
+    t = seeds_lines(section)
+    assert t["`full_system_seed2`"][1:] == ["30/30 = 100.0 %", "29/30 = 96.7 %", "missing", "missing", "missing"]
+    assert ("- Missing row files: full_system_seed2_C.json; the figures below are over the 2 seeds with every "
+            "map.") in section
+    assert t["mean ± std (2 seeds)"][1] == "93.3 ± 4.7 %"  # 29, 27 of 30: sample std sqrt(2) / 30
+    assert "against our target (ours, not the paper's) of at least 90 %: cannot tell (1 of 3 seeds not evaluated " \
+           "on every map)." in section  # the evaluated seeds meet it; the third could fall below
+    one = report_of(fixture_dir, seeds={"full_system": ["full_system_seed0", "nowhere"]})["seeds"]
+    assert "- One seed: no spread across seeds (std not reported)." in one
+    assert seeds_lines(one)["mean ± std (1 seed)"][1] == "96.7 ± – %"
+    none = report_of(fixture_dir, seeds={"full_system": ["nowhere"]})["seeds"]
+    assert seeds_lines(none)["`nowhere`"][1:] == ["missing"] * 5
+    assert "- Missing row files: nowhere_A.json, nowhere_B.json, nowhere_C.json. No seed has a row file on every " \
+           "map: no figures across seeds." in none
+
+
+def test_a_seed_row_of_another_code_revision_is_refused(fixture_dir):
+    with_seed_rows(fixture_dir)
+    path = fixture_dir / "eval" / "full_system_seed1_B.json"
+    path.write_text(path.read_text().replace('"abc123"', '"0ld0c0de"'))
+    with pytest.raises(ValueError, match=r"2 code revisions .*0ld0c0de: full_system_seed1_B.json"):
+        report_of(fixture_dir, seeds=SEEDS_BLOCK)
+    assert "## Training seeds" in report_of(fixture_dir, seeds=SEEDS_BLOCK, require_one_commit=False)["markdown"]
+
+
+@pytest.mark.parametrize(("change", "match"), [
+    ({"seeds": ["full_system_seed0"]}, r"report.seeds must be a mapping"),
+    ({"seeds": {"full_system": []}}, r"report.seeds.full_system must be a non-empty list of distinct row names"),
+    ({"seeds": {"full_system": ["a", "a"]}}, r"report.seeds.full_system must be a non-empty list"),
+    ({"seeds": {"full_system": "full_system_seed0"}}, r"report.seeds.full_system must be a non-empty list"),
+    ({"seeds": SEEDS_BLOCK, "seed_bootstrap": {"reps": 0, "seed": 0}},
+     r"report.seed_bootstrap.reps must be an int >= 1, got 0"),
+    ({"seeds": SEEDS_BLOCK, "seed_bootstrap": {"reps": 10, "seed": -1}},
+     r"report.seed_bootstrap.seed must be an int >= 0, got -1"),
+])
+def test_a_bad_seeds_block_is_refused(fixture_dir, change, match):
+    with pytest.raises(ValueError, match=match):
+        report_of(with_seed_rows(fixture_dir), **change)
+
+
+def test_bad_worst_seed_target_is_refused(fixture_dir):
+    targets = {**report_config(fixture_dir)["targets"], "worst_seed_success": 90}
+    with pytest.raises(ValueError, match=r"report.targets.worst_seed_success must be a finite number in \[0.0, 1.0\]"):
+        report_of(with_seed_rows(fixture_dir), seeds=SEEDS_BLOCK, targets=targets)
+
+
+def test_the_seeds_block_can_be_set_on_the_command_line():
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        cfg = compose("report", overrides=["+report.seeds.full_system=[full_system_seed0,full_system_seed1]"])
+    assert OmegaConf.to_container(cfg.report.seeds) == {"full_system": ["full_system_seed0", "full_system_seed1"]}
+
+
+def test_report_recipe_refuses_a_bad_seeds_block_before_drawing(fixture_dir):
+    cmd = [sys.executable, str(ROOT / "recipes/report.py"), f"report.eval_dir={fixture_dir / 'eval'}",
+           f"report.out={fixture_dir / 'REPORT.md'}", f"report.figures_dir={fixture_dir / 'figures'}",
+           "+report.seeds.full_system=[]", f"hydra.run.dir={fixture_dir / 'hydra'}"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "report.seeds.full_system must be a non-empty list of distinct row names" in proc.stderr
+    assert not (fixture_dir / "REPORT.md").exists()

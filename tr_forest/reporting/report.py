@@ -15,6 +15,8 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from tr_forest import validation as V
+from tr_forest.evaluation.aggregate import outcomes_from_rows, seed_summary
 from tr_forest.evaluation.episodes import failure_line
 from tr_forest.evaluation.files import ALL_MAPS, pooled_summary
 from tr_forest.reporting import paper as P
@@ -136,6 +138,90 @@ def check_one_commit(results: dict, required: bool) -> str | None:
 
 
 # ------------------------------------------------------------------------------------------------- tables
+def check_seeds_block(cfg: Mapping) -> dict:
+    """``cfg["seeds"]`` (absent: none), checked: a mapping of names to non-empty lists of distinct row names; with
+    any entry, ``seed_bootstrap.reps`` >= 1, ``seed_bootstrap.seed`` >= 0 and ``targets.worst_seed_success`` in
+    [0, 1]. A ConfigError (a ValueError) names the key and what is allowed."""
+    seeds = cfg.get("seeds") or {}
+    if not isinstance(seeds, Mapping):
+        raise V.ConfigError(f"report.seeds must be a mapping of names to lists of seed rows, got {seeds!r}")
+    for name, rows in seeds.items():
+        if not isinstance(rows, list | tuple) or not rows or not all(isinstance(r, str) for r in rows) \
+                or len(set(rows)) != len(rows):
+            raise V.ConfigError(f"report.seeds.{name} must be a non-empty list of distinct row names (one per "
+                                f"training seed), got {rows!r}")
+    if seeds:
+        V.check_int("report.seed_bootstrap.reps", cfg["seed_bootstrap"]["reps"], low=1)
+        V.check_int("report.seed_bootstrap.seed", cfg["seed_bootstrap"]["seed"], low=0)
+        V.check_probability("report.targets.worst_seed_success", cfg["targets"]["worst_seed_success"])
+    return dict(seeds)
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f}"
+
+
+def _mean_std_pct(mean: float, std: float | None) -> str:
+    return f"{_pct(mean)} ± {_pct(std)} %"
+
+
+def seed_table(results: dict, cfg: Mapping, name: str, rows: list[str]) -> str:
+    """One entry of ``cfg["seeds"]``: a line per seed row (success per map, pooled, collisions per episode pooled),
+    the mean ± sample std across the seeds with every map, the IQM over seeds × maps with its stratified bootstrap
+    interval (``tr_forest.evaluation.aggregate``) and the worst seed's pooled success against our target
+    ``cfg["targets"]["worst_seed_success"]``. Seed rows without a row file on every map are named, not counted."""
+    maps = list(cfg["maps"])
+    label = cfg["labels"].get(name, name)
+    outcomes, missing = outcomes_from_rows(results, rows, maps)
+    lines = []
+    for row in rows:
+        summ = row_summaries(results, row, maps)
+        cells = [f"{summ[m]['successes']}/{summ[m]['episodes']} = {100 * summ[m]['success_rate']:.1f} %"
+                 if m in summ else MISSING for m in [*maps, ALL_MAPS]]
+        pooled = summ.get(ALL_MAPS)
+        lines.append([f"`{row}`", *cells, f"{pooled['collisions_per_episode']:.2f}" if pooled else MISSING])
+    target = cfg["targets"]["worst_seed_success"]
+    headers = ["seed row", *[f"map {m}" for m in maps], "all maps", "collisions / episode (all maps)"]
+    out = [f"### {label} (`{name}`): {len(rows)} training seeds", ""]
+    if not outcomes:
+        return "\n".join([*out, markdown_table(headers, lines), "",
+                          (f"- Missing row files: {', '.join(missing)}. No seed has a row file on every map: "
+                           "no figures across seeds."), ""])
+    b = cfg["seed_bootstrap"]
+    s = seed_summary(outcomes, reps=b["reps"], confidence=cfg["confidence"], seed=b["seed"])
+    coll = ("–" if s["mean_collisions_per_episode"] is None else
+            f"{s['mean_collisions_per_episode']:.2f} ± {_num(s['std_collisions_per_episode'], 2)}")
+    lines.append([f"mean ± std ({s['seeds']} seed{'s' if s['seeds'] > 1 else ''})", *[_mean_std_pct(s["mean_per_map"][m], s["std_per_map"][m])
+                                                       for m in maps],
+                  _mean_std_pct(s["mean_pooled"], s["std_pooled"]), coll])
+    out += [markdown_table(headers, lines), ""]
+    counted = f" over the {s['seeds']} seeds with every map" if missing else ""
+    if missing:
+        out.append(f"- Missing row files: {', '.join(missing)}; the figures below are{counted}.")
+    if s["note"]:
+        out.append(f"- {s['note'].capitalize()}.")
+    lo, hi = s["iqm_ci"]
+    out.append(f"- Interquartile mean of the per-map success rates over seeds × maps (Agarwal et al. 2021): "
+               f"{_pct(s['iqm'])} % [{100 * s['confidence']:.0f} % interval {_pct(lo)}, {_pct(hi)}] (stratified "
+               f"bootstrap: the seeds resampled within each map, {s['reps']} resamples, seed {s['bootstrap_seed']}, "
+               "percentile interval).")
+    worst = s["per_seed"][s["worst_seed"]]
+    ok = s["worst_pooled"] >= target
+    if missing and ok:  # a seed not evaluated could still be below the target
+        verdict = f"cannot tell ({len(rows) - s['seeds']} of {len(rows)} seeds not evaluated on every map)"
+    else:
+        verdict = "met" if ok else "not met"
+    out.append(f"- Worst seed, success pooled over maps {', '.join(maps)}: `{s['worst_seed']}` "
+               f"{worst['successes']}/{worst['episodes']} = {_pct(s['worst_pooled'])} %, against our target (ours, "
+               f"not the paper's) of at least {100 * target:.0f} %: {verdict}.")
+    return "\n".join([*out, ""])
+
+
+def seeds_section(results: dict, cfg: Mapping) -> str:
+    """The tables of every entry of ``cfg["seeds"]`` (:func:`seed_table`); "" without any."""
+    return "\n".join(seed_table(results, cfg, name, rows) for name, rows in check_seeds_block(cfg).items())
+
+
 def table1(results: dict, cfg: Mapping) -> str:
     """The full system per map and over all maps."""
     row = cfg["claims"]["full_row"]
@@ -430,8 +516,9 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
     """The markdown of REPORT.md (``"markdown"``), each table on its own (``"table1"`` ... ``"claims"``,
     ``"failures"``, ``"results"``: the README's table) and the claim lines (``"verdicts"``). ``figures``: what
     ``tr_forest.reporting.figures`` drew (``trajectories``, ``training_curves``, ``segmentation``), linked
-    relative to ``report_path``; ``reward``: train_sac.yaml's reward block (the paper's reward check). A ValueError
-    when the row files come from several code revisions and ``cfg["require_one_commit"]``."""
+    relative to ``report_path``; ``reward``: train_sac.yaml's reward block (the paper's reward check). With entries
+    in ``cfg["seeds"]``, a "Training seeds" section (``"seeds"``: :func:`seeds_section`). A ValueError when the row
+    files come from several code revisions and ``cfg["require_one_commit"]``, or for a bad ``seeds`` block."""
     figures = figures or {}
     commit = check_one_commit(results, cfg["require_one_commit"])
     converged, trained = full_system_training(results, cfg)
@@ -440,7 +527,8 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
     claims_md = claims_markdown(verdicts)
     tables = {"table1": table1(results, cfg), "table2": table2(results, cfg), "table3": table3(results, cfg),
               "table4": table4(results, cfg), "claims": claims_md, "failures": failure_classes(results, cfg),
-              "segmentation": segmentation_table(cfg), "results": results_table(results, cfg)}
+              "segmentation": segmentation_table(cfg), "results": results_table(results, cfg),
+              "seeds": seeds_section(results, cfg)}
     full_label = cfg["labels"][cfg["claims"]["full_row"]]
     v_refs = sorted({doc["summary"].get("v_ref_mps") for doc in results.values()} - {None})
     counts = {v: sum(x["verdict"] == v for x in verdicts) for v in (P.AGREE, P.DISAGREE, P.CANNOT_TELL)}
@@ -474,6 +562,11 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
           "", *(f"- {line}" for line in target_beats(results, cfg)),
           "", "## Results at a glance", "", README_BEGIN, tables["results"], README_END,
           "", f"## Table 1: {full_label} per map", "", tables["table1"], "",
+          *(["## Training seeds", "",
+             ("Each seed row is one training seed's policy evaluated on the same worlds, reported on its own and "
+              "across the seeds, as Henderson et al. 2018 and Agarwal et al. 2021 ask of RL results: the mean ± "
+              "sample std across seeds, and the interquartile mean of the seeds' per-map success rates with a "
+              "stratified bootstrap interval."), "", tables["seeds"]] if tables["seeds"] else []),
           "## Table 2: ablations", "", tables["table2"], "",
           "## Segmentation (test split)", "", tables["segmentation"], "",
           "## Table 3: comparisons, success per map", "", tables["table3"], "",
