@@ -92,6 +92,15 @@ row_specs:
     checkpoint: null
     config_from: null
     overrides: [blend.mode=static, blend.lambda_static=0.0, perception.segmenter=hsv]
+  paper_literal:
+    doc: >-
+      The paper's own formulation trained like the full system (configs/preset/paper_literal.yaml): an MLP actor
+      of the observation, a static blend at lambda 0.5, no critic warm-up, no demonstrations, the one-off goal
+      bonus; the same perception, controller, network, rates and budget. Against full_system it shows what the
+      residual actor, the confidence blend, the warm-up and the demonstrations buy
+    checkpoint: artifacts/paper_literal/actor.pt
+    config_from: null
+    overrides: [perception.segmenter=maskrcnn]
   recurrent_sac:
     doc: >-
       The stand-in for the paper's reference [46] (semantic, memory-augmented deep RL): an LSTM (TorchRL's

@@ -15,7 +15,7 @@ report:
   readme: null              # a README whose results block (between the markers of tr_forest.reporting.report) is
                             # rewritten with the report's results table; null leaves every README alone
   maps: [A, B, C]           # the maps of the tables, in order; "all maps" pools them (only where a row has all)
-  table2_rows: [full_system, no_sac, no_maskrcnn, no_pure_pursuit]  # the ablations (Table 2)
+  table2_rows: [full_system, no_sac, no_maskrcnn, no_pure_pursuit, paper_literal]  # the ablations (Table 2; paper_literal is ours)
   comparison_rows: [oracle, pp_defaults, sac_alone, gap_follower, image_steering, pp_hsv, pixel_policy, recurrent_sac, lidar_grid, full_system]  # Tables 3-4
   require_one_commit: true  # every row file must come from the same code (environment.git_commit); false lets a
                             # report mix code revisions (each named in "How the numbers were made"), for drafts only
@@ -35,6 +35,7 @@ report:
     pixel_policy: end-to-end pixels to action
     recurrent_sac: recurrent SAC (LSTM)
     lidar_grid: LiDAR grid planner
+    paper_literal: the paper's formulation (plain actor, static blend)
   segmentation_metrics:     # test-split metrics of each perception option (perception.segmenter of a row): a file
                             # of recipes/eval_segmenter.py or recipes/tune_hsv.py and the key of its block that holds
                             # "overall" and "per_map" (iou, dice, f1, pixel_accuracy), or a fixed value
