@@ -50,14 +50,15 @@ report:
   paper_segmenter: maskrcnn # the segmenter the paper's segmentation figures describe
   claims:
     full_row: full_system   # the full system: Table 1, and "ours" of Tables 3-4
-  methods:                  # the paper's methods of Tables 3-4 (its reference numbers) and the row standing in for each
-    "21": {row: image_steering, differs: "a small CNN classifying left / straight / right, trained from scratch on our simulator's frames (Giusti et al. trained on real trail video)"}
-    "24": {row: pp_hsv, differs: "colour thresholds (HSV) tuned on our frames, with our centerline and Pure Pursuit; nothing learned"}
-    "25": {row: pixel_policy, differs: "behaviour cloning with DAgger from our privileged oracle, not reinforcement learning from pixels; a small CNN; our training budget"}
-    "46": {row: recurrent_sac, differs: "an LSTM over our segmentation features trained by our SAC, not the original semantic memory architecture"}
-    "53": {row: pp_defaults, differs: "our own fusion: Mask R-CNN centerline for the path, a 3-beam LiDAR to shift it around obstacles and check the arc"}
-    "54": {row: lidar_grid, differs: "an occupancy grid from our LiDAR and wheel odometry with A* and regulated pure pursuit; no learned traversability"}
-    ours: {row: full_system, differs: ""}
+  methods:                  # the paper's methods of Tables 3-4 (its reference numbers): the row standing in for each,
+                            # what the original is (its reference and, where the paper says, what it does) and how ours differs
+    "21": {row: image_steering, original: "Giusti et al., 'A machine learning approach to visual perception of forest trails for mobile robots' (IEEE RA-L 1, 2016): a deep CNN classifies the forward camera image as the trail turning left, going straight or turning right, trained on trail video recorded by a hiker, and steers a quadrotor by the class", differs: "a small CNN classifying left / straight / right, trained from scratch on our simulator's frames (Giusti et al. trained on real trail video)"}
+    "24": {row: pp_hsv, original: "Niu, Newlands, Zauner and Tarapore 2023, 'An embarrassingly simple approach for visual navigation of forest environments' (Front. Robot. AI); the paper calls it a lightweight feature-based approach, computationally efficient but hurt by partial occlusion and changing light", differs: "colour thresholds (HSV) tuned on our frames, with our centerline and Pure Pursuit; nothing learned"}
+    "25": {row: pixel_policy, original: "Niu, Zauner and Tarapore 2023, 'End-to-end learning for visual navigation of forest environments' (Forests): a learned model from the camera image to the motion command; the paper credits its learned features with the best vision-only baseline results", differs: "behaviour cloning with DAgger from our privileged oracle, not reinforcement learning from pixels; a small CNN; our training budget"}
+    "46": {row: recurrent_sac, original: "Santos and Romero 2022, 'A deep reinforcement learning approach with visual semantic navigation with memory for mobile robots in indoor home context' (J. Intell. Robot. Syst.): deep RL over semantic visual input with a memory, made for indoor homes; the paper finds it generalises poorly to outdoor terrain", differs: "an LSTM over our segmentation features trained by our SAC, not the original semantic memory architecture"}
+    "53": {row: pp_defaults, original: "Ben Abdallah, Bouali and Meausoone 2023, 'Autonomous navigation of a forestry robot equipped with a scanning laser' (AgriEngineering); the paper lists it as vision + LiDAR and finds it best on its rugged Map B", differs: "our own fusion: Mask R-CNN centerline for the path, a 3-beam LiDAR to shift it around obstacles and check the arc"}
+    "54": {row: lidar_grid, original: "Ruetz et al. 2024, 'ForestTrav: 3D lidar-only forest traversability estimation for autonomous ground vehicles' (IEEE Access): traversability learned from 3D LiDAR maps of forest, used to plan; no camera", differs: "an occupancy grid from our LiDAR and wheel odometry with A* and regulated pure pursuit; no learned traversability"}
+    ours: {row: full_system, original: "the paper's own system: Mask R-CNN trail segmentation, centerline extraction and SAC blended with Pure Pursuit, vision only", differs: ""}
   setup_differs:            # where our setup differs from the paper's in a way that bears on a metric's verdict
     success: ""
     time_to_goal_s: "the paper gives neither its route lengths nor its speeds; ours: the rows' route_length_m, a 0.8 m/s cruise"

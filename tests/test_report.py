@@ -451,3 +451,19 @@ def test_report_recipe_refuses_a_bad_seeds_block_before_drawing(fixture_dir):
     assert proc.returncode == 2, proc.stderr[-3000:]
     assert "report.seeds.full_system must be a non-empty list of distinct row names" in proc.stderr
     assert not (fixture_dir / "REPORT.md").exists()
+
+
+def test_a_paragraph_per_paper_method_with_its_reference_original_stand_in_and_success(fixture_dir):
+    md = report_of(fixture_dir)["markdown"]
+    section = md.split("## The paper's methods and our stand-ins", 1)[1].split("\n## ", 1)[0]
+    paragraphs = [p for p in section.strip().split("\n\n") if p]
+    assert len(paragraphs) == 7  # [21], [24], [25], [46], [53], [54] and ours
+    by_ref = {p.split("**")[1]: p for p in paragraphs}
+    assert set(by_ref) == {"[21]", "[24]", "[25]", "[46]", "[53]", "[54]", "Ours"}
+    lidar = by_ref["[54]"]
+    assert "ForestTrav" in lidar and "Our row `lidar_grid` (LiDAR grid planner): hand-made lidar_grid." in lidar
+    assert "How it differs: an occupancy grid" in lidar
+    assert ("Success: map A 25/30 = 83.3 % [66.4, 92.7], map B 30/30 = 100.0 % [88.6, 100.0], "
+            "map C 10/30 = 33.3 % [19.2, 51.2].") in lidar
+    assert "Giusti et al." in by_ref["[21]"] and "Success: missing (not evaluated)." in by_ref["[21]"]
+    assert "How it differs" not in by_ref["Ours"]  # the full system is the paper's method, not a stand-in

@@ -427,6 +427,28 @@ def _reproduction(results: dict, cfg: Mapping) -> list[str]:
     return lines
 
 
+def _methods_section(results: dict, cfg: Mapping) -> list[str]:
+    """One paragraph per method of the paper's Tables 3-4 (``cfg["methods"]``): its reference, what the original
+    is, the row standing in for it (that row's own description when it was evaluated) and how ours differs, and
+    its measured success per map."""
+    lines = ["## The paper's methods and our stand-ins", ""]
+    maps = list(cfg["maps"])
+    for ref, m in cfg["methods"].items():
+        row = m["row"]
+        name = "Ours" if ref == "ours" else f"[{ref}]"
+        docs = [results[(row, mp)] for mp in maps if (row, mp) in results]
+        summ = row_summaries(results, row, maps)
+        measured = (", ".join(f"map {mp} {success_cell(summ.get(mp))}" for mp in maps) if docs
+                    else f"{MISSING} (not evaluated)")
+        parts = [f"**{name}** {m['original']}.",
+                 f"Our row `{row}` ({cfg['labels'][row]})" + (f": {docs[0]['doc']}." if docs else ".")]
+        if m.get("differs"):
+            parts.append(f"How it differs: {m['differs']}.")
+        parts.append(f"Success: {measured}.")
+        lines += [" ".join(parts), ""]
+    return lines
+
+
 def _rows_section(results: dict, cfg: Mapping) -> list[str]:
     lines = ["## The rows", ""]
     by_checkpoint: dict[str, list[str]] = {}
@@ -573,6 +595,7 @@ def build_report(results: dict, cfg: Mapping, report_path: Path, command: str, f
           "## Table 4: comparisons, aggregate metrics over all maps", "", tables["table4"], "",
           "## How the episodes that failed ended", "", tables["failures"], ""]
     md += _figures_section(figures, report_path)
+    md += _methods_section(results, cfg)
     md += _rows_section(results, cfg)
     md += _reproduction(results, cfg)
     return {**tables, "markdown": "\n".join(md) + "\n", "verdicts": verdicts, "commit": commit}
