@@ -170,8 +170,11 @@ def test_one_and_two_workers_give_identical_episodes(one_worker):
                                                           trajectories=True)] for w in (1, 2))
     assert one == two
     assert one[0]["path_length_m"] != one[1]["path_length_m"]  # two different episodes
-    from_recipe = json.loads((one_worker / "w1" / "pure_pursuit_A.json").read_text())["episodes"][0]
+    doc = json.loads((one_worker / "w1" / "pure_pursuit_A.json").read_text())
+    from_recipe = doc["episodes"][0]
     assert {k: from_recipe[k] for k in one[0]} == one[0]
+    # given as an absolute path, the training config is recorded as a user types it from the repository root
+    assert doc["config_from"] == "artifacts/sac_mapA_gt_prior_confidence/config.yaml"
 
 
 def test_existing_results_are_refused_and_a_missing_checkpoint_names_its_row(one_worker, tmp_path):

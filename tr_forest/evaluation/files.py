@@ -60,7 +60,7 @@ def _git_commit() -> str | None:
     return commit + ("+uncommitted changes" if dirty else "")
 
 
-def _relative_to_cwd(path: str) -> str:
+def relative_to_cwd(path: str) -> str:
     """``path`` relative to the working directory when it lies inside it (committed files hold no machine's
     absolute paths), else as it is."""
     rel = os.path.relpath(path)
@@ -76,7 +76,7 @@ def run_environment() -> dict:
         except metadata.PackageNotFoundError:
             versions[name] = None
     return {"versions": versions, "git_commit": _git_commit(), "platform": platform.platform(),
-            "cpu_model": _cpu_model(), "cpu_cores": os.cpu_count(), "python_executable": _relative_to_cwd(sys.executable)}
+            "cpu_model": _cpu_model(), "cpu_cores": os.cpu_count(), "python_executable": relative_to_cwd(sys.executable)}
 
 
 def load_results(eval_dir: str | Path) -> dict[tuple[str, str], dict]:

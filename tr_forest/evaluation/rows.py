@@ -31,7 +31,7 @@ from tr_forest import validation as V
 from tr_forest.envs.forest_env import TRAIN_SEED_POOL
 from tr_forest.envs.maps import MAPS
 from tr_forest.evaluation.episodes import EpisodeRecord, records_to_json, summarize
-from tr_forest.evaluation.files import FORMAT, result_path, run_environment
+from tr_forest.evaluation.files import FORMAT, relative_to_cwd, result_path, run_environment
 from tr_forest.evaluation.runs import EpisodeResult, make_tasks
 from tr_forest.io import save_json
 from tr_forest.training.trained_policy import with_training_config
@@ -217,6 +217,10 @@ def run_provenance(e, seed: int, command: str) -> dict:
             "environment": run_environment(), "created_utc": datetime.now(UTC).isoformat(timespec="seconds")}
 
 
+def _shown(path: str | None) -> str | None:
+    return None if path is None else relative_to_cwd(path)
+
+
 def write_row_file(cell: list, spec: dict, path: Path, e, common: dict, earlier: dict | None = None) -> None:
     """The JSON of one row on one map (``tr_forest.evaluation.files``), and its summary line on stdout. ``earlier``:
     the provenance of the file this one extends (``evaluate.resume``), kept under ``extends``."""
@@ -228,8 +232,9 @@ def write_row_file(cell: list, spec: dict, path: Path, e, common: dict, earlier:
     doc = {"format": FORMAT, "row": row, "map": m, "doc": spec["doc"],
            "summary": summarize(records, e.v_ref_mps, e.confidence), "episodes": episodes,
            "world_seeds": [r.task.world_seed for r in cell], "episode_seeds": [r.task.seed for r in cell],
-           "checkpoint": spec["checkpoint"], "checkpoint_sha256": spec["checkpoint_sha256"],
-           "config_from": spec["config_from"], "overrides": spec["overrides"],
+           # paths as a user types them from the repository root (committed row files hold no machine's paths)
+           "checkpoint": _shown(spec["checkpoint"]), "checkpoint_sha256": spec["checkpoint_sha256"],
+           "config_from": _shown(spec["config_from"]), "overrides": spec["overrides"],
            "command_line_overrides": spec["command_line_overrides"],
            "notes": sorted({n for r in cell for n in r.notes}), "config": spec["config"], **common,
            "workers": e.workers, "wall_s": sum(r.wall_s for r in cell), "cpu_s": sum(r.cpu_s for r in cell)}
