@@ -39,7 +39,7 @@ def test_every_argparse_option_of_the_scripts_has_help():
 
 
 @pytest.mark.parametrize("recipe", ["train_sac", "rollout", "make_dataset", "train_segmenter", "eval_segmenter",
-                                    "evaluate", "report"])
+                                    "evaluate", "report", "residual_figures"])
 def test_recipe_help_header_points_to_the_commented_config(recipe):
     """``python recipes/<recipe>.py --help`` prints ``hydra.help.header`` above the resolved config."""
     from pathlib import Path
@@ -112,7 +112,8 @@ def test_preview_legend_explains_every_mark_in_the_map_colours(monkeypatch, tmp_
 
 
 HYDRA_DIR_CONFIGS = ["rollout", "make_dataset", "train_segmenter", "eval_segmenter", "evaluate", "report",
-                     "export_policy", "train_image_steering", "train_pixel_policy", "train_sac", "select_snapshot"]
+                     "export_policy", "train_image_steering", "train_pixel_policy", "train_sac", "select_snapshot",
+                     "residual_figures"]
 
 
 @pytest.mark.parametrize("recipe", HYDRA_DIR_CONFIGS)
