@@ -114,6 +114,10 @@ network:                # tr_forest.modules.make_sac_actor / make_qvalue
   # critics read the observation as always. recipes/export_policy.py refuses a recurrent actor
   recurrent:
     hidden_size: 0      # LSTM cells; e.g. 64
+  # true: a LayerNorm after each hidden Linear of both critics (Linear -> LayerNorm -> ReLU), RLPD's critics (Ball et
+  # al. 2023) that stay stable at a high optim.utd_ratio; the actor is unchanged. false (default): the paper's plain
+  # critics, and every run so far (a run with it is a different network, not bit-identical)
+  critic_layer_norm: false
 
 blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1 - lambda) * a_PP, eq. 13)
   mode: confidence      # static | confidence | curvature (confidence: lambda_min while the trail is seen clearly)
@@ -129,6 +133,11 @@ optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer a
   gamma: 0.99           # paper
   batch_size: 128       # paper
   utd_ratio: 1.0        # gradient updates per collected frame
+  # decisions per stored transition (tr_forest.training.n_step): n > 1 stores the discounted sum of n rewards and
+  # bootstraps from the state n decisions later with gamma^n (fewer where the episode ends), online data and
+  # demonstrations alike; faster credit assignment, but biased when the actions in the window are off-policy.
+  # 1 (default): one-step TD, the paper's SAC and every run so far
+  n_step: 1
   actor_delay_frames: 5000  # critic warm-up: until this many frames, only the critics learn (actor, alpha frozen)
   bc_weight: 0.0        # TD3+BC's term toward Pure Pursuit: bc_weight * |loss_actor| * |tanh(loc) - u_pp|^2 on the
                         # actor (modules.sac_update); 0 = plain SAC (the paper); 0.4 = TD3+BC's alpha 2.5; needs

@@ -143,10 +143,11 @@ def train(cfg, batches, history, learner, evals, checkpoints, logger, stop) -> f
         if data is None:
             break
         frames = history.add_batch(data)  # each episode at the frame it ended, not at the batch's end
-        data = data.reshape(-1)
-        bar.update(data.numel())
-        metrics = {**history.train_metrics(), **reward_term_metrics(data)}
+        flat = data.reshape(-1)
+        bar.update(flat.numel())
+        metrics = {**history.train_metrics(), **reward_term_metrics(flat)}
         if learner is not None:  # the batch into the replay buffer, then optim.utd_ratio gradient steps per frame
+            # (the batch as collected, [envs, T]: optim.n_step's windows run along each env's time axis)
             metrics.update(history.add_updates(*learner.update_phase(data, frames)))
             batches.sync_weights()
         if evals.due(frames):

@@ -350,6 +350,7 @@ def make_qvalue(
     action: int | TensorSpec,
     hidden: Sequence[int] = (256, 256, 256),
     observe_controller: bool = False,
+    layer_norm: bool = False,
 ) -> ValueOperator:
     """Build one soft Q-network Q(observation, sac_action) -> ``state_action_value`` [..., 1].
 
@@ -364,14 +365,18 @@ def make_qvalue(
     | ``action`` | (required) | - | the action size or the action spec (its last dim is used). |
     | ``hidden`` | (256, 256, 256) | - | hidden layer widths; the paper's three layers of 256 ReLU units. |
     | ``observe_controller`` | False | - | also read ``pp_action``, i.e. Q(observation, sac_action, pp_action). Use it with a controller-prior actor (``make_sac_actor(controller=...)``), which writes ``pp_action`` on every state SACLoss scores, ``next`` included: the critic then sees directly how far SAC's action is from the controller's, instead of having to infer the controller's command from the observation. |
+    | ``layer_norm`` | False | - | a ``LayerNorm`` after each hidden ``Linear`` (Linear -> LayerNorm -> ReLU, TorchRL's ``MLP(norm_class=)``): RLPD's critics (Ball et al. 2023), which keep Q-values from blowing up when many updates per frame (``optim.utd_ratio``) extrapolate from little data. False: the paper's plain critics, as before. |
     """
     obs_dim = _feature_dim(observation, "observation", OBSERVATION_KEY)
     action_dim = _feature_dim(action, "action", "action")
     hidden = V.check_int_list("hidden", hidden, low=1)
+    layer_norm = V.check_bool("layer_norm", layer_norm)
     in_keys = [OBSERVATION_KEY, SAC_ACTION_KEY] + ([CONTROLLER_ACTION_KEY] if observe_controller else [])
+    # LayerNorm has no random init (weight 1, bias 0): the Linear layers draw the same numbers with it or without
+    norm = {"norm_class": nn.LayerNorm, "norm_kwargs": [{"normalized_shape": h} for h in hidden]} if layer_norm else {}
     return ValueOperator(
         MLP(in_features=obs_dim + action_dim * len(in_keys[1:]), out_features=1, num_cells=hidden,
-            activation_class=nn.ReLU),
+            activation_class=nn.ReLU, **norm),
         in_keys=in_keys,
         # ValueOperator names its output "state_value" unless an in_key is literally "action"; SACLoss reads
         # "state_action_value", so without this the critic output is silently missing from the loss.
@@ -399,7 +404,7 @@ def make_sac_loss(
     | ``actor`` | (required) | - | from ``make_sac_actor``. |
     | ``qnet`` | (required) | - | from ``make_qvalue``; the loss holds two copies (the paper's twin critics, min of both in eq. 7). |
     | ``action_spec`` | (required) | - | the action spec; used by ``target_entropy="auto"`` (= -action_dim). |
-    | ``gamma`` | 0.99 | - | discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)`` raises in TorchRL 0.14. |
+    | ``gamma`` | 0.99 | - | discount factor (paper: 0.99), set through ``make_value_estimator`` because ``SACLoss(gamma=)`` raises in TorchRL 0.14. Its TD(0) estimator discounts the bootstrap by ``gamma ** steps_to_next_obs`` where a batch has that key (n-step transitions, ``tr_forest.training.n_step``), by ``gamma`` otherwise. |
     | ``alpha_init`` | 1.0 | - | initial entropy temperature; alpha is learned (the paper's automatic tuning). |
     | ``target_entropy`` | "auto" | - | ``"auto"`` or a float. |
     | ``loss_function`` | "l2" | - | critic regression loss, ``"l2"`` is the paper's squared soft Bellman residual (eq. 6). |

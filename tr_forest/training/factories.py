@@ -418,12 +418,34 @@ class SACParts:
     update: object  # update(batch, train_actor=True) -> losses: one gradient step (modules.make_sac_update)
 
 
+def critic_layer_norm(cfg) -> bool:
+    """``network.critic_layer_norm``: LayerNorm after each hidden Linear of both critics (``make_qvalue``'s
+    ``layer_norm``); false for a config from before the key existed. A bool, else a ``ConfigError`` naming the key."""
+    return V.check_bool("network.critic_layer_norm", cfg.network.get("critic_layer_norm", False))
+
+
+def optim_n_step(cfg) -> int:
+    """``optim.n_step``: rewards summed per stored transition (``tr_forest.training.n_step``); 1 (one-step TD, as
+    before) for a config from before the key existed. An int >= 1, else a ``ConfigError`` naming the key."""
+    from tr_forest.training.n_step import check_n_step
+
+    return check_n_step(cfg.optim.get("n_step", 1))
+
+
+def n_step_transitions(cfg):
+    """A fresh ``n_step.NStepTransitions`` of ``optim.n_step`` and ``optim.gamma``, or None with ``n_step`` 1."""
+    from tr_forest.training.n_step import NStepTransitions
+
+    n = optim_n_step(cfg)
+    return None if n == 1 else NStepTransitions(n, cfg.optim.gamma)
+
+
 def make_sac_parts(cfg, env, actor) -> SACParts:
     """The ``network``, ``optim`` and ``replay_buffer`` blocks: twin soft Q-networks (reading ``pp_action`` too
-    when the actor runs the controller), ``SACLoss`` + ``SoftUpdate``, three grouped Adams and a uniform replay
-    buffer sampling ``optim.batch_size`` transitions (a ``replay_buffer.scratch_dir`` path is relative to the
-    directory the recipe was started in); the ``compile`` block and ``optim.adam_impl`` / ``optim.amp_dtype``
-    shape the update step."""
+    when the actor runs the controller; ``network.critic_layer_norm``: LayerNorm in their hidden layers),
+    ``SACLoss`` + ``SoftUpdate``, three grouped Adams and a uniform replay buffer sampling ``optim.batch_size``
+    transitions (a ``replay_buffer.scratch_dir`` path is relative to the directory the recipe was started in); the
+    ``compile`` block and ``optim.adam_impl`` / ``optim.amp_dtype`` shape the update step."""
     import hydra
 
     from tr_forest.modules import (
@@ -436,7 +458,7 @@ def make_sac_parts(cfg, env, actor) -> SACParts:
 
     o = cfg.optim
     qnet = make_qvalue(env.observation_spec, env.action_spec, hidden=list(cfg.network.hidden),
-                       observe_controller=actor_runs_controller(actor))
+                       observe_controller=actor_runs_controller(actor), layer_norm=critic_layer_norm(cfg))
     loss, updater = make_sac_loss(actor, qnet, env.action_spec, gamma=o.gamma, alpha_init=o.alpha_init,
                                   target_entropy=o.target_entropy, loss_function=o.loss_function, tau=o.tau)
     optimizer = make_sac_optimizer(loss, lr=o.lr, adam_impl=o.adam_impl)
@@ -469,7 +491,9 @@ def make_demonstrations(cfg, actor, loss, cache: str | Path | None = None):
     command on next states), or None with ``frames`` 0 or no block (runs from before it existed). ``cache``: a
     :func:`save_demonstrations` file whose transitions are used when its recipe (:func:`demonstration_recipe`) is
     this config's (a resumed run: the same transitions, without the minutes of driving them again); otherwise they
-    are driven. The buffer's ``transitions`` attribute holds what it was filled with."""
+    are driven. The buffer's ``transitions`` attribute holds the one-step transitions (what the cache keeps); with
+    ``optim.n_step`` > 1 the buffer holds their n-step transitions, as many (each episode's windows end with it,
+    and the last ones with the drive)."""
     from tr_forest.io import load_torch
     from tr_forest.modules import make_replay_buffer, store_next_commands, write_recurrent_states
     from tr_forest.training.demonstrations import (
@@ -498,7 +522,13 @@ def make_demonstrations(cfg, actor, loss, cache: str | Path | None = None):
         stored = store_next_commands(actor, data)
         data = data.select(*loss.in_keys, *stored)
     rb = make_replay_buffer(frames, cfg.optim.batch_size)
-    rb.extend(data)
+    windows = n_step_transitions(cfg)
+    if windows is None:
+        rb.extend(data)
+    else:
+        from tr_forest.training.n_step import STEPS_KEY
+
+        rb.extend(windows.transitions(data).select(*data.keys(True, True), STEPS_KEY))
     rb.transitions = data
     return rb
 
@@ -519,7 +549,8 @@ def make_learner(cfg, env, actor, demonstrations_cache: str | Path | None = None
     """What SAC learns with (``tr_forest.training.learner.SACLearner``): :func:`make_sac_parts` of ``actor``, its
     gradient steps on replay-buffer batches, or on batches mixed with :func:`make_demonstrations` (a
     ``demonstrations.fraction`` of each, ``demonstrations.mixed_batch``; reloaded from ``demonstrations_cache``
-    when it holds them, see there), ``optim.utd_ratio`` steps per frame, the actor's from
+    when it holds them, see there), ``optim.utd_ratio`` steps per frame on ``optim.n_step``-step transitions
+    (:func:`n_step_transitions`; the demonstrations' too), the actor's from
     ``optim.actor_delay_frames`` on. The learner's ``demonstrations`` is that buffer (or None)."""
     from tr_forest.training.demonstrations import mixed_batch
     from tr_forest.training.learner import SACLearner
@@ -529,7 +560,7 @@ def make_learner(cfg, env, actor, demonstrations_cache: str | Path | None = None
     sample = None if demos is None else functools.partial(mixed_batch, sac.replay_buffer, demos,
                                                           cfg.optim.batch_size, cfg.demonstrations.fraction)
     learner = SACLearner(actor, sac, sample, utd_ratio=cfg.optim.utd_ratio,
-                         actor_delay_frames=cfg.optim.actor_delay_frames)
+                         actor_delay_frames=cfg.optim.actor_delay_frames, n_step=n_step_transitions(cfg))
     learner.demonstrations = demos
     return learner
 
@@ -592,9 +623,11 @@ def validate_run_config(cfg) -> None:
     V.check_int("optim.actor_delay_frames", o.actor_delay_frames, low=0)
     V.check_int("optim.batch_size", o.batch_size, low=1)
     V.check_float("optim.utd_ratio", o.utd_ratio, 0.0, low_open=True)
+    optim_n_step(cfg)  # optim.n_step: an int >= 1
     V.check_float("optim.lr", o.lr, 0.0, low_open=True)
     V.check_int("replay_buffer.size", cfg.replay_buffer.size, low=1)
     recurrent_hidden_size(cfg)  # network.recurrent.hidden_size: an int >= 0 (or null)
+    critic_layer_norm(cfg)  # network.critic_layer_norm: a bool
     if cfg.get("demonstrations") is not None:
         from tr_forest.training.demonstrations import check_demonstrations
 

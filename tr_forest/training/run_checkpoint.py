@@ -38,7 +38,9 @@ class RunCheckpoints:
         return self.run_dir / "last.pt"
 
     def save(self, history, collection: dict | None = None, **extra) -> None:
-        """``last.pt`` (with ``collection``'s entries and ``extra``, e.g. ``interrupted_at``), then history.json."""
+        """``last.pt`` (with ``collection``'s entries and ``extra``, e.g. ``interrupted_at``), then history.json. With
+        ``optim.n_step`` > 1 the learner first stores the frames its n-step windows still hold
+        (``learner.SACLearner.checkpoint_state``), so ``last.pt``'s replay buffer holds every frame collected."""
         state = {**history.checkpoint_state(), "config": self.config, "rng": rng_states(),
                  "eval_env": base_env(self.eval_env).rng_state(), **(collection or {}), **extra}
         if self.learner is not None:
