@@ -1,7 +1,8 @@
 # python recipes/select_snapshot.py select.run_dir=runs/sac/<exp>/<time> [select.episodes=10] [select.maps=[A,B,C]]
 # Scores every actor_<frames>.pt of a train_sac.py run (checkpoint.actor_snapshots=true writes them) on the same
 # validation worlds of every map, and keeps the best (tr_forest/evaluation/snapshots.py): highest success pooled over the
-# maps, then fewest collisions per episode, then fewest frames.
+# maps, then fewest collisions per episode, then fewest frames. A long run: select.shortlist=4 scores only the 4 best by
+# the run's own evaluations during training (history.json), or select.frames=[...] names them.
 select:
   run_dir: ???              # the train_sac.py run directory (config.yaml, actor_<frames>.pt)
   maps: [A, B, C]           # map families each snapshot drives
@@ -12,6 +13,9 @@ select:
   overrides: []             # train_sac.yaml keys on top of the run's policy blocks; quote each on the command line:
                             # "select.overrides=['perception.segmenter=gt','env.max_episode_s=40']"
   copy_best: true           # also write the best snapshot as <run_dir>/actor_best.pt
+  frames: null              # null: every snapshot; a list, e.g. [80000,120000,150000]: only these (frames of actor_<frames>.pt)
+  shortlist: null           # null: no shortlist; k: only the k best by the run's own evaluations during training
+                            # (history.json eval: success, then collisions, reward, later frames); not with frames
 
 hydra:
   help:

@@ -16,7 +16,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from tr_forest import validation as V
-from tr_forest.evaluation.snapshots import best_snapshot, check_validation_worlds, score_snapshots
+from tr_forest.evaluation.snapshots import (
+    best_snapshot,
+    check_validation_worlds,
+    score_snapshots,
+    shortlist_from_history,
+)
 from tr_forest.io import save_json
 from tr_forest.validation import exit_on_config_error
 
@@ -32,15 +37,25 @@ def main(cfg: DictConfig) -> None:
     V.check_bool("select.copy_best", s.copy_best)
     check_validation_worlds(s.world_seed_first, s.episodes)
     run_dir = Path(hydra.utils.to_absolute_path(s.run_dir))
+    if s.frames is not None and s.shortlist is not None:
+        raise V.ConfigError("select.frames and select.shortlist narrow the snapshots two ways: set one of them")
+    shortlist = None
+    frames = None if s.frames is None else [V.check_int("select.frames[]", f, low=1) for f in s.frames]
+    if s.shortlist is not None:
+        shortlist = shortlist_from_history(run_dir, s.shortlist)
+        frames = [e["frames"] for e in shortlist]
+        print("shortlisted by the run's own evaluations: " + ", ".join(
+            f"{e['frames']} ({e['success_rate']:.2f}, {e['collisions_per_episode']:.2f} coll/ep)" for e in shortlist))
     table = score_snapshots(run_dir, list(s.maps), s.episodes, s.world_seed_first, s.seed, s.workers,
-                            list(s.overrides))
+                            list(s.overrides), frames)
     best = best_snapshot(table)
     for row in table:
         mark = "  <- best" if row is best else ""
         per_map = ", ".join(f"{m} {row[f'success_{m}']:.2f}" for m in s.maps)
         print(f"{row['frames']:>8} frames: success {row['success']:.3f} ({per_map}), collisions "
               f"{row['collisions_per_episode']:.2f}/ep{mark}")
-    save_json({"best": best, "snapshots": table, "settings": OmegaConf.to_container(s, resolve=True),
+    save_json({"best": best, "snapshots": table, "shortlist": shortlist,
+               "settings": OmegaConf.to_container(s, resolve=True),
                "command": " ".join(["python", "recipes/select_snapshot.py", *sys.argv[1:]])},
               run_dir / "snapshot_selection.json")
     if s.copy_best:

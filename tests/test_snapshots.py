@@ -66,3 +66,48 @@ def test_selection_refuses_worlds_outside_the_validation_range_and_runs_without_
     (tmp_path / "config.yaml").write_text("seed: 0\n")
     with pytest.raises(FileNotFoundError, match="checkpoint.actor_snapshots=true"):
         snapshot_paths(tmp_path)
+
+
+def _run_with_history(tmp_path, evals):
+    import json
+
+    (tmp_path / "config.yaml").write_text("seed: 0\n")
+    for frames in (10000, 20000, 30000, 40000):
+        (tmp_path / f"actor_{frames}.pt").write_bytes(b"")
+    (tmp_path / "history.json").write_text(json.dumps({"eval": evals}))
+
+
+def test_the_shortlist_ranks_the_runs_own_evaluations_and_frames_narrow_the_snapshots(tmp_path):
+    from tr_forest.evaluation.snapshots import shortlist_from_history
+
+    ev = lambda f, s, c, r: {"frames": f, "success_rate": s, "collisions_per_episode": c, "reward_per_episode": r,
+                             "episodes": 6}
+    _run_with_history(tmp_path, [ev(10000, 5 / 6, 0.0, 900.0), ev(20000, 1.0, 0.0, 880.0),
+                                 ev(30000, 1.0, 0.17, 950.0), ev(40000, 1.0, 0.0, 920.0),
+                                 ev(50000, 1.0, 0.0, 990.0)])  # no actor_50000.pt: not a candidate
+    ranked = shortlist_from_history(tmp_path, 3)
+    # 6/6 and no collision first, the higher reward of those first; then 6/6 with a collision
+    assert [e["frames"] for e in ranked] == [40000, 20000, 30000]
+    assert [e["frames"] for e in shortlist_from_history(tmp_path, 10)] == [40000, 20000, 30000, 10000]
+    assert [f for f, _ in snapshot_paths(tmp_path, [40000, 10000])] == [10000, 40000]
+    with pytest.raises(ConfigError, match=r"snapshots at \[10000, 20000, 30000, 40000\] frames only"):
+        snapshot_paths(tmp_path, [15000])
+    for k in (0, 2.0, True):
+        with pytest.raises(ConfigError, match="shortlist must be an int >= 1"):
+            shortlist_from_history(tmp_path, k)
+    (tmp_path / "history.json").unlink()
+    with pytest.raises(ConfigError, match="no history.json"):
+        shortlist_from_history(tmp_path, 2)
+
+
+def test_select_snapshot_refuses_frames_and_shortlist_together(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    _run_with_history(tmp_path, [])
+    proc = subprocess.run([sys.executable, str(root / "recipes/select_snapshot.py"), f"select.run_dir={tmp_path}",
+                           "select.frames=[10000]", "select.shortlist=2", f"hydra.run.dir={tmp_path / 'hydra'}"],
+                          cwd=root, capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 2 and "select.frames and select.shortlist" in proc.stderr

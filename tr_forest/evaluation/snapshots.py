@@ -8,6 +8,11 @@ worlds lie in [100000, 200000): never training worlds ([0, 10000)) and never tho
 Best means the highest success pooled over the maps; ties go to fewer collisions per episode, then to the
 earlier snapshot (fewer frames: the same result for less training).
 
+Scoring every snapshot of a long run is costly (15 snapshots x 3 maps x 10 episodes of ~30 s with Mask R-CNN:
+about 4 h on one core), so the snapshots can be narrowed first: ``frames`` names them, or ``shortlist`` keeps the
+k best by the run's own evaluations during training (``history.json`` ``eval``: the same deterministic policy
+on a few validation worlds; :func:`shortlist_from_history`).
+
     python recipes/select_snapshot.py run_dir=runs/sac/<exp>/<time> episodes=10 maps=[A,B,C]
 """
 
@@ -24,15 +29,16 @@ from tr_forest.training import factories as F
 from tr_forest.training.trained_policy import with_training_config
 from tr_forest.validation import ConfigError
 
-__all__ = ["VALIDATION_WORLDS", "best_snapshot", "score_snapshots", "snapshot_paths"]
+__all__ = ["VALIDATION_WORLDS", "best_snapshot", "score_snapshots", "shortlist_from_history", "snapshot_paths"]
 
 VALIDATION_WORLDS = (100_000, 200_000)  # [first, end): validation worlds of every map
 _SNAPSHOT = re.compile(r"actor_(\d+)\.pt")
 
 
-def snapshot_paths(run_dir: str | Path) -> list[tuple[int, Path]]:
-    """``(frames, path)`` of every ``actor_<frames>.pt`` in ``run_dir``, by frames. A run without snapshots is
-    an error naming the option that writes them."""
+def snapshot_paths(run_dir: str | Path, frames: list[int] | None = None) -> list[tuple[int, Path]]:
+    """``(frames, path)`` of every ``actor_<frames>.pt`` in ``run_dir``, by frames (only those of ``frames`` when
+    given: one the run has no snapshot of is an error naming those it has). A run without snapshots is an error
+    naming the option that writes them."""
     run_dir = Path(run_dir)
     if not (run_dir / "config.yaml").is_file():
         raise FileNotFoundError(f"run_dir {run_dir} has no config.yaml: pass a train_sac.py run directory")
@@ -40,7 +46,38 @@ def snapshot_paths(run_dir: str | Path) -> list[tuple[int, Path]]:
     if not found:
         raise FileNotFoundError(f"run_dir {run_dir} has no actor_<frames>.pt: train with "
                                 "checkpoint.actor_snapshots=true")
+    if frames is not None:
+        have = {f for f, _ in found}
+        if not frames or set(frames) - have:
+            raise ConfigError(f"frames={list(frames)}: run_dir {run_dir} has snapshots at {sorted(have)} frames "
+                              "only; name some of those (or leave frames null for all)")
+        found = [(f, p) for f, p in found if f in set(frames)]
     return found
+
+
+def shortlist_from_history(run_dir: str | Path, k: int) -> list[dict]:
+    """The ``k`` snapshots ranked best by the run's evaluations during training (``history.json`` ``eval``, one
+    entry per evaluation; only those with an ``actor_<frames>.pt``): highest success, then fewest collisions per
+    episode, then the highest reward per episode, then more frames (those few episodes tie often, and a later
+    snapshot has trained longer). Returns the ranked entries (``frames``, ``success_rate``,
+    ``collisions_per_episode``, ``reward_per_episode``, ``episodes``)."""
+    import json
+
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ConfigError(f"shortlist must be an int >= 1 (snapshots to keep), got {k!r}")
+    run_dir = Path(run_dir)
+    have = {f for f, _ in snapshot_paths(run_dir)}
+    history = run_dir / "history.json"
+    if not history.is_file():
+        raise ConfigError(f"run_dir {run_dir} has no history.json to shortlist from: pass frames instead")
+    evals = [e for e in json.loads(history.read_text()).get("eval", []) if e.get("frames") in have]
+    if not evals:
+        raise ConfigError(f"history.json of {run_dir} has no evaluation at a snapshot's frames ({sorted(have)}): "
+                          "pass frames instead")
+    ranked = sorted(evals, key=lambda e: (-e["success_rate"], e["collisions_per_episode"],
+                                          -(e.get("reward_per_episode") or 0.0), -e["frames"]))
+    keys = ("frames", "success_rate", "collisions_per_episode", "reward_per_episode", "episodes")
+    return [{key: e.get(key) for key in keys} for e in ranked[:k]]
 
 
 def check_validation_worlds(world_seed_first: int, episodes: int) -> None:
@@ -52,28 +89,30 @@ def check_validation_worlds(world_seed_first: int, episodes: int) -> None:
 
 
 def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_seed_first: int = 100_000,
-                    seed: int = 0, workers: int = 1, overrides: list[str] | tuple = ()) -> list[dict]:
-    """One row per snapshot: ``frames``, ``checkpoint``, per map ``success_rate`` and
-    ``collisions_per_episode``, and pooled over the maps. Every snapshot drives the same worlds from the same
-    starts (``tr_forest.evaluation.runs``), with the run's own config and ``overrides`` on top."""
+                    seed: int = 0, workers: int = 1, overrides: list[str] | tuple = (),
+                    frames: list[int] | None = None) -> list[dict]:
+    """One row per snapshot (of ``frames`` only, when given): ``frames``, ``checkpoint``, per map
+    ``success_rate`` and ``collisions_per_episode``, and pooled over the maps. Every snapshot drives the same
+    worlds from the same starts (``tr_forest.evaluation.runs``), with the run's own config and ``overrides`` on
+    top."""
     check_validation_worlds(world_seed_first, episodes)
     run_dir = Path(run_dir)
-    snapshots = snapshot_paths(run_dir)
+    snapshots = snapshot_paths(run_dir, frames)
     # Hydra overrides (``+key=value`` too) on today's config, the run's policy blocks on top, then the plain
     # overrides again so that they win over the run's blocks
     base = F.compose_config("train_sac", list(overrides))
     cfg = with_training_config(base, run_dir / "config.yaml", [o for o in overrides if not o.startswith(("+", "~"))])
     plain = OmegaConf.to_container(cfg, resolve=True)
-    rows = {f"actor_{frames}": {"config": plain, "checkpoint": str(path)} for frames, path in snapshots}
+    rows = {f"actor_{at}": {"config": plain, "checkpoint": str(path)} for at, path in snapshots}
     records: dict = {}
     tasks = make_tasks(list(rows), list(maps), episodes, world_seed_first, seed)
     for result in iter_results(tasks, rows, workers=workers, progress=True):
         records.setdefault(result.task.row, {}).setdefault(result.task.map, []).append(result.record)
     table = []
-    for frames, path in snapshots:
-        per_map = {m: summarize(records[f"actor_{frames}"][m]) for m in maps}
-        pooled = summarize([r for m in maps for r in records[f"actor_{frames}"][m]])
-        table.append({"frames": frames, "checkpoint": path.name,
+    for at, path in snapshots:
+        per_map = {m: summarize(records[f"actor_{at}"][m]) for m in maps}
+        pooled = summarize([r for m in maps for r in records[f"actor_{at}"][m]])
+        table.append({"frames": at, "checkpoint": path.name,
                       **{f"success_{m}": s["success_rate"] for m, s in per_map.items()},
                       **{f"collisions_{m}": s["collisions_per_episode"] for m, s in per_map.items()},
                       "success": pooled["success_rate"], "collisions_per_episode": pooled["collisions_per_episode"]})
