@@ -358,32 +358,30 @@ def _make_actor(cfg, env, controller):
                                 max_linear_speed_mps=float(base.action_high[0]),
                                 max_angular_speed_radps=float(base.action_high[1]),
                                 **_plain(cfg.policy.get("lidar_grid", {})))
-    if name == "image_steering":
-        from tr_forest.modules import ImageSteeringPolicy
-
-        base = base_env(env)
-        kw = _plain(cfg.policy.get("image_steering", {}))
-        if kw.get("checkpoint") is None:
-            raise ValueError("policy.image_steering.checkpoint must name a model (recipes/train_image_steering.py "
-                             "writes model.pt; artifacts/image_steering/model.pt is committed)")
-        return ImageSteeringPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
-                                                   omega_limit_rps=float(base.action_high[1]), **kw)
-    if name == "pixel_policy":
-        return _make_pixel_policy(cfg, env)
+    if name in ("image_steering", "pixel_policy"):
+        return _make_camera_policy(cfg, env, name)
     raise ValueError(f"policy.name must be 'sac', 'rule_based', 'oracle', 'gap_follower', 'lidar_grid', "
                      f"'image_steering' or 'pixel_policy', got {name!r}")
 
 
-def _make_pixel_policy(cfg, env):
-    from tr_forest.modules import PixelPolicy
+# the camera policies that drive alone from a trained model.pt: (class name, the recipe that trains it)
+_CAMERA_POLICIES = {"image_steering": ("ImageSteeringPolicy", "recipes/train_image_steering.py"),
+                    "pixel_policy": ("PixelPolicy", "recipes/train_pixel_policy.py")}
 
+
+def _make_camera_policy(cfg, env, name: str):
+    """``ImageSteeringPolicy`` or ``PixelPolicy`` from ``policy.<name>.checkpoint``, with the env's action
+    bounds."""
+    import tr_forest.modules as M
+
+    cls_name, recipe = _CAMERA_POLICIES[name]
     base = base_env(env)
-    kw = _plain(cfg.policy.get("pixel_policy", {}))
+    kw = _plain(cfg.policy.get(name, {}))
     if kw.get("checkpoint") is None:
-        raise ValueError("policy.pixel_policy.checkpoint must name a model (recipes/train_pixel_policy.py writes "
-                         "model.pt; artifacts/pixel_policy/model.pt is committed)")
-    return PixelPolicy.from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
-                                       omega_limit_rps=float(base.action_high[1]), **kw)
+        raise ValueError(f"policy.{name}.checkpoint must name a model ({recipe} writes model.pt; "
+                         f"artifacts/{name}/model.pt is committed)")
+    return getattr(M, cls_name).from_checkpoint(v_limits_mps=(float(base.action_low[0]), float(base.action_high[0])),
+                                                omega_limit_rps=float(base.action_high[1]), **kw)
 
 
 def make_policy_chain(actor, controller, blend) -> TensorDictSequential:
