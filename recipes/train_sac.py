@@ -21,6 +21,7 @@ checkpoint files in ``tr_forest.training.run_checkpoint``, the evaluations in ``
 the config is ``configs/train_sac.yaml``.
 """
 
+import shlex
 import sys
 import time
 
@@ -33,6 +34,7 @@ from tqdm import tqdm
 
 from tr_forest import validation as V
 from tr_forest.envs import base_env
+from tr_forest.evaluation.files import run_environment
 from tr_forest.io import check_run_dir
 from tr_forest.reporting.media import log_image, require_video_support
 from tr_forest.reporting.training_eval import EvalDuringTraining, eval_line, eval_metrics
@@ -92,6 +94,8 @@ def main(cfg: DictConfig) -> None:
 
     # ---- resume: counters, history, models, optimisers, replay buffer from last.pt
     state = checkpoints.resume(history, resume_notes) if resume else {}
+    # which command and code revision trained from which frame on (history.json launches; a resume adds one)
+    history.add_launch(shlex.join(["python", "recipes/train_sac.py", *sys.argv[1:]]), run_environment())
     if history.frames >= cfg.collector.total_frames:
         print(f"nothing to do: {history.frames} frames already >= collector.total_frames")
         return

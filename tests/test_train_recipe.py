@@ -79,6 +79,11 @@ def test_ctrl_c_checkpoints_and_the_printed_command_resumes_with_the_runs_config
     assert "resumed with command-line changes: collector.total_frames 300 -> 400" in history["notes"]
     assert "stopped by Ctrl-C at 200 frames and resumed (at a checkpoint: exactly)" in history["notes"]
     assert history["frames_total"] == 400 and "timings_s" in history
+    # every start of the run with its command and code revision, from the frame it started at
+    assert [launch["frames"] for launch in history["launches"]] == [0, 200]
+    assert history["launches"][1]["command"].startswith("python recipes/train_sac.py checkpoint.resume=true")
+    assert "+preset=smoke" in history["launches"][0]["command"]
+    assert all(launch["environment"]["git_commit"] for launch in history["launches"])
     # each episode at the frame it ended, not at the end of its 100-frame batch (5 s episodes: 50 control ticks,
     # episode_length's unit, in 25 frames: a frame is one SAC decision of policy.decision_period=2 ticks)
     assert history["frames"][:2] == [25, 50] and history["episode_length"][0] == 50

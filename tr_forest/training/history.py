@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Iterable
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -137,6 +138,14 @@ class TrainingHistory:
 
     def add_eval(self, summary: dict) -> None:
         self.record["eval"].append({"frames": self.frames, **summary})
+
+    def add_launch(self, command: str, environment: dict) -> None:
+        """Record one start of the run (the first, then each resume) in ``launches``: the frame count it started
+        from, the command line, the code revision, versions and hardware (``evaluation.files.run_environment``)
+        and when (UTC). A run resumed across commits says so here, and its artifacts name every revision."""
+        self.record.setdefault("launches", []).append(
+            {"frames": self.frames, "command": command, "environment": environment,
+             "started_utc": datetime.now(UTC).isoformat(timespec="seconds")})
 
     # ---------------------------------------------------------------------------------------------- files
     def checkpoint_state(self) -> dict:
