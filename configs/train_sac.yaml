@@ -207,6 +207,7 @@ curve:                  # tr_forest.training.curves.plot_training_curve keyword 
   k: 20                 # t_c: first episode whose last k + 1 moving averages have a mean step below epsilon
   epsilon: 0.05         # ... (reward per episode)
   sigma2: 4.0           # ... and a variance below sigma2 (reward^2); the paper's K, epsilon, sigma^2
+  paper_convergence_frames: 120000  # steps; the paper's reward plateau ("after approximately 120,000 steps"), a dotted line; null: none
 
 hydra:
   help:                 # what --help prints above and below the resolved config

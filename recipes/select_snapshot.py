@@ -19,6 +19,7 @@ from tr_forest import validation as V
 from tr_forest.evaluation.snapshots import (
     best_snapshot,
     check_validation_worlds,
+    plot_validation_curve,
     score_snapshots,
     shortlist_from_history,
 )
@@ -58,6 +59,11 @@ def main(cfg: DictConfig) -> None:
                "settings": OmegaConf.to_container(s, resolve=True),
                "command": " ".join(["python", "recipes/select_snapshot.py", *sys.argv[1:]])},
               run_dir / "snapshot_selection.json")
+    # the run's own curve settings (t_c's K, epsilon, sigma^2); keys it predates take plot_training_curve's defaults
+    curve_cfg = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml").get("curve", {}), resolve=True)
+    curve = plot_validation_curve(run_dir, table, list(s.maps), curve_cfg)
+    if curve is not None:
+        print(f"training curve with validation success per map: {curve}")
     if s.copy_best:
         shutil.copyfile(run_dir / best["checkpoint"], run_dir / "actor_best.pt")
         print(f"best: {best['checkpoint']} -> {run_dir / 'actor_best.pt'}")

@@ -48,3 +48,33 @@ def test_frames_to_success_rate_per_map_on_a_known_history():
         frames_to_success_rate([1], [True], target=1.5)
     with pytest.raises(ValueError, match="one length"):
         frames_to_success_rate([1, 2], [True])
+
+
+def test_the_curve_marks_the_papers_plateau_and_each_maps_validation(tmp_path, monkeypatch):
+    import json
+
+    from tr_forest import io
+    from tr_forest.evaluation.snapshots import plot_validation_curve
+
+    drawn = {}
+    real_save = io.save_figure
+
+    def keep(fig, path, **kw):  # the figure's legend entries, then the real save
+        drawn["labels"] = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+        drawn["lines"] = {line.get_label(): (list(line.get_xdata()), list(line.get_ydata()))
+                          for ax in fig.axes for line in ax.get_lines()}
+        real_save(fig, path, **kw)
+
+    monkeypatch.setattr(io, "save_figure", keep)
+    (tmp_path / "history.json").write_text(json.dumps({
+        "frames": list(range(100, 20100, 100)), "episode_reward": [float(i % 7) for i in range(200)],
+        "eval": [{"frames": 10000, "success_rate": 0.5}, {"frames": 20000, "success_rate": 1.0}]}))
+    table = [{"frames": 20000, "success_A": 1.0, "success_B": 0.8}, {"frames": 10000, "success_A": 0.9, "success_B": 0.4}]
+    path = plot_validation_curve(tmp_path, table, ["A", "B"], {"ma_window": 5, "paper_convergence_frames": 15000})
+    assert path == tmp_path / "training_curve.png" and path.stat().st_size > 10_000
+    assert "the paper's plateau (~15,000 steps)" in drawn["labels"]
+    assert drawn["lines"]["validation success, map B"] == ([10000, 20000], [0.4, 0.8])  # by frames
+    assert drawn["lines"]["validation success, map A"] == ([10000, 20000], [0.9, 1.0])
+    assert drawn["lines"]["eval success rate"] == ([10000, 20000], [0.5, 1.0])
+    plot_training_curve([0, 1], [0.0, 1.0], str(tmp_path / "none.png"), paper_convergence_frames=None)
+    assert not any("plateau" in label for label in drawn["labels"])

@@ -29,7 +29,8 @@ from tr_forest.training import factories as F
 from tr_forest.training.trained_policy import with_training_config
 from tr_forest.validation import ConfigError
 
-__all__ = ["VALIDATION_WORLDS", "best_snapshot", "score_snapshots", "shortlist_from_history", "snapshot_paths"]
+__all__ = ["VALIDATION_WORLDS", "best_snapshot", "plot_validation_curve", "score_snapshots", "shortlist_from_history",
+           "snapshot_paths"]
 
 VALIDATION_WORLDS = (100_000, 200_000)  # [first, end): validation worlds of every map
 _SNAPSHOT = re.compile(r"actor_(\d+)\.pt")
@@ -124,3 +125,27 @@ def best_snapshot(table: list[dict]) -> dict:
     if not table:
         raise ValueError("best_snapshot needs at least one scored snapshot")
     return min(table, key=lambda r: (-r["success"], r["collisions_per_episode"], r["frames"]))
+
+
+def plot_validation_curve(run_dir: str | Path, table: list[dict], maps: list[str], curve_cfg: dict,
+                          path: str | Path | None = None) -> Path | None:
+    """The run's training curve (``history.json``: episode rewards, t_c, the evaluations during training, the
+    paper's plateau) with each scored snapshot's validation success per map of ``table``
+    (:func:`score_snapshots`), to ``path`` (default ``<run_dir>/training_curve.png``, which it replaces). None
+    (nothing drawn) when the history has no episodes."""
+    import json
+
+    from tr_forest.training.curves import plot_training_curve
+
+    run_dir = Path(run_dir)
+    history = json.loads((run_dir / "history.json").read_text())
+    if not history.get("episode_reward"):
+        return None
+    path = Path(path) if path is not None else run_dir / "training_curve.png"
+    rows = sorted(table, key=lambda r: r["frames"])
+    validation = {f"map {m}": ([r["frames"] for r in rows], [r[f"success_{m}"] for r in rows]) for m in maps}
+    evals = history.get("eval", [])
+    plot_training_curve(history["frames"], history["episode_reward"], str(path), **curve_cfg,
+                        title=f"{run_dir.name}: training and validation", eval_frames=[e["frames"] for e in evals],
+                        eval_success=[e["success_rate"] for e in evals], validation=validation)
+    return path

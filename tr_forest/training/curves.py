@@ -60,9 +60,13 @@ def convergence_index(avg, k: int, epsilon: float, sigma2: float) -> int | None:
 
 
 def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int = 20, epsilon: float = 0.05,
-                        sigma2: float = 4.0, title: str = "", eval_frames=None, eval_success=None) -> int | None:
+                        sigma2: float = 4.0, title: str = "", eval_frames=None, eval_success=None,
+                        paper_convergence_frames: int | None = 120_000, validation=None) -> int | None:
     """Episode rewards against env frames, their moving average, and t_c marked; with ``eval_frames`` and
-    ``eval_success`` (rates in [0, 1]) the evaluation success rate on a second axis. Returns the frame of t_c."""
+    ``eval_success`` (rates in [0, 1]) the evaluation success rate on a second axis; ``validation`` (a mapping of
+    a label such as "map B" to ``(frames, success rates)``, e.g. each snapshot's validation success per map from
+    ``recipes/select_snapshot.py``) one line each on that axis; ``paper_convergence_frames`` (the paper's reward
+    plateau "after approximately 120,000 steps"; None: not drawn) a dotted line. Returns the frame of t_c."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -79,15 +83,22 @@ def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int 
         tc_frame = int(frames[tc])
         ax.axvline(tc_frame, color="k", ls="--", lw=1,
                    label=f"converged at {tc_frame} frames (K={k}, eps={epsilon}, sigma2={sigma2})")
+    if paper_convergence_frames is not None:
+        ax.axvline(paper_convergence_frames, color="tab:gray", ls=":", lw=1.5,
+                   label=f"the paper's plateau (~{paper_convergence_frames:,} steps)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode reward")
     ax.set_title(title)
     handles, labels = ax.get_legend_handles_labels()
-    if eval_frames is not None and len(eval_frames):
+    has_evals = eval_frames is not None and len(eval_frames)
+    if has_evals or validation:
         ax2 = ax.twinx()
-        ax2.plot(eval_frames, eval_success, "s-", color="tab:green", ms=5, lw=1.5, label="eval success rate")
+        if has_evals:
+            ax2.plot(eval_frames, eval_success, "s-", color="tab:green", ms=5, lw=1.5, label="eval success rate")
+        for label, (v_frames, v_success) in (validation or {}).items():
+            ax2.plot(v_frames, v_success, "o--", ms=4, lw=1, label=f"validation success, {label}")
         ax2.set_ylim(-0.05, 1.05)
-        ax2.set_ylabel("eval success rate")
+        ax2.set_ylabel("success rate")
         h2, l2 = ax2.get_legend_handles_labels()
         handles, labels = handles + h2, labels + l2
     ax.legend(handles, labels, fontsize=8)
