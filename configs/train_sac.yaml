@@ -39,6 +39,8 @@ threads: 1              # torch intra-op threads (2 shared cores: more threads i
 env:                    # tr_forest.envs.ForestTrailEnv keyword arguments
   map: A                # A narrow winding | B rugged | C forks and dead ends
   map_seeds: null       # null: a fresh map per episode from the training pool; int or list: fixed worlds
+  map_weights: null     # with several maps (map: ABC): each one's relative chance per episode, e.g. [1, 2, 1] (B half the
+                        # time, a curriculum toward the hardest map); null: uniform; ignored by seed_mode cycle
   seed_mode: random     # random | cycle (for a list of map_seeds)
   max_episode_s: 60.0   # truncation; = 600 control steps at control_hz
   control_hz: 10.0      # control ticks per second (Pure Pursuit's rate; SAC decides every policy.decision_period ticks)

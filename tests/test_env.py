@@ -415,3 +415,29 @@ def test_several_maps_draw_a_family_per_episode_and_cycle_every_family_per_seed(
         ForestTrailEnv(map="AD")
     with pytest.raises(ValueError, match="map"):
         ForestTrailEnv(map=[])
+
+
+def test_map_weights_set_how_often_each_map_family_is_drawn():
+    from tr_forest.envs.forest_env import _map_weights
+
+    def draws(weights, n=600, seed=3):
+        env = ForestTrailEnv.__new__(ForestTrailEnv)  # only the draw: no simulator
+        env.map_specs = [None, None, None]
+        env.map_weights = _map_weights(weights, 3)
+        env.map_seeds, env.seed_mode = None, "random"
+        env._rng = np.random.default_rng(seed)
+        return np.array([env._next_map()[0] for _ in range(n)])
+
+    assert set(draws([0, 1, 0])) == {1}
+    counts = np.bincount(draws([1, 3, 0]), minlength=3) / 600
+    assert counts[2] == 0 and abs(counts[1] - 0.75) < 0.06
+    # None keeps the uniform draw exactly as before (rng.integers), so existing runs are unchanged
+    rng = np.random.default_rng(3)
+    expected = []
+    for _ in range(600):
+        expected.append(int(rng.integers(3)))
+        rng.integers(10000)
+    assert draws(None).tolist() == expected
+    for bad in ([1, 1], [1, -1, 1], [0, 0, 0], [1, float("nan"), 1], "ABC", [True, 1, 1]):
+        with pytest.raises(ValueError, match="map_weights must be None or 3 finite weights"):
+            ForestTrailEnv(map="ABC", map_weights=bad)

@@ -22,7 +22,7 @@ checkpoint:
 logger:
   exp_name: full_system
   eval_every_frames: 10000
-  eval_episodes: 6          # on validation worlds 100000-100001 (each episode draws its map family, as in training)
+  eval_episodes: 6          # two per map: Maps A, B and C on each of validation worlds 100000 and 100001
 eval_env:
   map_seeds: [100000, 100001]
 demonstrations:

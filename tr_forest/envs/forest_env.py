@@ -9,6 +9,7 @@ truth it writes share the episode's state.
 | parameter | default | unit | effect |
 |---|---|---|---|
 | ``map`` | "A" | – | map family "A", "B", "C" or a `MapSpec`; or several: a string of family letters ("ABC") or a sequence of those. With several, every episode draws its map family uniformly (the one-policy-for-all-maps training), and ``privileged/map_index`` says which |
+| ``map_weights`` | None | – | with several map families: the chance of each in the draw of every episode, in ``map``'s order (relative weights ≥ 0, e.g. ``(1, 2, 1)`` draws B half the time: a curriculum weighted to the hardest map); None: uniform. Ignored by ``seed_mode`` "cycle", which visits every family in turn |
 | ``map_seeds`` | None | – | None: a fresh map seed per episode from [0, 10000) (training pool); int: one fixed world; sequence: the seeds to use (the same seeds for every map family) |
 | ``seed_mode`` | "random" | – | for a sequence of ``map_seeds``: "random" draws one per episode, "cycle" goes through them in order (evaluation); with several maps, "cycle" visits every map family on a seed before the next seed: (A, s0), (B, s0), (C, s0), (A, s1), ...; each "cycle" episode's noise is drawn from (env seed, map, world, how often the cycle came round), so a world drives the same episode alone or in any list |
 | ``map_overrides`` | None | – | dict of `MapSpec` fields to replace, e.g. ``{"goal_distance_m": 30}`` (in every map family) |
@@ -75,6 +76,18 @@ def base_env(env) -> ForestTrailEnv:
     return getattr(env, "base_env", env)
 
 
+def _map_weights(weights, n_maps: int) -> np.ndarray | None:
+    """``map_weights`` as probabilities (None: uniform); a ValueError naming what is allowed."""
+    if weights is None:
+        return None
+    w = np.asarray(weights, dtype=np.float64) if not isinstance(weights, (str, bytes)) else np.array([])
+    if (w.ndim != 1 or len(w) != n_maps or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0
+            or any(isinstance(x, bool) for x in weights)):
+        raise ValueError(f"map_weights must be None or {n_maps} finite weights >= 0 (one per map family of map, "
+                         f"not all 0), got {weights!r}")
+    return w / w.sum()
+
+
 def map_families(map) -> list:
     """The map families of ``map``: "A" -> ["A"], "ABC" -> ["A", "B", "C"], ["A", "C"] or a `MapSpec` as given."""
     if isinstance(map, MapSpec):
@@ -102,6 +115,7 @@ class ForestTrailEnv(EnvBase):
         self,
         map: str | MapSpec = "A",
         map_seeds: int | Sequence[int] | None = None,
+        map_weights: Sequence[float] | None = None,
         seed_mode: str = "random",
         map_overrides: dict | None = None,
         camera: CameraModel | None = None,
@@ -133,6 +147,7 @@ class ForestTrailEnv(EnvBase):
         self.map_specs = [s.with_overrides(**map_overrides) if map_overrides else s for s in specs]
         self.map_spec = self.map_specs[0]  # the map family of the current episode
         self.map_index = 0
+        self.map_weights = _map_weights(map_weights, len(self.map_specs))
         self.set_map_seeds(map_seeds, seed_mode)
         self.action_out_of_range = V.check_choice("action_out_of_range", action_out_of_range, ("raise", "clip"))
         camera_period = V.check_int("camera_period", camera_period, low=1)
@@ -257,7 +272,12 @@ class ForestTrailEnv(EnvBase):
             # drives the same episode, so one failure can be rerun by itself.
             self._rng = np.random.default_rng([self._seed_entropy, index, seed, visit])
             return index, seed
-        index = int(self._rng.integers(n_maps)) if n_maps > 1 else 0
+        if n_maps == 1:
+            index = 0
+        elif self.map_weights is None:
+            index = int(self._rng.integers(n_maps))
+        else:
+            index = int(self._rng.choice(n_maps, p=self.map_weights))
         if self.map_seeds is None:
             return index, int(self._rng.integers(TRAIN_SEED_POOL))
         return index, int(self._rng.choice(self.map_seeds))
