@@ -119,7 +119,7 @@ def test_unknown_keyword_is_refused_naming_the_accepted_ones():
     msg = str(err.value)
     assert msg.startswith("unknown keyword argument perceptoin_cfg; accepted: map, perception, render_mode, "
                           "render_view, reward_kwargs, perception_cfg, action_out_of_range and ForestTrailEnv's "
-                          "map_seeds, seed_mode, map_overrides, ")
+                          "map_seeds, map_weights, seed_mode, map_overrides, ")
     assert "max_episode_s" in msg and "self" not in msg
 
 
