@@ -16,6 +16,13 @@ select:
   frames: null              # null: every snapshot; a list, e.g. [80000,120000,150000]: only these (frames of actor_<frames>.pt)
   shortlist: null           # null: no shortlist; k: only the k best by the run's own evaluations during training
                             # (history.json eval: success, then collisions, reward, later frames); not with frames
+  reuse_scored: false       # true: snapshots that <run_dir>/snapshot_selection.json scored with the same maps,
+                            # episodes, worlds, seed and overrides (and the same file, by sha256) keep their rows
+                            # and are not driven again; other settings there are an error naming them
+  package_dir: null         # null: nothing more; a directory (artifacts/full_system): the best snapshot as actor.pt
+                            # with the run's config.yaml, history.json, training_curve.png, snapshot_selection.json
+                            # and its eval_<frames>.mp4 (the README there is yours to write)
+  package_overwrite: false  # true: replace the actor.pt already in package_dir (and drop its old eval_*.mp4)
 
 hydra:
   help:

@@ -3,7 +3,10 @@
     python recipes/select_snapshot.py select.run_dir=runs/sac/<exp>/<time> select.episodes=10
 
 Writes ``<run_dir>/snapshot_selection.json`` (per snapshot: success and collisions per map and pooled; the
-choice, the command and the settings) and, with ``select.copy_best``, ``<run_dir>/actor_best.pt``. How the best
+choice, the command and the settings) and, with ``select.copy_best``, ``<run_dir>/actor_best.pt``. With
+``select.reuse_scored=true`` the snapshots an earlier selection scored with the same settings are not driven
+again; ``select.package_dir=artifacts/full_system`` copies the choice there with the run's config, history, curve
+and the selection table. How the best
 is chosen and which worlds validate: ``tr_forest/evaluation/snapshots.py``.
 """
 
@@ -19,7 +22,9 @@ from tr_forest import validation as V
 from tr_forest.evaluation.snapshots import (
     best_snapshot,
     check_validation_worlds,
+    package_selection,
     plot_validation_curve,
+    reusable_rows,
     score_snapshots,
     shortlist_from_history,
 )
@@ -36,6 +41,8 @@ def main(cfg: DictConfig) -> None:
     V.check_int("select.workers", s.workers, low=1)
     V.check_int("select.seed", s.seed, low=0)
     V.check_bool("select.copy_best", s.copy_best)
+    V.check_bool("select.reuse_scored", s.reuse_scored)
+    V.check_bool("select.package_overwrite", s.package_overwrite)
     check_validation_worlds(s.world_seed_first, s.episodes)
     run_dir = Path(hydra.utils.to_absolute_path(s.run_dir))
     if s.frames is not None and s.shortlist is not None:
@@ -47,8 +54,13 @@ def main(cfg: DictConfig) -> None:
         frames = [e["frames"] for e in shortlist]
         print("shortlisted by the run's own evaluations: " + ", ".join(
             f"{e['frames']} ({e['success_rate']:.2f}, {e['collisions_per_episode']:.2f} coll/ep)" for e in shortlist))
+    settings = OmegaConf.to_container(s, resolve=True)
+    scored = reusable_rows(run_dir, settings) if s.reuse_scored else []
+    if scored:
+        print("kept from the earlier selection (same settings, same files): "
+              + ", ".join(str(r["frames"]) for r in scored))
     table = score_snapshots(run_dir, list(s.maps), s.episodes, s.world_seed_first, s.seed, s.workers,
-                            list(s.overrides), frames)
+                            list(s.overrides), frames, scored)
     best = best_snapshot(table)
     for row in table:
         mark = "  <- best" if row is best else ""
@@ -56,7 +68,7 @@ def main(cfg: DictConfig) -> None:
         print(f"{row['frames']:>8} frames: success {row['success']:.3f} ({per_map}), collisions "
               f"{row['collisions_per_episode']:.2f}/ep{mark}")
     save_json({"best": best, "snapshots": table, "shortlist": shortlist,
-               "settings": OmegaConf.to_container(s, resolve=True),
+               "settings": settings,
                "command": " ".join(["python", "recipes/select_snapshot.py", *sys.argv[1:]])},
               run_dir / "snapshot_selection.json")
     # the run's own curve settings (t_c's K, epsilon, sigma^2); keys it predates take plot_training_curve's defaults
@@ -67,6 +79,10 @@ def main(cfg: DictConfig) -> None:
     if s.copy_best:
         shutil.copyfile(run_dir / best["checkpoint"], run_dir / "actor_best.pt")
         print(f"best: {best['checkpoint']} -> {run_dir / 'actor_best.pt'}")
+    if s.package_dir is not None:
+        out = Path(hydra.utils.to_absolute_path(s.package_dir))
+        written = package_selection(run_dir, best, out, s.package_overwrite)
+        print(f"packaged {best['checkpoint']} as {out / 'actor.pt'} with " + ", ".join(p.name for p in written[1:]))
 
 
 if __name__ == "__main__":

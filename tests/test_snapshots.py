@@ -111,3 +111,39 @@ def test_select_snapshot_refuses_frames_and_shortlist_together(tmp_path):
                            "select.frames=[10000]", "select.shortlist=2", f"hydra.run.dir={tmp_path / 'hydra'}"],
                           cwd=root, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 2 and "select.frames and select.shortlist" in proc.stderr
+
+
+def test_earlier_rows_are_reused_only_with_the_same_settings_and_files_and_the_choice_is_packaged(tmp_path):
+    import json
+
+    from tr_forest.evaluation.rows import file_sha256
+    from tr_forest.evaluation.snapshots import package_selection, reusable_rows
+
+    _run_with_history(tmp_path, [])
+    (tmp_path / "actor_20000.pt").write_bytes(b"twenty")
+    (tmp_path / "eval_20000.mp4").write_bytes(b"video")
+    settings = {"maps": ["A", "B"], "episodes": 10, "world_seed_first": 100000, "seed": 0, "overrides": []}
+    row = lambda f, s, sha: {"frames": f, "checkpoint": f"actor_{f}.pt", "success": s, "collisions_per_episode": 0.0,
+                             **({"sha256": sha} if sha else {})}
+    assert reusable_rows(tmp_path, settings) == []  # no earlier selection
+    rows = [row(10000, 0.8, None),  # written before rows had a sha256: matched by name
+            row(20000, 0.9, file_sha256(tmp_path / "actor_20000.pt")),
+            row(30000, 1.0, "0" * 64)]  # the file changed since: scored again
+    (tmp_path / "snapshot_selection.json").write_text(json.dumps({"settings": settings, "snapshots": rows}))
+    kept = reusable_rows(tmp_path, {**settings, "workers": 2, "package_dir": "x"})  # other keys do not matter
+    assert [r["frames"] for r in kept] == [10000, 20000]
+    # every named snapshot already scored: nothing is driven, the table comes back in frame order
+    table = score_snapshots(tmp_path, ["A", "B"], 10, frames=[20000, 10000], scored=kept)
+    assert [r["frames"] for r in table] == [10000, 20000] and best_snapshot(table)["frames"] == 20000
+    with pytest.raises(ConfigError, match=r"other episodes, seed \(episodes=10, seed=0\)"):
+        reusable_rows(tmp_path, {**settings, "episodes": 5, "seed": 1})
+
+    out = tmp_path / "package"
+    written = package_selection(tmp_path, best_snapshot(table), out)
+    assert (out / "actor.pt").read_bytes() == b"twenty" and (out / "eval_20000.mp4").read_bytes() == b"video"
+    assert sorted(p.name for p in written) == ["actor.pt", "config.yaml", "eval_20000.mp4", "history.json",
+                                               "snapshot_selection.json"]  # no training_curve.png in this run
+    with pytest.raises(ConfigError, match="package_overwrite=true"):
+        package_selection(tmp_path, table[0], out)
+    package_selection(tmp_path, table[0], out, overwrite=True)
+    assert (out / "actor.pt").read_bytes() == b"" and not list(out.glob("eval_*.mp4"))  # the old video is gone

@@ -24,13 +24,14 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from tr_forest.evaluation.episodes import summarize
+from tr_forest.evaluation.rows import file_sha256
 from tr_forest.evaluation.runs import iter_results, make_tasks
 from tr_forest.training import factories as F
 from tr_forest.training.trained_policy import with_training_config
 from tr_forest.validation import ConfigError
 
-__all__ = ["VALIDATION_WORLDS", "best_snapshot", "plot_validation_curve", "score_snapshots", "shortlist_from_history",
-           "snapshot_paths"]
+__all__ = ["PACKAGE_FILES", "VALIDATION_WORLDS", "best_snapshot", "package_selection", "plot_validation_curve",
+           "reusable_rows", "score_snapshots", "shortlist_from_history", "snapshot_paths"]
 
 VALIDATION_WORLDS = (100_000, 200_000)  # [first, end): validation worlds of every map
 _SNAPSHOT = re.compile(r"actor_(\d+)\.pt")
@@ -91,14 +92,19 @@ def check_validation_worlds(world_seed_first: int, episodes: int) -> None:
 
 def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_seed_first: int = 100_000,
                     seed: int = 0, workers: int = 1, overrides: list[str] | tuple = (),
-                    frames: list[int] | None = None) -> list[dict]:
-    """One row per snapshot (of ``frames`` only, when given): ``frames``, ``checkpoint``, per map
-    ``success_rate`` and ``collisions_per_episode``, and pooled over the maps. Every snapshot drives the same
-    worlds from the same starts (``tr_forest.evaluation.runs``), with the run's own config and ``overrides`` on
-    top."""
+                    frames: list[int] | None = None, scored: list[dict] | tuple = ()) -> list[dict]:
+    """One row per snapshot (of ``frames`` only, when given): ``frames``, ``checkpoint`` (and its ``sha256``),
+    per map ``success_rate`` and ``collisions_per_episode``, and pooled over the maps. Every snapshot drives the
+    same worlds from the same starts (``tr_forest.evaluation.runs``), with the run's own config and ``overrides``
+    on top. Rows of ``scored`` (:func:`reusable_rows`: the same settings, the same file) are kept as they are and
+    their snapshots not driven again: a long run is scored as its snapshots arrive."""
     check_validation_worlds(world_seed_first, episodes)
     run_dir = Path(run_dir)
-    snapshots = snapshot_paths(run_dir, frames)
+    kept = {r["frames"]: r for r in scored}
+    every = snapshot_paths(run_dir, frames)
+    snapshots = [(at, path) for at, path in every if at not in kept]
+    if not snapshots:
+        return [kept[at] for at, _ in every]
     # Hydra overrides (``+key=value`` too) on today's config, the run's policy blocks on top, then the plain
     # overrides again so that they win over the run's blocks
     base = F.compose_config("train_sac", list(overrides))
@@ -113,11 +119,71 @@ def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_s
     for at, path in snapshots:
         per_map = {m: summarize(records[f"actor_{at}"][m]) for m in maps}
         pooled = summarize([r for m in maps for r in records[f"actor_{at}"][m]])
-        table.append({"frames": at, "checkpoint": path.name,
+        table.append({"frames": at, "checkpoint": path.name, "sha256": file_sha256(path),
                       **{f"success_{m}": s["success_rate"] for m, s in per_map.items()},
                       **{f"collisions_{m}": s["collisions_per_episode"] for m, s in per_map.items()},
                       "success": pooled["success_rate"], "collisions_per_episode": pooled["collisions_per_episode"]})
-    return table
+    return sorted([*table, *(kept[at] for at, _ in every if at in kept)], key=lambda r: r["frames"])
+
+
+_SAME_SETTINGS = ("maps", "episodes", "world_seed_first", "seed", "overrides")
+
+
+def reusable_rows(run_dir: str | Path, settings: dict) -> list[dict]:
+    """The rows of ``<run_dir>/snapshot_selection.json`` that need not be driven again: scored with the same
+    ``maps``, ``episodes``, ``world_seed_first``, ``seed`` and ``overrides`` as ``settings``, of a snapshot whose
+    file is unchanged (its sha256; a row written before rows carried one is matched by file name). Nothing when
+    there is no earlier selection; an earlier one with other settings is an error naming the keys that differ
+    (score again without reuse, or with the earlier settings)."""
+    import json
+
+    path = Path(run_dir) / "snapshot_selection.json"
+    if not path.is_file():
+        return []
+    doc = json.loads(path.read_text())
+    before = doc.get("settings", {})
+    differ = [k for k in _SAME_SETTINGS if before.get(k) != settings.get(k)]
+    if differ:
+        raise ConfigError(f"select.reuse_scored: {path} was scored with other {', '.join(differ)} "
+                          f"({', '.join(f'{k}={before.get(k)!r}' for k in differ)}); score again with "
+                          "select.reuse_scored=false, or with those settings")
+    rows = []
+    for row in doc.get("snapshots", []):
+        snapshot = Path(run_dir) / row["checkpoint"]
+        if snapshot.is_file() and row.get("sha256", file_sha256(snapshot)) == file_sha256(snapshot):
+            rows.append(row)
+    return rows
+
+
+# what package_selection copies from a run directory (a file the run lacks is skipped, the actor never)
+PACKAGE_FILES = ("config.yaml", "history.json", "training_curve.png", "snapshot_selection.json")
+
+
+def package_selection(run_dir: str | Path, best: dict, out_dir: str | Path, overwrite: bool = False) -> list[Path]:
+    """Copy the selected snapshot as ``<out_dir>/actor.pt`` with the run's ``config.yaml``, ``history.json``
+    (losses, episodes, evaluations, launch commands), ``training_curve.png`` and ``snapshot_selection.json`` (the
+    per-snapshot validation table, the choice and its command), and the snapshot's evaluation video
+    ``eval_<frames>.mp4`` when the run wrote one: what ``recipes/evaluate.py evaluate.full_system_dir=<out_dir>``
+    and ``recipes/rollout.py`` read. An ``out_dir`` that already holds an ``actor.pt`` is refused unless
+    ``overwrite``; then the earlier package's ``eval_*.mp4`` go too (they are of another actor). Returns the files
+    written. The README beside them (what the run was, how it was launched and resumed) is the author's."""
+    import shutil
+
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    if (out_dir / "actor.pt").exists() and not overwrite:
+        raise ConfigError(f"select.package_dir={out_dir} already holds an actor.pt; pass "
+                          "select.package_overwrite=true to replace it")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for old in out_dir.glob("eval_*.mp4"):
+        old.unlink()
+    written = [out_dir / "actor.pt"]
+    shutil.copyfile(run_dir / best["checkpoint"], written[0])
+    video = f"eval_{best['frames']}.mp4"
+    for name in (*PACKAGE_FILES, video):
+        if (run_dir / name).is_file():
+            shutil.copyfile(run_dir / name, out_dir / name)
+            written.append(out_dir / name)
+    return written
 
 
 def best_snapshot(table: list[dict]) -> dict:
