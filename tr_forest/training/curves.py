@@ -24,6 +24,9 @@ def moving_average(values, window: int) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
+_VALIDATION_COLOURS = ("tab:purple", "tab:red", "tab:brown", "tab:olive", "tab:cyan", "tab:pink")
+
+
 def frames_to_success_rate(frames, success, map_index=None, *, target: float = 0.9, window: int = 20,
                            map_names: list[str] | None = None) -> dict[str, int | None]:
     """Per map family: the training frame count at the end of the first episode whose trailing success rate over
@@ -95,8 +98,9 @@ def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int 
         ax2 = ax.twinx()
         if has_evals:
             ax2.plot(eval_frames, eval_success, "s-", color="tab:green", ms=5, lw=1.5, label="eval success rate")
-        for label, (v_frames, v_success) in (validation or {}).items():
-            ax2.plot(v_frames, v_success, "o--", ms=4, lw=1, label=f"validation success, {label}")
+        # colours of their own: the second axis would restart the cycle at the reward's blue and orange
+        for colour, (label, (v_frames, v_success)) in zip(_VALIDATION_COLOURS * 4, (validation or {}).items()):
+            ax2.plot(v_frames, v_success, "o--", color=colour, ms=4, lw=1, label=f"validation success, {label}")
         ax2.set_ylim(-0.05, 1.05)
         ax2.set_ylabel("success rate")
         h2, l2 = ax2.get_legend_handles_labels()
