@@ -128,6 +128,9 @@ blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1
   lambda_max: 1.0       # ... and when it is not / the trail bends
   curvature_ref_inv_m: 1.0  # curvature mode: curvature (1/m) at which lambda reaches lambda_max
   sac_dim_weights: [1.0, 1.0]  # (v, omega) scale of lambda; [1, 1] = the paper's scalar blend
+  # true: the blended command passes Pure Pursuit's own arc check and stuck back-off (tr_forest.modules.ActionShield)
+  # before it drives; without it SAC's share of the blend bypasses them. false: the paper's plain blend
+  shield: false
   # no clipping: a convex blend of in-bounds commands is in bounds; env.action_out_of_range handles the rest
 
 optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer and the update loop

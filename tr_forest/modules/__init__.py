@@ -44,6 +44,7 @@ from tr_forest.modules.sac import (
     store_next_commands,
     write_recurrent_states,
 )
+from tr_forest.modules.shield import ActionShield
 
 
 def actor_runs_controller(actor: TensorDictModuleBase) -> bool:
@@ -85,6 +86,7 @@ __all__ = [
     "HOLD_MODES",
     "INVALID_BEHAVIORS",
     "ActionBlend",
+    "ActionShield",
     "ControlLoop",
     "ControllerPriorNet",
     "GapFollower",

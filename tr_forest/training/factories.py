@@ -251,7 +251,8 @@ def make_control_loop(block: Mapping, env) -> Transform:
     from tr_forest.modules import ControlLoop
 
     block = _plain(block)
-    controller, blend = make_controller(block["controller"], env), make_blend(block["blend"])
+    controller = make_controller(block["controller"], env)
+    blend = make_blend(block["blend"], controller)
     with V.config_block("policy", block):  # "policy.decision_period must be ..."
         return ControlLoop(controller, blend, block["decision_period"], hold=block.get("decision_hold", "residual"))
 
@@ -280,14 +281,24 @@ def _make_controller(cfg: dict, env) -> TensorDictModule:
     raise V.ConfigError(f"controller.name must be 'pure_pursuit' or 'naive_waypoint', got {name!r}")
 
 
-def make_blend(blend_cfg: Mapping):
+def make_blend(blend_cfg: Mapping, controller=None):
     """``ActionBlend`` of the ``blend`` block. It does not clip: a convex blend of two in-bounds commands is in
-    bounds, and the env itself clips or refuses the rest (``env.action_out_of_range``)."""
-    from tr_forest.modules import ActionBlend
+    bounds, and the env itself clips or refuses the rest (``env.action_out_of_range``). With ``blend.shield``
+    true, the blend followed by ``ActionShield`` of ``controller`` (Pure Pursuit's arc check and back-off on the
+    blended command), one module wherever the blend runs: in the policy chain and on every tick of the
+    ``ControlLoop``. A missing ``shield`` key (a run from before it) is false."""
+    from tr_forest.modules import ActionBlend, ActionShield
 
     cfg = _plain(blend_cfg)
+    shield = cfg.pop("shield", False)
     with V.config_block("blend", cfg):  # "blend.mode must be ...", the key the user typed
-        return ActionBlend(**cfg)
+        blend = ActionBlend(**cfg)
+    if not V.check_bool("blend.shield", shield):
+        return blend
+    if controller is None:
+        raise V.ConfigError("blend.shield=true needs the controller whose checks it applies (make_blend(cfg, "
+                            "controller))")
+    return TensorDictSequential(blend, ActionShield(controller))
 
 
 def policy_is_trained(cfg) -> bool:
@@ -399,7 +410,7 @@ def make_policy_parts(cfg, env) -> tuple:
         return policy, policy
     controller = make_controller(cfg.controller, env)
     actor = make_actor(cfg, env, controller)
-    return actor, make_policy_chain(actor, controller, make_blend(cfg.blend))
+    return actor, make_policy_chain(actor, controller, make_blend(cfg.blend, controller))
 
 
 # ------------------------------------------------------------------------------------------------- SAC
