@@ -44,14 +44,15 @@ row_specs:
     doc: "The full system: Mask R-CNN -> centerline -> SAC blended with Pure Pursuit, trained on all three maps"
     checkpoint: ${evaluate.full_system_dir}/actor.pt
     config_from: null
-    overrides: [perception.segmenter=maskrcnn]
+    # the committed actor trained without the shield (its config.yaml is from before blend.shield); it drives with it
+    overrides: [perception.segmenter=maskrcnn, blend.shield=true]
   no_sac:
     doc: >-
       Without SAC: the rule-based policy in the actor's place, with the full system's controller and blend
       (nothing trained)
     checkpoint: null
     config_from: ${evaluate.full_system_dir}/config.yaml
-    overrides: [policy.name=rule_based, perception.segmenter=maskrcnn]
+    overrides: [policy.name=rule_based, perception.segmenter=maskrcnn, blend.shield=true]
   no_maskrcnn:
     doc: "Without Mask R-CNN: SAC retrained with HSV colour-threshold segmentation, evaluated with it"
     checkpoint: artifacts/no_maskrcnn/actor.pt
@@ -61,7 +62,7 @@ row_specs:
     doc: "Without Pure Pursuit: SAC retrained with the naive waypoint controller in the chain"
     checkpoint: artifacts/no_pure_pursuit/actor.pt
     config_from: null
-    overrides: [perception.segmenter=maskrcnn, controller.name=naive_waypoint]
+    overrides: [perception.segmenter=maskrcnn, controller.name=naive_waypoint, blend.shield=false]
   oracle:
     doc: "Oracle: the privileged planner around the true obstacles (upper bound; reads no camera)"
     checkpoint: null

@@ -32,7 +32,7 @@ defaults:
   - collector: sync     # configs/collector/<name>.yaml: sync | async
   - _self_
 
-config_version: 8       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
+config_version: 9       # of this file's keys (tr_forest.training.config_versions): old runs' configs are migrated
 seed: 0                 # torch / numpy seed; the eval env gets seed + 1
 threads: 1              # torch intra-op threads (2 shared cores: more threads is ~80x slower when busy); everything runs on the CPU
 
@@ -129,8 +129,10 @@ blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1
   curvature_ref_inv_m: 1.0  # curvature mode: curvature (1/m) at which lambda reaches lambda_max
   sac_dim_weights: [1.0, 1.0]  # (v, omega) scale of lambda; [1, 1] = the paper's scalar blend
   # true: the blended command passes Pure Pursuit's own arc check and stuck back-off (tr_forest.modules.ActionShield)
-  # before it drives; without it SAC's share of the blend bypasses them. false: the paper's plain blend
-  shield: false
+  # before it drives; without it SAC's share of the blend bypasses them (the full system at 70k decisions, held-out
+  # Map A: 26/30 and 0.27 collisions/ep without, 29/30 and 0 with). false: the paper's plain blend. Runs from before
+  # config_version 9 drove without it
+  shield: true
   # no clipping: a convex blend of in-bounds commands is in bounds; env.action_out_of_range handles the rest
 
 optim:                  # tr_forest.modules.make_sac_loss / make_sac_optimizer and the update loop

@@ -84,3 +84,12 @@ def test_a_version_7_checkpoint_evaluates_at_10_hz(tmp_path):
     assert decision_period(cfg) == 1
     env, _, _, loop, _ = env_blocks(cfg)
     assert loop is None and env["camera_period"] == 1
+
+
+def test_a_version_8_run_drives_the_plain_blend_and_today_has_the_shield():
+    """Migration 8: a run from before ``blend.shield`` drove the plain blend; merged onto today's blend block
+    (shield true) it must still read false."""
+    assert migrate(OmegaConf.create({"config_version": 8, "blend": {"mode": "confidence"}})).blend.shield is False
+    assert migrate(OmegaConf.create({"config_version": 8, "blend": {"shield": True}})).blend.shield is True
+    assert "blend" not in migrate(OmegaConf.create({"config_version": 8}))  # no blend block: none is made
+    assert compose_config("train_sac").blend.shield is True

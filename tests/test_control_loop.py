@@ -30,8 +30,8 @@ def env_with_loop(cfg, period=None, hold="residual"):
     """The recipes' env (period 1, no loop), with a ControlLoop of ``period`` ticks appended when given."""
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     if period is not None:
-        env.append_transform(ControlLoop(F.make_controller(cfg.controller, env), F.make_blend(cfg.blend), period,
-                                         hold=hold))
+        controller = F.make_controller(cfg.controller, env)
+        env.append_transform(ControlLoop(controller, F.make_blend(cfg.blend, controller), period, hold=hold))
     return env
 
 
@@ -39,7 +39,8 @@ def chain(cfg, env, sac_offset=(0.3, -0.4)):
     """A stand-in of the policy chain: Pure Pursuit's command, a SAC command ``sac_offset`` off it, the blend."""
     offset = torch.tensor(sac_offset)
     sac = TensorDictModule(lambda pp: pp + offset, in_keys=["pp_action"], out_keys=["sac_action"])
-    return TensorDictSequential(F.make_controller(cfg.controller, env), sac, F.make_blend(cfg.blend))
+    controller = F.make_controller(cfg.controller, env)
+    return TensorDictSequential(controller, sac, F.make_blend(cfg.blend, controller))
 
 
 def decision(cfg, env, td):
@@ -63,7 +64,7 @@ def test_one_decision_is_two_ticks_with_a_fresh_pure_pursuit_command_and_their_r
         t1 = n0.exclude("reward").clone()
         F.make_controller(cfg.controller, ticks)(t1)
         t1["sac_action"] = t1["pp_action"] + residual
-        F.make_blend(cfg.blend)(t1)
+        F.make_blend(cfg.blend, F.make_controller(cfg.controller, ticks))(t1)
         n1 = ticks.step(t1)["next"]
         assert loop.base_env._step_count == 2 and out["step_count"].item() == 2  # two ticks of the sim
         assert torch.equal(out["reward"], n0["reward"] + n1["reward"])
@@ -206,12 +207,14 @@ def test_an_episode_record_counts_control_ticks():
 def test_a_decision_at_the_action_bounds_stays_within_them():
     """SAC alone (static lambda 1) commanding the bounds: on the ticks after the first, the bound plus Pure
     Pursuit's change would leave them (the env refuses such an action: env.action_out_of_range=raise)."""
-    cfg = recipe("blend.mode=static", "blend.lambda_static=1.0")
+    # no shield: its arc check would slow the command off the bound (tests/test_shield.py checks the shield)
+    cfg = recipe("blend.mode=static", "blend.lambda_static=1.0", "blend.shield=false")
     env = env_with_loop(cfg, 2)
     high = env.action_spec.space.high
     at_bound = TensorDictModule(lambda pp: pp * 0 + high,
                                 in_keys=["pp_action"], out_keys=["sac_action"])
-    policy = TensorDictSequential(F.make_controller(cfg.controller, env), at_bound, F.make_blend(cfg.blend))
+    controller = F.make_controller(cfg.controller, env)
+    policy = TensorDictSequential(controller, at_bound, F.make_blend(cfg.blend, controller))
     try:
         env.set_seed(0)
         td = env.rollout(8, policy)

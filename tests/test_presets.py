@@ -41,9 +41,10 @@ def test_full_system_preset_is_the_long_run_on_all_maps():
 
 @pytest.mark.parametrize("preset, expected", [
     ("no_maskrcnn", {"perception.segmenter": "hsv"}),
-    ("no_pure_pursuit", {"controller.name": "naive_waypoint"}),
+    ("no_pure_pursuit", {"controller.name": "naive_waypoint", "blend.shield": False}),
     ("recurrent_sac", {"network.recurrent.hidden_size": 64}),
     ("paper_literal", {"network.controller_prior": False, "blend.mode": "static", "blend.lambda_static": 0.5,
+                       "blend.shield": False,
                        "optim.actor_delay_frames": 0, "demonstrations.frames": 0,
                        "reward.goal_absorbing_gamma": None}),
 ])
@@ -55,7 +56,7 @@ def test_ablation_presets_differ_from_the_full_system_only_where_they_say(preset
     if preset == "no_pure_pursuit":  # the controller group swaps its whole block: its own keys come and go
         diff = {k: v for k, v in diff.items() if not k.startswith("controller.")}
         assert ablation["controller.name"] == "naive_waypoint"
-        expected = {}
+        expected = {"blend.shield": False}
     if preset == "paper_literal":  # lambda_static 0.5 is also the class default: only the mode changes it
         expected = {k: v for k, v in expected.items() if full[k] != v}
     assert {k: b for k, (_, b) in diff.items()} == expected

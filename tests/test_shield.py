@@ -48,7 +48,11 @@ def test_the_shield_needs_pure_pursuits_checks():
     with pytest.raises(ConfigError, match="controller.name='pure_pursuit'"):
         ActionShield(NaiveWaypointController())
     with pytest.raises(ConfigError, match="use_arc_check=true"):
-        ActionShield(PurePursuit())  # built without the LiDAR's ray angles
+        ActionShield(PurePursuit(), arc_check=True)  # built without the LiDAR's ray angles
+    plain = ActionShield(PurePursuit())  # Pure Pursuit without its arc check: the shield keeps only the back-off
+    assert not plain.arc_check and plain.in_keys == ["action"]
+    td = plain(TensorDict({"action": torch.tensor([0.8, 0.0]), "stuck_recovery": torch.tensor([True])}, []))
+    assert td["action"].tolist() == pytest.approx([-0.25, 0.0])
     with pytest.raises(ConfigError, match="arc_check must be a bool"):
         ActionShield(PurePursuit(use_arc_check=True, lidar_angles_rad=ANGLES), arc_check=1)
 

@@ -6,5 +6,7 @@ defaults:
   - full_system
   - override /controller: naive_waypoint
   - _self_
+blend:
+  shield: false  # the shield runs Pure Pursuit's checks: without Pure Pursuit there are none to run
 logger:
   exp_name: no_pure_pursuit

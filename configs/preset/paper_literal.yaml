@@ -19,6 +19,7 @@ network:
 blend:
   mode: static
   lambda_static: 0.5
+  shield: false  # the paper's plain blend: nothing checks the blended command
 optim:
   actor_delay_frames: 0
 demonstrations:

@@ -12,7 +12,7 @@ the commands that pass them.
 | parameter | default | unit | effect |
 |---|---|---|---|
 | ``controller`` | (required) | - | the ``PurePursuit`` whose checks are applied (its ``arc_*`` parameters, its LiDAR ray angles, ``recovery_speed_mps``); it is only read, never run |
-| ``arc_check`` | True | - | sweep the robot's footprint along the blended command's arc against the LiDAR returns, as ``PurePursuit.use_arc_check`` does on its own command (needs the controller built with ``lidar_angles_rad``) |
+| ``arc_check`` | None | - | sweep the robot's footprint along the blended command's arc against the LiDAR returns, as ``PurePursuit.use_arc_check`` does on its own command; None: whenever the controller's own ``use_arc_check`` is on (the shield runs the checks Pure Pursuit runs); True needs the controller built with ``lidar_angles_rad`` |
 | ``keep_recovery`` | True | - | while ``stuck_recovery`` is True, execute the back-off (``recovery_speed_mps``, 0) whatever the blend says |
 
 Keys read: ``action`` [..., 2], ``lidar`` [..., N] (arc check), ``stuck_recovery`` [..., 1] (when present). Keys
@@ -32,11 +32,13 @@ from tr_forest.modules.pure_pursuit import PurePursuit
 class ActionShield(TensorDictModuleBase):
     """Pure Pursuit's arc check and stuck back-off applied to the executed ``action`` (module docstring)."""
 
-    def __init__(self, controller: PurePursuit, arc_check: bool = True, keep_recovery: bool = True) -> None:
+    def __init__(self, controller: PurePursuit, arc_check: bool | None = None, keep_recovery: bool = True) -> None:
         super().__init__()
         if not isinstance(controller, PurePursuit):
             raise V.ConfigError(f"blend.shield needs controller.name='pure_pursuit' (its arc check and back-off), "
                                 f"got {type(controller).__name__}")
+        if arc_check is None:
+            arc_check = controller.params.use_arc_check
         self.arc_check = V.check_bool("arc_check", arc_check)
         self.keep_recovery = V.check_bool("keep_recovery", keep_recovery)
         if self.arc_check and controller.lidar_angles_rad is None:

@@ -16,6 +16,7 @@ lacks, so a config whose version is unknown (0) but that already has some newer 
 | 6 | the arc check's best effort (``arc_best_effort``) and its margin in the YAML (``arc_margin_m``) | off: with no arc clear, the commanded one; the class default of then, 0.05 m |
 | 7 | the stuck recovery (``perception.recovery``: back off when the wheels slip on the spot) | null: no recovery |
 | 8 | SAC's decision rate (``policy.decision_period``, ``tr_forest.modules.ControlLoop``; default 2) | 1: SAC decided on every control tick |
+| 9 | the shield after the blend (``blend.shield``, ``tr_forest.modules.ActionShield``; default true) | false: the plain blend |
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tr_forest.validation import ConfigError
 
-CONFIG_VERSION = 8
+CONFIG_VERSION = 9
 
 
 def _v0_controller_prior(cfg: DictConfig) -> None:
@@ -90,10 +91,16 @@ def _v7_decision_period(cfg: DictConfig) -> None:
         OmegaConf.update(cfg, "policy.decision_period", 1, force_add=True)
 
 
+def _v8_blend_shield(cfg: DictConfig) -> None:
+    # the run drove the plain blend; merged onto today's blend block, a missing key would read today's true
+    if "blend" in cfg and "shield" not in cfg.blend:
+        cfg.blend.shield = False
+
+
 # MIGRATIONS[n] turns a version-n config into a version n + 1 one
 MIGRATIONS: tuple[Callable[[DictConfig], None], ...] = (
     _v0_controller_prior, _v1_drop_blend_clip, _v2_carry_over_block, _v3_obstacle_avoidance, _v4_arc_check,
-    _v5_arc_best_effort, _v6_stuck_recovery, _v7_decision_period,
+    _v5_arc_best_effort, _v6_stuck_recovery, _v7_decision_period, _v8_blend_shield,
 )
 assert len(MIGRATIONS) == CONFIG_VERSION
 

@@ -273,7 +273,7 @@ def _make_controller(cfg: dict, env) -> TensorDictModule:
     base = base_env(env)
     if name == "pure_pursuit":
         kw = dict(cfg.get("pure_pursuit", {}))
-        if kw.get("use_proximity_regulation") or kw.get("use_obstacle_avoidance"):
+        if kw.get("use_proximity_regulation") or kw.get("use_obstacle_avoidance") or kw.get("use_arc_check"):
             kw["lidar_angles_rad"] = base.lidar_angles_rad.tolist()
         return PurePursuit(**kw)
     if name == "naive_waypoint":
