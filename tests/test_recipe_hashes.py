@@ -22,9 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 HASHES = Path(__file__).parent / "recipe_hashes.json"
 # (row of configs/evaluate.yaml, map[, command-line overrides]): the recipes' own stack (Mask R-CNN, fork rule,
 # LiDAR avoidance, arc check) on every map, and the committed full system (SAC blended with Pure Pursuit) on one,
-# as it trained (every tick: its config is from before policy.decision_period) and deciding at 5 Hz (ControlLoop)
+# as it trained (SAC at 5 Hz over the 10 Hz loop, ControlLoop) and deciding every tick (the path of a run from
+# before policy.decision_period)
 CASES = [("pp_defaults", "A"), ("pp_defaults", "B"), ("pp_defaults", "C"), ("full_system", "B"),
-         ("full_system", "B", ("policy.decision_period=2",))]
+         ("full_system", "B", ("policy.decision_period=1",))]
 EPISODE_S = 3.0  # 30 control steps: enough for the fork rule, the obstacle stack and the actor to act
 WORLD_SEED_FIRST = 500000
 TIMING_KEYS = ("wall_s", "cpu_s")

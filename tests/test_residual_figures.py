@@ -198,7 +198,7 @@ def test_a_full_system_episode_written_as_a_row_file_replays_to_the_same_outcome
     assert doc["command_line_overrides"] == SHORT and episode_indices(doc, None) == [0]  # a time limit: failed
     replay = replay_row_config(doc, [], ROOT)
     control_hz, period = row_timing(replay)
-    assert control_hz == 10.0 and period == 1  # artifacts/full_system trained before the 5 Hz loop
+    assert control_hz == 10.0 and period == 2  # artifacts/full_system: SAC at 5 Hz over the 10 Hz control loop
     ((i, again, td),) = list(replay_episodes(doc, [0], replay))
     check = outcome_check(doc, i, again.record, replay)
     assert check["matches"], check
