@@ -131,7 +131,7 @@ blend:                  # tr_forest.modules.ActionBlend (a = lambda * a_SAC + (1
   # true: the blended command passes Pure Pursuit's own arc check and stuck back-off (tr_forest.modules.ActionShield)
   # before it drives; without it SAC's share of the blend bypasses them (the full system at 70k decisions, held-out
   # Map A: 26/30 and 0.27 collisions/ep without, 29/30 and 0 with). false: the paper's plain blend. Runs from before
-  # config_version 9 drove without it
+  # config_version 9 drove without it; a controller without checks (naive_waypoint) leaves the blend as it is
   shield: true
   # no clipping: a convex blend of in-bounds commands is in bounds; env.action_out_of_range handles the rest
 

@@ -112,7 +112,8 @@ def test_yaml_restates_class_defaults_except_the_declared_overrides():
         for key, value in blocks[name].items():
             found = [d[key] for d in map(defaults, targets) if key in d]
             if not found:
-                if not (name == "perception.centerline" and key == "reuse_stale"):  # the transform's own key
+                # the transform's own key; the factory's (make_blend puts ActionShield after the blend)
+                if (name, key) not in (("perception.centerline", "reuse_stale"), ("blend", "shield")):
                     unknown.append(f"{name}.{key}")
                 continue
             default, declared = found[0], (name, key) in RECIPE_OVERRIDES

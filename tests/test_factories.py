@@ -61,7 +61,8 @@ def test_controller_prior_policy_from_config_runs_pure_pursuit_once():
     cfg = config("network.controller_prior=true", "network.hidden=[32]")
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     _, policy = F.make_policy_parts(cfg, env)
-    assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "ActionBlend"]
+    assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "TensorDictSequential"]
+    assert [type(m).__name__ for m in policy.module[-1].module] == ["ActionBlend", "ActionShield"]  # blend.shield
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -79,5 +80,6 @@ def test_paper_literal_actor_is_an_override():
     env = F.make_env(cfg.env, cfg.perception, cfg.reward)
     actor, policy = F.make_policy_parts(cfg, env)
     assert actor.in_keys == ["observation"]
-    assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "PurePursuit", "ActionBlend"]
+    assert [type(m).__name__ for m in policy.module] == ["ProbabilisticActor", "PurePursuit", "TensorDictSequential"]
+    assert [type(m).__name__ for m in policy.module[-1].module] == ["ActionBlend", "ActionShield"]  # blend.shield
     env.close()

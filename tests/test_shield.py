@@ -70,3 +70,5 @@ def test_blend_shield_puts_the_shield_after_the_blend_and_off_is_the_plain_blend
         F.make_blend({"shield": "yes"}, pp)
     with pytest.raises(ConfigError, match="needs the controller"):
         F.make_blend({"shield": True})
+    # the naive waypoint controller has no checks to run: the plain blend
+    assert isinstance(F.make_blend({"shield": True}, NaiveWaypointController()), ActionBlend)

@@ -286,8 +286,10 @@ def make_blend(blend_cfg: Mapping, controller=None):
     bounds, and the env itself clips or refuses the rest (``env.action_out_of_range``). With ``blend.shield``
     true, the blend followed by ``ActionShield`` of ``controller`` (Pure Pursuit's arc check and back-off on the
     blended command), one module wherever the blend runs: in the policy chain and on every tick of the
-    ``ControlLoop``. A missing ``shield`` key (a run from before it) is false."""
-    from tr_forest.modules import ActionBlend, ActionShield
+    ``ControlLoop``. A missing ``shield`` key (a run from before it) is false. The shield runs the controller's
+    own checks, so with a controller that has none (``naive_waypoint``, the "without Pure Pursuit" ablation) the
+    blend is left as it is."""
+    from tr_forest.modules import ActionBlend, ActionShield, PurePursuit
 
     cfg = _plain(blend_cfg)
     shield = cfg.pop("shield", False)
@@ -298,6 +300,8 @@ def make_blend(blend_cfg: Mapping, controller=None):
     if controller is None:
         raise V.ConfigError("blend.shield=true needs the controller whose checks it applies (make_blend(cfg, "
                             "controller))")
+    if not isinstance(controller, PurePursuit):
+        return blend
     return TensorDictSequential(blend, ActionShield(controller))
 
 
