@@ -150,7 +150,7 @@ def reusable_rows(run_dir: str | Path, settings: dict) -> list[dict]:
     rows = []
     for row in doc.get("snapshots", []):
         snapshot = Path(run_dir) / row["checkpoint"]
-        if snapshot.is_file() and row.get("sha256", file_sha256(snapshot)) == file_sha256(snapshot):
+        if snapshot.is_file() and row.get("sha256", now := file_sha256(snapshot)) == now:
             rows.append(row)
     return rows
 

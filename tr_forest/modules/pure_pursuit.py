@@ -427,6 +427,20 @@ class PurePursuit(TensorDictModuleBase):
         scale = (nearest - p.proximity_stop_m) / (p.proximity_slow_m - p.proximity_stop_m)
         return scale.clamp(0.0, 1.0)
 
+    def safety_checked(self, v: torch.Tensor, omega: torch.Tensor, lidar: torch.Tensor | None,
+                       recovery: torch.Tensor | None, arc_check: bool | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(v, omega) [..., 1] after this controller's safety stage: the arc check (``use_arc_check``, or
+        ``arc_check`` when given) against ``lidar``, then the back-off (``recovery_speed_mps``, 0) where
+        ``recovery`` (``stuck_recovery``) is True. The last step of :meth:`command`, and what
+        ``tr_forest.modules.ActionShield`` runs on a blended command."""
+        if self.params.use_arc_check if arc_check is None else arc_check:
+            v, omega = self._arc_checked(v, omega, lidar, v)
+        if recovery is not None:
+            back = recovery.to(torch.bool).reshape(v.shape)
+            v = torch.where(back, torch.full_like(v, self.params.recovery_speed_mps), v)
+            omega = torch.where(back, torch.zeros_like(omega), omega)
+        return v, omega
+
     def _arc_checked(self, v: torch.Tensor, omega: torch.Tensor, lidar: torch.Tensor | None,
                      like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(v, omega) after the arc check (``use_arc_check``; ``tr_forest.modules.arc_check.safe_command``)."""
@@ -583,12 +597,7 @@ class PurePursuit(TensorDictModuleBase):
             plain = lookahead_point(points, lookahead) if shifted else goal
             v, omega = self._turned_back(v, omega, plain, valid, turn_back)
         omega = omega.clamp(-p.max_angular_speed_radps, p.max_angular_speed_radps)
-        if p.use_arc_check:
-            v, omega = self._arc_checked(v, omega, lidar, like)
-        if recovery is not None:
-            back = recovery.to(torch.bool).reshape(v.shape)
-            v = torch.where(back, torch.full_like(v, p.recovery_speed_mps), v)
-            omega = torch.where(back, torch.zeros_like(omega), omega)
+        v, omega = self.safety_checked(v, omega, lidar, recovery)
         kappa = torch.where(valid, kappa, torch.zeros_like(kappa))
         goal = torch.where(valid, goal, torch.zeros_like(goal))
         return torch.cat([v, omega], dim=-1), kappa, lookahead, goal, torch.where(valid, shift, torch.zeros_like(shift))

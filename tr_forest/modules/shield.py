@@ -50,17 +50,12 @@ class ActionShield(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
-        v, omega = action[..., 0:1], action[..., 1:2]
-        if self.arc_check:
-            lidar = tensordict.get("lidar", None)
-            if lidar is None:
-                raise KeyError("ActionShield with arc_check reads 'lidar', which the tensordict lacks")
-            v, omega = self.controller._arc_checked(v, omega, lidar, v)
+        lidar = tensordict.get("lidar", None)
+        if self.arc_check and lidar is None:
+            raise KeyError("ActionShield with arc_check reads 'lidar', which the tensordict lacks")
         recovery = tensordict.get("stuck_recovery", None) if self.keep_recovery else None
-        if recovery is not None:
-            back = recovery.to(torch.bool).reshape(v.shape)
-            v = torch.where(back, torch.full_like(v, self.controller.params.recovery_speed_mps), v)
-            omega = torch.where(back, torch.zeros_like(omega), omega)
+        v, omega = self.controller.safety_checked(action[..., 0:1], action[..., 1:2], lidar, recovery,
+                                                  arc_check=self.arc_check)
         checked = torch.cat([v, omega], dim=-1).to(action.dtype)
         tensordict.set("shield_active", (checked != action).any(dim=-1, keepdim=True))
         tensordict.set("action", checked)
