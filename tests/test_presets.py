@@ -37,6 +37,9 @@ def test_full_system_preset_is_the_long_run_on_all_maps():
     assert c["demonstrations.frames"] == 5000
     assert c["network.hidden"] == [256, 256, 256]  # the paper's network
     assert c["policy.decision_period"] == 2  # SAC at 5 Hz over the 10 Hz control loop
+    assert c["optim.bc_weight"] == 0.1  # the actor held near Pure Pursuit where the critic does not pay to leave it
+    assert c["network.controller_prior"] is True  # which bc_weight needs
+    assert c["blend.shield"] is True
 
 
 @pytest.mark.parametrize("preset, expected", [
@@ -45,7 +48,7 @@ def test_full_system_preset_is_the_long_run_on_all_maps():
     ("recurrent_sac", {"network.recurrent.hidden_size": 64}),
     ("paper_literal", {"network.controller_prior": False, "blend.mode": "static", "blend.lambda_static": 0.5,
                        "blend.shield": False,
-                       "optim.actor_delay_frames": 0, "demonstrations.frames": 0,
+                       "optim.actor_delay_frames": 0, "optim.bc_weight": 0.0, "demonstrations.frames": 0,
                        "reward.goal_absorbing_gamma": None}),
 ])
 def test_ablation_presets_differ_from_the_full_system_only_where_they_say(preset, expected):

@@ -22,6 +22,7 @@ blend:
   shield: false  # the paper's plain blend: nothing checks the blended command
 optim:
   actor_delay_frames: 0
+  bc_weight: 0.0  # the plain actor is centred on nothing (and the paper has no such term)
 demonstrations:
   frames: 0
 reward:
