@@ -3,7 +3,9 @@
     python recipes/select_snapshot.py select.run_dir=runs/sac/<exp>/<time> select.episodes=10
 
 Writes ``<run_dir>/snapshot_selection.json`` (per snapshot: success and collisions per map and pooled; the
-choice, the command and the settings) and, with ``select.copy_best``, ``<run_dir>/actor_best.pt``. With
+choice, the command and the settings; written again as each snapshot's episodes are all in, with ``complete``
+false until the last, so a selection killed after hours keeps what it scored) and, with ``select.copy_best``,
+``<run_dir>/actor_best.pt``. With
 ``select.reuse_scored=true`` the snapshots an earlier selection scored with the same settings are not driven
 again; ``select.package_dir=artifacts/full_system`` copies the choice there with the run's config, history, curve
 and the selection table. How the best
@@ -59,18 +61,23 @@ def main(cfg: DictConfig) -> None:
     if scored:
         print("kept from the earlier selection (same settings, same files): "
               + ", ".join(str(r["frames"]) for r in scored))
+    command = " ".join(["python", "recipes/select_snapshot.py", *sys.argv[1:]])
+
+    def save(table: list[dict], complete: bool) -> dict:
+        # written after every scored snapshot too, so a killed selection keeps them for select.reuse_scored=true
+        best = best_snapshot(table)
+        save_json({"best": best, "snapshots": table, "shortlist": shortlist, "settings": settings,
+                   "complete": complete, "command": command}, run_dir / "snapshot_selection.json")
+        return best
+
     table = score_snapshots(run_dir, list(s.maps), s.episodes, s.world_seed_first, s.seed, s.workers,
-                            list(s.overrides), frames, scored)
-    best = best_snapshot(table)
+                            list(s.overrides), frames, scored, on_snapshot=lambda t: save(t, complete=False))
+    best = save(table, complete=True)
     for row in table:
         mark = "  <- best" if row is best else ""
         per_map = ", ".join(f"{m} {row[f'success_{m}']:.2f}" for m in s.maps)
         print(f"{row['frames']:>8} frames: success {row['success']:.3f} ({per_map}), collisions "
               f"{row['collisions_per_episode']:.2f}/ep{mark}")
-    save_json({"best": best, "snapshots": table, "shortlist": shortlist,
-               "settings": settings,
-               "command": " ".join(["python", "recipes/select_snapshot.py", *sys.argv[1:]])},
-              run_dir / "snapshot_selection.json")
     # the run's own curve settings (t_c's K, epsilon, sigma^2); keys it predates take plot_training_curve's defaults
     curve_cfg = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml").get("curve", {}), resolve=True)
     curve = plot_validation_curve(run_dir, table, list(s.maps), curve_cfg)

@@ -147,3 +147,41 @@ def test_earlier_rows_are_reused_only_with_the_same_settings_and_files_and_the_c
         package_selection(tmp_path, table[0], out)
     package_selection(tmp_path, table[0], out, overwrite=True)
     assert (out / "actor.pt").read_bytes() == b"" and not list(out.glob("eval_*.mp4"))  # the old video is gone
+
+
+def test_each_snapshot_is_handed_over_when_its_last_episode_is_in_so_a_killed_selection_keeps_it(tmp_path,
+                                                                                                 monkeypatch):
+    """score_snapshots(on_snapshot=...) sees the table grow by one row as each snapshot's episodes (every map)
+    are all in, whatever order the workers return them in; the earlier rows of ``scored`` ride along."""
+    import numpy as np
+
+    from tr_forest.evaluation import snapshots as S
+    from tr_forest.evaluation.episodes import EpisodeRecord
+    from tr_forest.evaluation.runs import EpisodeResult
+
+    _run_with_history(tmp_path, [])
+    for f in (10000, 20000, 30000):
+        (tmp_path / f"actor_{f}.pt").write_bytes(str(f).encode())
+
+    def fake_results(tasks, rows, workers=1, progress=False):
+        # snapshot 30000 succeeds only on Map A; the others everywhere; returned interleaved, 20000's last first
+        assert {t.row for t in tasks} == {"actor_20000", "actor_30000"}  # 10000 is kept, not driven
+        order = sorted(tasks, key=lambda t: (t.episode, t.row == "actor_20000", t.map))
+        for t in order:
+            ok = t.row != "actor_30000" or t.map == "A"
+            rec = EpisodeRecord(map_seed=t.world_seed, status="goal" if ok else "stuck", steps=100, duration_s=10.0,
+                                collisions=0 if ok else 1, reward=1.0, mean_abs_lateral_m=0.1, success=ok,
+                                route_length_m=20.0, path_length_m=21.0, trajectory=np.zeros((1, 2)))
+            yield EpisodeResult(task=t, record=rec, wall_s=1.0, cpu_s=1.0, notes=())
+
+    monkeypatch.setattr(S, "iter_results", fake_results)
+    kept = [{"frames": 10000, "checkpoint": "actor_10000.pt", "success": 0.5, "collisions_per_episode": 0.0}]
+    seen = []
+    table = score_snapshots(tmp_path, ["A", "B"], 2, frames=[10000, 20000, 30000], scored=kept,
+                            on_snapshot=lambda t: seen.append(list(t)))
+    assert [[r["frames"] for r in t] for t in seen] == [[10000, 30000], [10000, 20000, 30000]]
+    assert seen[-1] == table
+    rows = {r["frames"]: r for r in table}
+    assert rows[30000]["success_A"] == 1.0 and rows[30000]["success_B"] == 0.0 and rows[30000]["success"] == 0.5
+    assert rows[30000]["collisions_B"] == 1.0 and rows[20000]["success"] == 1.0
+    assert best_snapshot(table)["frames"] == 20000

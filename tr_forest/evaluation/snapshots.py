@@ -19,6 +19,7 @@ on a few validation worlds; :func:`shortlist_from_history`).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -92,12 +93,18 @@ def check_validation_worlds(world_seed_first: int, episodes: int) -> None:
 
 def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_seed_first: int = 100_000,
                     seed: int = 0, workers: int = 1, overrides: list[str] | tuple = (),
-                    frames: list[int] | None = None, scored: list[dict] | tuple = ()) -> list[dict]:
+                    frames: list[int] | None = None, scored: list[dict] | tuple = (),
+                    on_snapshot: Callable[[list[dict]], None] | None = None) -> list[dict]:
     """One row per snapshot (of ``frames`` only, when given): ``frames``, ``checkpoint`` (and its ``sha256``),
     per map ``success_rate`` and ``collisions_per_episode``, and pooled over the maps. Every snapshot drives the
     same worlds from the same starts (``tr_forest.evaluation.runs``), with the run's own config and ``overrides``
     on top. Rows of ``scored`` (:func:`reusable_rows`: the same settings, the same file) are kept as they are and
-    their snapshots not driven again: a long run is scored as its snapshots arrive."""
+    their snapshots not driven again: a long run is scored as its snapshots arrive.
+
+    ``on_snapshot`` is called with the table so far (``scored`` and every snapshot whose episodes are all in,
+    sorted by frames) each time a snapshot's last episode comes in, so a caller can save it: a selection killed
+    after hours loses only the snapshot it was driving (``recipes/select_snapshot.py`` writes
+    ``snapshot_selection.json`` each time, which ``select.reuse_scored=true`` then continues from)."""
     check_validation_worlds(world_seed_first, episodes)
     run_dir = Path(run_dir)
     kept = {r["frames"]: r for r in scored}
@@ -112,18 +119,28 @@ def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_s
     plain = OmegaConf.to_container(cfg, resolve=True)
     rows = {f"actor_{at}": {"config": plain, "checkpoint": str(path)} for at, path in snapshots}
     records: dict = {}
+    done: dict[int, dict] = {}
+    paths = dict(snapshots)
     tasks = make_tasks(list(rows), list(maps), episodes, world_seed_first, seed)
     for result in iter_results(tasks, rows, workers=workers, progress=True):
         records.setdefault(result.task.row, {}).setdefault(result.task.map, []).append(result.record)
-    table = []
-    for at, path in snapshots:
-        per_map = {m: summarize(records[f"actor_{at}"][m]) for m in maps}
-        pooled = summarize([r for m in maps for r in records[f"actor_{at}"][m]])
-        table.append({"frames": at, "checkpoint": path.name, "sha256": file_sha256(path),
-                      **{f"success_{m}": s["success_rate"] for m, s in per_map.items()},
-                      **{f"collisions_{m}": s["collisions_per_episode"] for m, s in per_map.items()},
-                      "success": pooled["success_rate"], "collisions_per_episode": pooled["collisions_per_episode"]})
-    return sorted([*table, *(kept[at] for at, _ in every if at in kept)], key=lambda r: r["frames"])
+        at = int(result.task.row.removeprefix("actor_"))
+        per_map = records[result.task.row]
+        if all(len(per_map.get(m, ())) == episodes for m in maps):
+            done[at] = _snapshot_row(at, paths[at], per_map, maps)
+            if on_snapshot is not None:
+                on_snapshot(sorted([*done.values(), *kept.values()], key=lambda r: r["frames"]))
+    return sorted([*done.values(), *(kept[at] for at, _ in every if at in kept)], key=lambda r: r["frames"])
+
+
+def _snapshot_row(at: int, path: Path, per_map_records: dict, maps: list[str]) -> dict:
+    """A snapshot's row of the selection table from its episode records per map."""
+    per_map = {m: summarize(per_map_records[m]) for m in maps}
+    pooled = summarize([r for m in maps for r in per_map_records[m]])
+    return {"frames": at, "checkpoint": path.name, "sha256": file_sha256(path),
+            **{f"success_{m}": s["success_rate"] for m, s in per_map.items()},
+            **{f"collisions_{m}": s["collisions_per_episode"] for m, s in per_map.items()},
+            "success": pooled["success_rate"], "collisions_per_episode": pooled["collisions_per_episode"]}
 
 
 _SAME_SETTINGS = ("maps", "episodes", "world_seed_first", "seed", "overrides")
