@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import os
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -526,11 +527,16 @@ def make_demonstrations(cfg, actor, loss, cache: str | Path | None = None):
         data = TensorDict.from_dict(saved["transitions"], batch_dims=1)
     else:
         env = make_env(*env_blocks(cfg))  # at the decision rate SAC trains at
+        # minutes with a learned segmenter and nothing else on screen: say what it is doing
+        print(f"demonstrations: {cfg.controller.name} drives {frames} decisions for the replay buffer "
+              "(saved with the run; a resume reuses them)", flush=True)
+        started = time.monotonic()
         try:
             data = collect_demonstrations(env, make_controller(cfg.controller, env), frames,
                                           cfg.seed + DEMO_SEED_OFFSET)
         finally:
             env.close()
+        print(f"demonstrations: {frames} decisions in {time.monotonic() - started:.0f} s", flush=True)
         write_recurrent_states(actor, data)  # a recurrent actor's states, as if it had ridden along
         stored = store_next_commands(actor, data)
         data = data.select(*loss.in_keys, *stored)
