@@ -78,3 +78,24 @@ def test_the_curve_marks_the_papers_plateau_and_each_maps_validation(tmp_path, m
     assert drawn["lines"]["eval success rate"] == ([10000, 20000], [0.5, 1.0])
     plot_training_curve([0, 1], [0.0, 1.0], str(tmp_path / "none.png"), paper_convergence_frames=None)
     assert not any("plateau" in label for label in drawn["labels"])
+
+
+def test_a_few_outlying_episodes_do_not_squash_the_reward_axis(tmp_path, monkeypatch):
+    from tr_forest import io
+    from tr_forest.training.curves import reward_axis_floor
+
+    rewards = np.r_[np.full(98, 900.0) + np.arange(98), -13_000.0, -9_000.0]  # 2 of 100 far below
+    floor = reward_axis_floor(rewards)
+    assert floor is not None and 850 < floor < 905  # just under the 5 % quantile (about 903)
+    assert reward_axis_floor(np.linspace(-5, 15, 100)) is None  # an ordinary curve keeps its own axis
+    assert reward_axis_floor([1.0, -1e6]) is None  # too few episodes to tell outliers from the curve
+    drawn = {}
+
+    def keep(fig, path, **kw):
+        ax = fig.axes[0]
+        drawn["ylim"], drawn["label"] = ax.get_ylim(), ax.get_lines()[0].get_label()
+
+    monkeypatch.setattr(io, "save_figure", keep)
+    plot_training_curve(np.arange(100) * 100, rewards, str(tmp_path / "c.png"), paper_convergence_frames=None)
+    assert drawn["ylim"][0] == pytest.approx(floor) and 997 < drawn["ylim"][1] < 1010
+    assert drawn["label"] == "episode reward (2 below the axis, down to -13000)"

@@ -62,6 +62,23 @@ def convergence_index(avg, k: int, epsilon: float, sigma2: float) -> int | None:
     return None
 
 
+def reward_axis_floor(rewards, quantile: float = 0.05, spread: float = 3.0) -> float | None:
+    """The lower end of a training curve's reward axis when a few episodes lie far below the rest, else None.
+
+    A flip or a long stall can score -13,000 where a finished episode scores +900; drawn to scale, such outliers
+    squash the curve that matters into a line. The floor is the ``quantile`` of the rewards less a tenth of their
+    range above it; it is used only when the lowest reward lies more than ``spread`` times that range below the
+    quantile, so an ordinary curve keeps matplotlib's own axis."""
+    rewards = np.asarray(rewards, dtype=np.float64)
+    if rewards.size < 10:
+        return None
+    low, high = float(np.quantile(rewards, quantile)), float(rewards.max())
+    span = max(high - low, 1e-9)
+    if low - float(rewards.min()) <= spread * span:
+        return None
+    return low - 0.1 * span
+
+
 def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int = 20, epsilon: float = 0.05,
                         sigma2: float = 4.0, title: str = "", eval_frames=None, eval_success=None,
                         paper_convergence_frames: int | None = 120_000, validation=None) -> int | None:
@@ -79,7 +96,12 @@ def plot_training_curve(frames, rewards, path: str, ma_window: int = 20, k: int 
     avg = moving_average(rewards, ma_window)
     tc = convergence_index(avg, k, epsilon, sigma2)
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    ax.plot(frames, rewards, ".", alpha=0.35, ms=3, label="episode reward")
+    floor = reward_axis_floor(rewards)
+    below = int((rewards < floor).sum()) if floor is not None else 0
+    ax.plot(frames, rewards, ".", alpha=0.35, ms=3,
+            label="episode reward" + (f" ({below} below the axis, down to {rewards.min():.0f})" if below else ""))
+    if floor is not None:  # the top too: autoscaling kept a margin sized by the outliers
+        ax.set_ylim(floor, rewards.max() + 0.05 * (rewards.max() - floor))
     ax.plot(frames, avg, "-", lw=2, label=f"moving average ({ma_window} episodes)")
     tc_frame = None
     if tc is not None:
