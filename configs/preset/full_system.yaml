@@ -29,7 +29,7 @@ demonstrations:
   frames: 5000
 optim:
   # TD3+BC's term toward Pure Pursuit on the actor (modules.sac_update; 0.1 = TD3+BC's alpha 10, a quarter of its
-  # offline weight). Why: the 5 Hz run without it (the one of artifacts/full_system, 70k decisions) drifted far
+  # offline weight). Why: the 5 Hz run without it (the one of artifacts/full_system) drifted far
   # from Pure Pursuit where its command barely mattered: at lambda 0.2 its deterministic omega sat at the -2 rad/s
   # bound against Pure Pursuit's +0.5 for 20 s of a C episode, and at lambda 1 it alternated between the bounds
   # every decision (recipes/residual_figures.py on its failed held-out episodes). The critic gives no gradient
