@@ -175,7 +175,8 @@ def test_each_snapshot_is_handed_over_when_its_last_episode_is_in_so_a_killed_se
             yield EpisodeResult(task=t, record=rec, wall_s=1.0, cpu_s=1.0, notes=())
 
     monkeypatch.setattr(S, "iter_results", fake_results)
-    kept = [{"frames": 10000, "checkpoint": "actor_10000.pt", "success": 0.5, "collisions_per_episode": 0.0}]
+    kept = [{"frames": f, "checkpoint": f"actor_{f}.pt", "success": 0.5, "collisions_per_episode": 0.0}
+            for f in (10000, 40000)]  # 40000 is not among the frames asked for: neither handed over nor returned
     seen = []
     table = score_snapshots(tmp_path, ["A", "B"], 2, frames=[10000, 20000, 30000], scored=kept,
                             on_snapshot=lambda t: seen.append(list(t)))

@@ -117,20 +117,20 @@ def score_snapshots(run_dir: str | Path, maps: list[str], episodes: int, world_s
     base = F.compose_config("train_sac", list(overrides))
     cfg = with_training_config(base, run_dir / "config.yaml", [o for o in overrides if not o.startswith(("+", "~"))])
     plain = OmegaConf.to_container(cfg, resolve=True)
-    rows = {f"actor_{at}": {"config": plain, "checkpoint": str(path)} for at, path in snapshots}
+    by_row = {f"actor_{at}": (at, path) for at, path in snapshots}
+    rows = {name: {"config": plain, "checkpoint": str(path)} for name, (_, path) in by_row.items()}
+    kept_rows = [kept[at] for at, _ in every if at in kept]  # of the selected snapshots only
     records: dict = {}
-    done: dict[int, dict] = {}
-    paths = dict(snapshots)
+    done: list[dict] = []
     tasks = make_tasks(list(rows), list(maps), episodes, world_seed_first, seed)
     for result in iter_results(tasks, rows, workers=workers, progress=True):
-        records.setdefault(result.task.row, {}).setdefault(result.task.map, []).append(result.record)
-        at = int(result.task.row.removeprefix("actor_"))
-        per_map = records[result.task.row]
+        per_map = records.setdefault(result.task.row, {})
+        per_map.setdefault(result.task.map, []).append(result.record)
         if all(len(per_map.get(m, ())) == episodes for m in maps):
-            done[at] = _snapshot_row(at, paths[at], per_map, maps)
+            done.append(_snapshot_row(*by_row[result.task.row], per_map, maps))
             if on_snapshot is not None:
-                on_snapshot(sorted([*done.values(), *kept.values()], key=lambda r: r["frames"]))
-    return sorted([*done.values(), *(kept[at] for at, _ in every if at in kept)], key=lambda r: r["frames"])
+                on_snapshot(sorted([*done, *kept_rows], key=lambda r: r["frames"]))
+    return sorted([*done, *kept_rows], key=lambda r: r["frames"])
 
 
 def _snapshot_row(at: int, path: Path, per_map_records: dict, maps: list[str]) -> dict:
